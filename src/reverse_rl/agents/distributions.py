@@ -1,0 +1,399 @@
+"""Masked action heads over ``(brick, target, position)`` triples.
+
+A head turns a flat logit vector and the environment's joint action mask
+(bool ``[N, N, P]``) into a distribution over int32 triples ``(b, w, p)``. Every
+function here handles ONE example without a batch axis; callers ``vmap``. All
+heads are frozen dataclasses, so they are hashable and can be closed over or
+passed as static arguments to ``jax.jit``.
+
+Every head is built from the single masked categorical below
+(:func:`masked_log_softmax`, :func:`masked_entropy`, :func:`masked_sample`,
+:func:`masked_argmax`), so the masking rule lives in one place: a masked logit
+becomes ``jnp.finfo(dtype).min`` and a masked option contributes exactly zero to
+the entropy.
+"""
+
+from __future__ import annotations
+
+import abc
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+
+from reverse_rl.env.types import NUM_POSITIONS
+
+__all__ = [
+    "HEAD_KINDS",
+    "ActionHead",
+    "AutoregressiveHead",
+    "BrickHead",
+    "FactorizedHead",
+    "JointHead",
+    "branch_masks",
+    "make_head",
+    "mask_logits",
+    "masked_argmax",
+    "masked_entropy",
+    "masked_log_softmax",
+    "masked_sample",
+]
+
+
+# --------------------------------------------------------------------------- #
+# The one masked categorical (over the last axis; leading axes are rows).
+# --------------------------------------------------------------------------- #
+
+
+def mask_logits(logits: jax.Array, mask: jax.Array) -> jax.Array:
+    """Replace masked logits by the dtype's most negative finite value.
+
+    The finite floor (rather than ``-inf``) keeps ``logits - max`` and every
+    product with a zero probability finite, so neither values nor gradients can
+    become NaN; ``exp`` of it still underflows to exactly zero.
+    """
+    return jnp.where(mask, logits, jnp.finfo(logits.dtype).min)
+
+
+def masked_log_softmax(logits: jax.Array, mask: jax.Array) -> jax.Array:
+    """Log-probabilities over the last axis, renormalized over allowed entries.
+
+    Masked entries get a huge negative (finite) value and zero gradient. Each
+    row must allow at least one entry.
+    """
+    return jax.nn.log_softmax(mask_logits(logits, mask), axis=-1)
+
+
+def masked_entropy(logits: jax.Array, mask: jax.Array) -> jax.Array:
+    """Entropy of each row's masked categorical (reduces the last axis)."""
+    log_p = masked_log_softmax(logits, mask)
+    # The ``where`` (not the numerically zero probability) is what makes masked
+    # entries contribute an exact 0 and no gradient.
+    terms = jnp.where(mask, jnp.exp(log_p) * log_p, 0.0)
+    return -jnp.sum(terms, axis=-1)
+
+
+def _scores(logits: jax.Array, mask: jax.Array) -> jax.Array:
+    # Allowed entries are clamped to the finite floor and masked ones pushed to
+    # -inf, so the argmax lands on an allowed entry even when allowed logits
+    # are themselves extreme.
+    floor = jnp.finfo(logits.dtype).min
+    return jnp.where(mask, jnp.maximum(logits, floor), -jnp.inf)
+
+
+def masked_argmax(logits: jax.Array, mask: jax.Array) -> jax.Array:
+    """Index (int32) of the largest allowed logit in each row."""
+    return jnp.argmax(_scores(logits, mask), axis=-1).astype(jnp.int32)
+
+
+def masked_sample(key: jax.Array, logits: jax.Array, mask: jax.Array) -> jax.Array:
+    """Sample an allowed index (int32) per row from the masked softmax.
+
+    Gumbel-max: the argmax of ``logits + Gumbel noise`` is distributed as the
+    softmax, and restricting the argmax to allowed entries renormalizes it.
+    """
+    noise = jax.random.gumbel(key, logits.shape, logits.dtype)
+    return masked_argmax(logits + noise, mask)
+
+
+def _safe_rows(mask: jax.Array) -> jax.Array:
+    # A conditional row is empty only when it conditions on a disallowed choice;
+    # treating it as unrestricted keeps its softmax finite, and its weight is zero.
+    return jnp.where(jnp.any(mask, axis=-1, keepdims=True), mask, True)
+
+
+def branch_masks(mask: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """Marginal masks ``(brick [N], target [N], position [P])`` of a joint mask.
+
+    An option is allowed in a branch when some allowed triple uses it.
+    """
+    mask = jnp.asarray(mask, bool)
+    return (
+        jnp.any(mask, axis=(1, 2)),
+        jnp.any(mask, axis=(0, 2)),
+        jnp.any(mask, axis=(0, 1)),
+    )
+
+
+def _triple(b: jax.Array, w: jax.Array, p: jax.Array) -> jax.Array:
+    return jnp.stack([b, w, p]).astype(jnp.int32)
+
+
+# --------------------------------------------------------------------------- #
+# Heads.
+# --------------------------------------------------------------------------- #
+
+
+@dataclasses.dataclass(frozen=True)
+class ActionHead(abc.ABC):
+    """A masked distribution over action triples ``(b, w, p)`` for one example.
+
+    ``logits`` is a flat float vector of length :attr:`num_logits`; ``mask`` is
+    the environment's joint bool mask ``[N, N, P]``, never all False. Actions
+    are int32 ``[3]``. Methods are pure and jit/vmap/grad compatible.
+    """
+
+    n_bricks: int
+    n_positions: int = NUM_POSITIONS
+
+    @property
+    @abc.abstractmethod
+    def num_logits(self) -> int:
+        """Length of the flat logit vector this head reads."""
+
+    @abc.abstractmethod
+    def sample(self, key: jax.Array, logits: jax.Array, mask: jax.Array) -> jax.Array:
+        """Draw an action, int32 ``[3]``."""
+
+    @abc.abstractmethod
+    def mode(self, logits: jax.Array, mask: jax.Array) -> jax.Array:
+        """The deterministic (greedy) action, int32 ``[3]``."""
+
+    @abc.abstractmethod
+    def log_prob(self, logits: jax.Array, mask: jax.Array, action: jax.Array) -> jax.Array:
+        """Log-probability of ``action``, a float scalar."""
+
+    @abc.abstractmethod
+    def entropy(self, logits: jax.Array, mask: jax.Array) -> jax.Array:
+        """Entropy of the masked distribution, a float scalar."""
+
+    def _check(self, logits: jax.Array, mask: jax.Array) -> tuple[jax.Array, jax.Array]:
+        # Shapes are static under jit, so a mismatch fails at trace time with a
+        # readable message instead of as a silent mis-slice.
+        logits = jnp.asarray(logits)
+        mask = jnp.asarray(mask, bool)
+        n, p = self.n_bricks, self.n_positions
+        if logits.shape != (self.num_logits,):
+            raise ValueError(
+                f"{type(self).__name__} expects logits of shape ({self.num_logits},), "
+                f"got {logits.shape}; vmap over batch axes"
+            )
+        if mask.shape != (n, n, p):
+            raise ValueError(f"expected a mask of shape {(n, n, p)}, got {mask.shape}")
+        return logits, mask
+
+
+@dataclasses.dataclass(frozen=True)
+class FactorizedHead(ActionHead):
+    """Three independent categoricals over b, w and p (SB3 ``MultiDiscrete``).
+
+    Logits are ``[b (N), w (N), p (P)]`` concatenated; each branch is masked by
+    its marginal (:func:`branch_masks`). As in SB3, a sampled triple is allowed
+    branch by branch but need not be allowed jointly.
+    """
+
+    @property
+    def num_logits(self) -> int:
+        """``N + N + P``."""
+        return 2 * self.n_bricks + self.n_positions
+
+    def _branches(self, logits: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+        n = self.n_bricks
+        return logits[:n], logits[n : 2 * n], logits[2 * n :]
+
+    def sample(self, key: jax.Array, logits: jax.Array, mask: jax.Array) -> jax.Array:
+        """Sample each branch independently."""
+        logits, mask = self._check(logits, mask)
+        (l_b, l_w, l_p), (m_b, m_w, m_p) = self._branches(logits), branch_masks(mask)
+        k_b, k_w, k_p = jax.random.split(key, 3)
+        return _triple(
+            masked_sample(k_b, l_b, m_b), masked_sample(k_w, l_w, m_w), masked_sample(k_p, l_p, m_p)
+        )
+
+    def mode(self, logits: jax.Array, mask: jax.Array) -> jax.Array:
+        """Argmax of each branch."""
+        logits, mask = self._check(logits, mask)
+        (l_b, l_w, l_p), (m_b, m_w, m_p) = self._branches(logits), branch_masks(mask)
+        return _triple(masked_argmax(l_b, m_b), masked_argmax(l_w, m_w), masked_argmax(l_p, m_p))
+
+    def log_prob(self, logits: jax.Array, mask: jax.Array, action: jax.Array) -> jax.Array:
+        """Sum of the three branch log-probabilities."""
+        logits, mask = self._check(logits, mask)
+        (l_b, l_w, l_p), (m_b, m_w, m_p) = self._branches(logits), branch_masks(mask)
+        return (
+            masked_log_softmax(l_b, m_b)[action[0]]
+            + masked_log_softmax(l_w, m_w)[action[1]]
+            + masked_log_softmax(l_p, m_p)[action[2]]
+        )
+
+    def entropy(self, logits: jax.Array, mask: jax.Array) -> jax.Array:
+        """Sum of the three branch entropies (exact: the branches are independent)."""
+        logits, mask = self._check(logits, mask)
+        (l_b, l_w, l_p), (m_b, m_w, m_p) = self._branches(logits), branch_masks(mask)
+        return masked_entropy(l_b, m_b) + masked_entropy(l_w, m_w) + masked_entropy(l_p, m_p)
+
+
+@dataclasses.dataclass(frozen=True)
+class JointHead(ActionHead):
+    """One categorical over all ``N * N * P`` triples, in C (row-major) order."""
+
+    @property
+    def num_logits(self) -> int:
+        """``N * N * P``."""
+        return self.n_bricks * self.n_bricks * self.n_positions
+
+    def _unravel(self, index: jax.Array) -> jax.Array:
+        shape = (self.n_bricks, self.n_bricks, self.n_positions)
+        return _triple(*jnp.unravel_index(index, shape))
+
+    def _flat_index(self, action: jax.Array) -> jax.Array:
+        n, p = self.n_bricks, self.n_positions
+        return (action[0] * n + action[1]) * p + action[2]
+
+    def sample(self, key: jax.Array, logits: jax.Array, mask: jax.Array) -> jax.Array:
+        """Sample a flat index and unravel it to a triple."""
+        logits, mask = self._check(logits, mask)
+        return self._unravel(masked_sample(key, logits, mask.reshape(-1)))
+
+    def mode(self, logits: jax.Array, mask: jax.Array) -> jax.Array:
+        """The allowed triple with the largest logit."""
+        logits, mask = self._check(logits, mask)
+        return self._unravel(masked_argmax(logits, mask.reshape(-1)))
+
+    def log_prob(self, logits: jax.Array, mask: jax.Array, action: jax.Array) -> jax.Array:
+        """Log-probability of the triple under the softmax over allowed triples."""
+        logits, mask = self._check(logits, mask)
+        return masked_log_softmax(logits, mask.reshape(-1))[self._flat_index(action)]
+
+    def entropy(self, logits: jax.Array, mask: jax.Array) -> jax.Array:
+        """Entropy over allowed triples."""
+        logits, mask = self._check(logits, mask)
+        return masked_entropy(logits, mask.reshape(-1))
+
+
+@dataclasses.dataclass(frozen=True)
+class AutoregressiveHead(ActionHead):
+    """``pi(b, w, p) = pi(b) pi(w | b) pi(p | b, w)``, every factor masked exactly.
+
+    Logits are the brick logits ``[N]``, then a target table ``[N, N]`` (row
+    ``b`` holds the logits of ``w`` given ``b``), then a position table
+    ``[N, N, P]``, all flattened and concatenated. Each conditional is masked by
+    the joint mask restricted to its prefix, so every sampled triple is allowed
+    jointly.
+    """
+
+    @property
+    def num_logits(self) -> int:
+        """``N + N * N + N * N * P``."""
+        n, p = self.n_bricks, self.n_positions
+        return n + n * n + n * n * p
+
+    def _tables(self, logits: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+        n, p = self.n_bricks, self.n_positions
+        brick = logits[:n]
+        target = logits[n : n + n * n].reshape(n, n)
+        position = logits[n + n * n :].reshape(n, n, p)
+        return brick, target, position
+
+    @staticmethod
+    def _masks(mask: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+        # Conditional masks for every prefix at once: [N], [N, N], [N, N, P].
+        return jnp.any(mask, axis=(1, 2)), _safe_rows(jnp.any(mask, axis=2)), _safe_rows(mask)
+
+    def sample(self, key: jax.Array, logits: jax.Array, mask: jax.Array) -> jax.Array:
+        """Sample b, then w given b, then p given (b, w)."""
+        logits, mask = self._check(logits, mask)
+        brick, target, position = self._tables(logits)
+        m_b, m_w, m_p = self._masks(mask)
+        k_b, k_w, k_p = jax.random.split(key, 3)
+        b = masked_sample(k_b, brick, m_b)
+        w = masked_sample(k_w, target[b], m_w[b])
+        p = masked_sample(k_p, position[b, w], m_p[b, w])
+        return _triple(b, w, p)
+
+    def mode(self, logits: jax.Array, mask: jax.Array) -> jax.Array:
+        """Greedy decoding: argmax b, then argmax w given b, then argmax p given (b, w).
+
+        This is the step-by-step greedy action, not necessarily the most
+        probable triple.
+        """
+        logits, mask = self._check(logits, mask)
+        brick, target, position = self._tables(logits)
+        m_b, m_w, m_p = self._masks(mask)
+        b = masked_argmax(brick, m_b)
+        w = masked_argmax(target[b], m_w[b])
+        p = masked_argmax(position[b, w], m_p[b, w])
+        return _triple(b, w, p)
+
+    def log_prob(self, logits: jax.Array, mask: jax.Array, action: jax.Array) -> jax.Array:
+        """Sum of the three conditional log-probabilities along the action's prefix."""
+        logits, mask = self._check(logits, mask)
+        brick, target, position = self._tables(logits)
+        m_b, m_w, m_p = self._masks(mask)
+        b, w, p = action[0], action[1], action[2]
+        return (
+            masked_log_softmax(brick, m_b)[b]
+            + masked_log_softmax(target[b], m_w[b])[w]
+            + masked_log_softmax(position[b, w], m_p[b, w])[p]
+        )
+
+    def entropy(self, logits: jax.Array, mask: jax.Array) -> jax.Array:
+        """Exact entropy ``H(b) + sum_b pi(b) [H(w|b) + sum_w pi(w|b) H(p|b,w)]``."""
+        logits, mask = self._check(logits, mask)
+        brick, target, position = self._tables(logits)
+        m_b, m_w, m_p = self._masks(mask)
+        prob_w = jnp.exp(masked_log_softmax(target, m_w))
+        h_p = masked_entropy(position, m_p)
+        # Rows under a disallowed prefix were made safe, not removed: the
+        # ``where``s drop them exactly, values and gradients alike.
+        h_wp = masked_entropy(target, m_w) + jnp.sum(jnp.where(m_w, prob_w * h_p, 0.0), axis=-1)
+        prob_b = jnp.exp(masked_log_softmax(brick, m_b))
+        return masked_entropy(brick, m_b) + jnp.sum(jnp.where(m_b, prob_b * h_wp, 0.0))
+
+
+@dataclasses.dataclass(frozen=True)
+class BrickHead(ActionHead):
+    """A categorical over the brick only, for tasks (disassembly) that need no more.
+
+    Sampled actions are ``(b, 0, 0)``; :meth:`log_prob` reads only ``action[0]``.
+    The brick is masked by the joint mask's brick marginal.
+    """
+
+    @property
+    def num_logits(self) -> int:
+        """``N``."""
+        return self.n_bricks
+
+    def sample(self, key: jax.Array, logits: jax.Array, mask: jax.Array) -> jax.Array:
+        """Sample a brick; target and position are 0."""
+        logits, mask = self._check(logits, mask)
+        b = masked_sample(key, logits, jnp.any(mask, axis=(1, 2)))
+        return _triple(b, jnp.zeros_like(b), jnp.zeros_like(b))
+
+    def mode(self, logits: jax.Array, mask: jax.Array) -> jax.Array:
+        """The allowed brick with the largest logit; target and position are 0."""
+        logits, mask = self._check(logits, mask)
+        b = masked_argmax(logits, jnp.any(mask, axis=(1, 2)))
+        return _triple(b, jnp.zeros_like(b), jnp.zeros_like(b))
+
+    def log_prob(self, logits: jax.Array, mask: jax.Array, action: jax.Array) -> jax.Array:
+        """Log-probability of the brick ``action[0]``."""
+        logits, mask = self._check(logits, mask)
+        return masked_log_softmax(logits, jnp.any(mask, axis=(1, 2)))[action[0]]
+
+    def entropy(self, logits: jax.Array, mask: jax.Array) -> jax.Array:
+        """Entropy of the brick distribution."""
+        logits, mask = self._check(logits, mask)
+        return masked_entropy(logits, jnp.any(mask, axis=(1, 2)))
+
+
+HEAD_KINDS: dict[str, type[ActionHead]] = {
+    "factorized": FactorizedHead,
+    "joint": JointHead,
+    "autoregressive": AutoregressiveHead,
+    "brick": BrickHead,
+}
+"""Head class for each ``kind`` accepted by :func:`make_head`."""
+
+
+def make_head(kind: str, n_bricks: int, n_positions: int = NUM_POSITIONS) -> ActionHead:
+    """Build the head named ``kind``: one of :data:`HEAD_KINDS`."""
+    try:
+        cls = HEAD_KINDS[kind]
+    except KeyError:
+        raise ValueError(
+            f"unknown head kind {kind!r}; expected one of {sorted(HEAD_KINDS)}"
+        ) from None
+    if n_bricks < 1 or n_positions < 1:
+        raise ValueError(f"need n_bricks >= 1 and n_positions >= 1, got {n_bricks}, {n_positions}")
+    return cls(n_bricks=n_bricks, n_positions=n_positions)

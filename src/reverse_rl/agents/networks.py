@@ -1,0 +1,126 @@
+"""Actor-critic MLP in the layout of Stable-Baselines3's default ``MlpPolicy``.
+
+Actor and critic are separate MLPs (no shared layers). Hidden kernels are
+orthogonal with gain ``sqrt(2)``, the policy output with gain ``0.01`` (so the
+initial policy is close to uniform over allowed actions) and the value output
+with gain ``1``; every bias starts at zero.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+__all__ = [
+    "ACTIVATIONS",
+    "HIDDEN_GAIN",
+    "MLP",
+    "POLICY_GAIN",
+    "VALUE_GAIN",
+    "ActorCritic",
+    "init_params",
+    "init_params_batched",
+]
+
+ACTIVATIONS: dict[str, Callable[[jax.Array], jax.Array]] = {"tanh": nn.tanh, "relu": nn.relu}
+"""Activation functions accepted by :class:`ActorCritic`, by name."""
+
+HIDDEN_GAIN = math.sqrt(2.0)
+"""Orthogonal gain of every hidden layer (SB3's ``np.sqrt(2)``)."""
+POLICY_GAIN = 0.01
+"""Orthogonal gain of the policy output layer."""
+VALUE_GAIN = 1.0
+"""Orthogonal gain of the value output layer."""
+
+
+class MLP(nn.Module):
+    """Dense layers with orthogonal kernels and zero biases, linear output layer.
+
+    Parameters are named ``hidden_0 .. hidden_{k-1}`` and ``out``.
+    """
+
+    features: int
+    hidden: tuple[int, ...]
+    activation: str
+    out_gain: float
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        """Map ``[..., F]`` to ``[..., features]``."""
+        if self.activation not in ACTIVATIONS:
+            raise ValueError(
+                f"unknown activation {self.activation!r}; expected one of {sorted(ACTIVATIONS)}"
+            )
+        act = ACTIVATIONS[self.activation]
+        zeros = nn.initializers.zeros_init()
+        for i, width in enumerate(self.hidden):
+            dense = nn.Dense(
+                width,
+                kernel_init=nn.initializers.orthogonal(HIDDEN_GAIN),
+                bias_init=zeros,
+                name=f"hidden_{i}",
+            )
+            x = act(dense(x))
+        out = nn.Dense(
+            self.features,
+            kernel_init=nn.initializers.orthogonal(self.out_gain),
+            bias_init=zeros,
+            name="out",
+        )
+        return out(x)
+
+
+class ActorCritic(nn.Module):
+    """Separate policy and value MLPs: ``features [..., F] -> (logits [..., L], value [...])``.
+
+    ``num_logits`` is the action head's ``num_logits``; ``hidden`` is the width
+    of each hidden layer, used by both networks; ``activation`` is ``"tanh"``
+    (SB3's default) or ``"relu"``. Parameters live under ``actor`` and
+    ``critic``.
+    """
+
+    num_logits: int
+    hidden: tuple[int, ...] = (64, 64)
+    activation: str = "tanh"
+
+    @nn.compact
+    def __call__(self, features: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """Policy logits and state value for a (possibly batched) feature vector."""
+        x = jnp.asarray(features, jnp.float32)
+        hidden = tuple(self.hidden)
+        logits = MLP(self.num_logits, hidden, self.activation, POLICY_GAIN, name="actor")(x)
+        value = MLP(1, hidden, self.activation, VALUE_GAIN, name="critic")(x)
+        return logits, value[..., 0]
+
+
+def init_params(network: nn.Module, key: jax.Array, feature_size: int) -> Any:
+    """Initialize ``network`` for one seed; returns the variables for ``network.apply``.
+
+    Runs eagerly (no ``jit``, no ``vmap``), so the orthogonal initializer's QR is
+    an ordinary unbatched call.
+    """
+    return network.init(key, jnp.zeros((feature_size,), jnp.float32))
+
+
+def init_params_batched(
+    network: nn.Module, keys: jax.Array | Sequence[jax.Array], feature_size: int
+) -> Any:
+    """Initialize one parameter set per key and stack them on a new leading axis.
+
+    ``keys`` is a batch of PRNG keys (typed ``[S]`` or raw ``uint32 [S, 2]``)
+    or a sequence of keys. The result equals ``init_params`` for each key,
+    stacked, and can be used with ``jax.vmap(network.apply)``.
+
+    Seeds are initialized one by one in a Python loop on purpose: vmapping the
+    init puts a batched QR (from the orthogonal initializer) inside a vmapped
+    jit, and that deadlocked XLA's CPU thread pool on 2-core machines.
+    """
+    if len(keys) == 0:
+        raise ValueError("init_params_batched needs at least one key")
+    per_seed = [init_params(network, keys[i], feature_size) for i in range(len(keys))]
+    return jax.tree.map(lambda *x: jnp.stack(x), *per_seed)

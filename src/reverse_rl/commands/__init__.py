@@ -1,0 +1,1 @@
+"""Subcommands of ``rrl``; see :mod:`reverse_rl.cli`."""

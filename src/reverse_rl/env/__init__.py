@@ -1,0 +1,51 @@
+"""Brick assembly and disassembly as functional JAX environments.
+
+``make(direction, structure, ...)`` returns an environment object (code, static
+shapes) and its ``EnvParams`` (numbers, traced), in the manner of gymnax::
+
+    env, params = make("disassembly", "10", rules="reference", mask="feasible")
+    state, ts = env.reset(key, params)
+    state, ts = env.step(state, action, params)
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from reverse_rl.env.assembly import AssemblyEnv
+from reverse_rl.env.base import BrickEnv
+from reverse_rl.env.disassembly import DisassemblyEnv
+from reverse_rl.env.params import make_params
+from reverse_rl.env.types import EnvParams, Observation, State, TimeStep
+from reverse_rl.env.wrappers import AutoReset, AutoResetState
+
+DIRECTIONS = {"assembly": AssemblyEnv, "disassembly": DisassemblyEnv}
+
+__all__ = [
+    "DIRECTIONS", "AssemblyEnv", "AutoReset", "AutoResetState", "BrickEnv", "DisassemblyEnv",
+    "EnvParams", "Observation", "State", "TimeStep", "make", "make_env", "make_params",
+]  # fmt: skip
+
+
+def make_env(direction: str, max_bricks: int, rules: str = "reference", mask: str = "none") -> BrickEnv:
+    """The environment object for ``direction`` (``assembly`` or ``disassembly``)."""
+    if direction not in DIRECTIONS:
+        raise ValueError(f"unknown direction {direction!r}; choose assembly or disassembly")
+    return DIRECTIONS[direction](max_bricks=max_bricks, rules=rules, mask=mask)
+
+
+def make(
+    direction: str,
+    structure: Any,
+    rules: str = "reference",
+    mask: str = "none",
+    max_bricks: int | None = None,
+    max_steps: int | None = None,
+) -> tuple[BrickEnv, EnvParams]:
+    """An environment and its parameters for a structure (preset, path, array or Structure)."""
+    from reverse_rl.structures import load
+
+    struct_ = load(structure, rules=rules)
+    size = struct_.n_bricks if max_bricks is None else max_bricks
+    env = make_env(direction, size, rules=rules, mask=mask)
+    return env, make_params(struct_, max_bricks=size, max_steps=max_steps)

@@ -1,0 +1,45 @@
+"""Turning a :class:`~reverse_rl.structures.Structure` into padded :class:`EnvParams`."""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpy as np
+
+from reverse_rl.env.types import EnvParams
+from reverse_rl.structures import Structure, StructureError, default_max_steps
+
+REWARD = 0.1
+"""Reward of one successful placement or removal, as in the reference."""
+
+
+def make_params(
+    structure: Structure, max_bricks: int | None = None, max_steps: int | None = None
+) -> EnvParams:
+    """Parameters for ``structure``, padded with inert bricks to ``max_bricks``.
+
+    Padding bricks have no goal, are never in the structure and are masked out
+    by every non-trivial mask, so structures of different sizes share one
+    compiled program when they share ``max_bricks``.
+    """
+    n = structure.n_bricks
+    size = n if max_bricks is None else max_bricks
+    if size < n:
+        raise StructureError(f"structure has {n} bricks, more than max_bricks={size}")
+    steps = default_max_steps(n) if max_steps is None else max_steps
+    if steps < 1:
+        raise StructureError(f"max_steps must be at least 1, got {steps}")
+
+    def padded(values: np.ndarray, fill: int) -> jnp.ndarray:
+        out = np.full(size, fill, dtype=np.int32)
+        out[:n] = values
+        return jnp.asarray(out)
+
+    return EnvParams(
+        goal_parent=padded(np.array(structure.parent), -1),
+        goal_position=padded(np.array(structure.position), -1),
+        goal_layer=padded(structure.layers(), 0),
+        goal_x=padded(structure.offsets(), 0),
+        n_bricks=jnp.int32(n),
+        max_steps=jnp.int32(steps),
+        reward=jnp.float32(REWARD),
+    )

@@ -1,0 +1,99 @@
+"""Frozen data of the brick environments.
+
+Shapes use ``N`` for the padded number of bricks (the environment's static
+``max_bricks``) and ``P`` for the number of connection positions (7). Every
+array is a JAX array; every container is an immutable pytree, so states can be
+carried through ``lax.scan`` and batched with ``vmap``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+from flax import struct
+
+from reverse_rl.structures import BRICK_WIDTH, NUM_POSITIONS, STUD_OFFSET
+
+__all__ = ["BRICK_WIDTH", "NUM_POSITIONS", "STUD_OFFSET", "EnvParams", "Observation", "State", "TimeStep"]
+
+@struct.dataclass
+class EnvParams:
+    """The numbers of one task: its target structure, padded to ``N`` bricks.
+
+    Everything here may be traced, so one compiled program serves every
+    structure of up to ``N`` bricks and parameter sweeps can be vmapped.
+    """
+
+    goal_parent: jax.Array
+    """int32 [N]: parent of each brick in the target; -1 for the base and padding."""
+    goal_position: jax.Array
+    """int32 [N]: position (0..P-1) on the parent; -1 for the base and padding."""
+    goal_layer: jax.Array
+    """int32 [N]: layer of each brick in the target (base 0); 0 for padding."""
+    goal_x: jax.Array
+    """int32 [N]: left edge of each brick in studs, the base's at 0; 0 for padding."""
+    n_bricks: jax.Array
+    """int32 []: number of real bricks; bricks ``n_bricks..N-1`` are padding."""
+    max_steps: jax.Array
+    """int32 []: decisions after which an episode is truncated."""
+    reward: jax.Array
+    """float32 []: reward of one successful placement or removal (0.1)."""
+
+
+@struct.dataclass
+class State:
+    """The world: which bricks are connected, and where."""
+
+    parent: jax.Array
+    """int32 [N]: brick each brick is attached to; -1 when loose (and for the base)."""
+    position: jax.Array
+    """int32 [N]: position on that parent; -1 when loose."""
+    step_count: jax.Array
+    """int32 []: decisions taken in this episode."""
+
+    @property
+    def connected(self) -> jax.Array:
+        """bool [N]: whether each brick is attached to a parent (never the base)."""
+        return self.parent >= 0
+
+
+@struct.dataclass
+class Observation:
+    """What the agent sees, with the actions it may take."""
+
+    features: jax.Array
+    """float32 [3N]: per brick ``[is_connected, connected_to, position]``, -1 for none.
+
+    Exactly the reference environment's observation when ``N`` equals the
+    structure's size."""
+    action_mask: jax.Array
+    """bool [N, N, P]: allowed ``(brick, target, position)`` triples.
+
+    Never all False: where nothing is allowed (a terminal state) every action is
+    allowed instead, so no softmax sees an empty support."""
+
+
+@struct.dataclass
+class TimeStep:
+    """The result of ``reset`` or ``step``."""
+
+    observation: Observation
+    reward: jax.Array
+    """float32 []: reward of the step that led here (0 after ``reset``)."""
+    terminated: jax.Array
+    """bool []: the task is finished; do not bootstrap."""
+    truncated: jax.Array
+    """bool []: the step limit cut the episode; bootstrap from ``observation``."""
+    extras: dict[str, Any]
+    """Per-step facts, identical keys for both directions:
+
+    - ``effective`` (bool []): the action changed the structure;
+    - ``augmented_action`` (int32 [3]): ``(brick, parent, position)`` of the
+      connection the action made or removed; ``(-1, -1, -1)`` when it did nothing.
+    """
+
+    @property
+    def done(self) -> jax.Array:
+        """bool []: the episode ended, by termination or truncation."""
+        return self.terminated | self.truncated

@@ -1,0 +1,91 @@
+"""Wrappers over the functional environments: auto-reset with episode statistics."""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from reverse_rl.env.base import BrickEnv
+from reverse_rl.env.types import EnvParams, State, TimeStep
+
+
+@struct.dataclass
+class AutoResetState:
+    """An environment state with the running statistics of its episode."""
+
+    env_state: State
+    episode_return: jax.Array
+    """float32 []: reward summed so far in this episode."""
+    episode_length: jax.Array
+    """int32 []: steps taken so far in this episode."""
+    key: jax.Array
+    """The key the next reset uses."""
+
+
+@dataclasses.dataclass(frozen=True)
+class AutoReset:
+    """Starts a new episode inside ``step`` when one ends, keeping what ended.
+
+    On the step that ends an episode the returned observation is the new
+    episode's first, while ``extras`` keep the truth needed to bootstrap a
+    truncation and to reverse a trajectory:
+
+    - ``final_observation`` and ``final_state``: where the step really led;
+    - ``episode_return`` (float32 []) and ``episode_length`` (int32 []): the
+      finished episode's totals on its last step, zero elsewhere.
+
+    ``terminated``, ``truncated`` and ``reward`` are the finished step's.
+    """
+
+    env: BrickEnv
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.env, name)
+
+    def reset(self, key: jax.Array, params: EnvParams) -> tuple[AutoResetState, TimeStep]:
+        """Reset the inner environment; the timestep's extras gain the wrapper's keys."""
+        key, reset_key = jax.random.split(key)
+        env_state, ts = self.env.reset(reset_key, params)
+        extras = {
+            **ts.extras,
+            "final_observation": ts.observation,
+            "final_state": env_state,
+            "episode_return": jnp.float32(0.0),
+            "episode_length": jnp.int32(0),
+        }
+        state = AutoResetState(env_state, jnp.float32(0.0), jnp.int32(0), key)
+        return state, ts.replace(extras=extras)
+
+    def step(
+        self, state: AutoResetState, action: jax.Array, params: EnvParams
+    ) -> tuple[AutoResetState, TimeStep]:
+        """Step, and reset where the episode ended."""
+        env_state, ts = self.env.step(state.env_state, action, params)
+        ep_return = state.episode_return + ts.reward
+        ep_length = state.episode_length + 1
+        done = ts.done
+        key, reset_key = jax.random.split(state.key)
+        reset_state, reset_ts = self.env.reset(reset_key, params)
+
+        def pick(new: Any, old: Any) -> Any:
+            return jax.tree.map(lambda a, b: jnp.where(done, a, b), new, old)
+
+        next_state = AutoResetState(
+            env_state=pick(reset_state, env_state),
+            episode_return=jnp.where(done, 0.0, ep_return),
+            episode_length=jnp.where(done, 0, ep_length),
+            key=jnp.where(done, key, state.key),
+        )
+        extras = {
+            **ts.extras,
+            "final_observation": ts.observation,
+            "final_state": env_state,
+            "episode_return": jnp.where(done, ep_return, 0.0),
+            "episode_length": jnp.where(done, ep_length, 0),
+        }
+        return next_state, ts.replace(observation=pick(reset_ts.observation, ts.observation),
+                                      extras=extras)  # fmt: skip

@@ -115,6 +115,13 @@ def branch_masks(mask: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
     )
 
 
+def _sum_log_probs(*terms: jax.Array) -> jax.Array:
+    # Two floored terms would add up to -inf; keeping the floor keeps a masked
+    # action's log-probability finite, so ratios of two of them stay defined.
+    total = sum(terms[1:], start=terms[0])
+    return jnp.maximum(total, jnp.finfo(total.dtype).min)
+
+
 def _triple(b: jax.Array, w: jax.Array, p: jax.Array) -> jax.Array:
     return jnp.stack([b, w, p]).astype(jnp.int32)
 
@@ -151,7 +158,10 @@ class ActionHead(abc.ABC):
 
     @abc.abstractmethod
     def log_prob(self, logits: jax.Array, mask: jax.Array, action: jax.Array) -> jax.Array:
-        """Log-probability of ``action``, a float scalar."""
+        """Log-probability of ``action``, a float scalar.
+
+        A masked action gets about ``finfo(dtype).min``: finite, never ``-inf``.
+        """
 
     @abc.abstractmethod
     def entropy(self, logits: jax.Array, mask: jax.Array) -> jax.Array:
@@ -210,10 +220,10 @@ class FactorizedHead(ActionHead):
         """Sum of the three branch log-probabilities."""
         logits, mask = self._check(logits, mask)
         (l_b, l_w, l_p), (m_b, m_w, m_p) = self._branches(logits), branch_masks(mask)
-        return (
-            masked_log_softmax(l_b, m_b)[action[0]]
-            + masked_log_softmax(l_w, m_w)[action[1]]
-            + masked_log_softmax(l_p, m_p)[action[2]]
+        return _sum_log_probs(
+            masked_log_softmax(l_b, m_b)[action[0]],
+            masked_log_softmax(l_w, m_w)[action[1]],
+            masked_log_softmax(l_p, m_p)[action[2]],
         )
 
     def entropy(self, logits: jax.Array, mask: jax.Array) -> jax.Array:
@@ -321,10 +331,10 @@ class AutoregressiveHead(ActionHead):
         brick, target, position = self._tables(logits)
         m_b, m_w, m_p = self._masks(mask)
         b, w, p = action[0], action[1], action[2]
-        return (
-            masked_log_softmax(brick, m_b)[b]
-            + masked_log_softmax(target[b], m_w[b])[w]
-            + masked_log_softmax(position[b, w], m_p[b, w])[p]
+        return _sum_log_probs(
+            masked_log_softmax(brick, m_b)[b],
+            masked_log_softmax(target[b], m_w[b])[w],
+            masked_log_softmax(position[b, w], m_p[b, w])[p],
         )
 
     def entropy(self, logits: jax.Array, mask: jax.Array) -> jax.Array:

@@ -1,0 +1,69 @@
+"""Deterministic evaluation of a policy, as pure jittable functions.
+
+The brick tasks and a greedy policy are both deterministic, so one episode
+gives the exact evaluation result; :func:`evaluate` still runs as many
+episodes as asked (vmapped, in parallel) to report the same statistics as the
+reference's ``EvalCallback`` and to cover stochastic policies.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from reverse_rl.env.base import BrickEnv
+from reverse_rl.env.types import EnvParams, Observation
+
+Policy = Callable[[jax.Array, Observation], jax.Array]
+"""``policy(key, observation) -> action int32 [3]`` for one environment."""
+
+
+@struct.dataclass
+class EpisodeStats:
+    """Outcome of evaluation episodes; every field has the episodes' shape."""
+
+    return_normalized: jax.Array
+    """float32: return divided by the best possible, ``reward * (n_bricks - 1)``."""
+    length: jax.Array
+    """int32: decisions in the episode."""
+    success: jax.Array
+    """bool: the task was completed (terminated, not truncated)."""
+
+
+def normalized(total_reward: jax.Array, params: EnvParams) -> jax.Array:
+    """Return as a fraction of the best one: the paper's normalized return."""
+    return total_reward / (params.reward * (params.n_bricks - 1).astype(jnp.float32))
+
+
+def run_episode(env: BrickEnv, params: EnvParams, policy: Policy, key: jax.Array) -> EpisodeStats:
+    """Play one episode to its end (at most ``params.max_steps`` decisions)."""
+    reset_key, key = jax.random.split(key)
+    state, ts = env.reset(reset_key, params)
+
+    def cond(carry: tuple[Any, ...]) -> jax.Array:
+        return ~carry[1].done
+
+    def body(carry: tuple[Any, ...]) -> tuple[Any, ...]:
+        state, ts, total, key = carry
+        key, act_key = jax.random.split(key)
+        state, ts = env.step(state, policy(act_key, ts.observation), params)
+        return state, ts, total + ts.reward, key
+
+    state, ts, total, _ = jax.lax.while_loop(cond, body, (state, ts, jnp.float32(0.0), key))
+    return EpisodeStats(
+        return_normalized=normalized(total, params),
+        length=state.step_count,
+        success=ts.terminated,
+    )
+
+
+def evaluate(
+    env: BrickEnv, params: EnvParams, policy: Policy, key: jax.Array, episodes: int
+) -> EpisodeStats:
+    """``episodes`` episodes in parallel; fields have shape ``[episodes]``."""
+    keys = jax.random.split(key, episodes)
+    return jax.vmap(lambda k: run_episode(env, params, policy, k))(keys)

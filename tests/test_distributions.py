@@ -43,10 +43,19 @@ def np_softmax(logits: np.ndarray, allowed: np.ndarray) -> np.ndarray:
     return e / e.sum()
 
 
+def np_marginals(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Brick, target and position marginals of a joint mask, computed in numpy."""
+    return (
+        np.asarray(mask.any(axis=(1, 2))),
+        np.asarray(mask.any(axis=(0, 2))),
+        np.asarray(mask.any(axis=(0, 1))),
+    )
+
+
 def ref_probs(kind: str, logits: np.ndarray, mask: np.ndarray) -> np.ndarray:
     """Probability of every triple ``[N, N, P]`` under the head ``kind``."""
     n = mask.shape[0]
-    m_b, m_w, m_p = mask.any(axis=(1, 2)), mask.any(axis=(0, 2)), mask.any(axis=(0, 1))
+    m_b, m_w, m_p = np_marginals(mask)
     probs = np.zeros(mask.shape)
     if kind == "factorized":
         p_b = np_softmax(logits[:n], m_b)
@@ -60,8 +69,9 @@ def ref_probs(kind: str, logits: np.ndarray, mask: np.ndarray) -> np.ndarray:
         target = logits[n : n + n * n].reshape(n, n)
         position = logits[n + n * n :].reshape(n, n, P)
         for b in np.flatnonzero(m_b):
-            p_w = np_softmax(target[b], mask[b].any(axis=1))
-            for w in np.flatnonzero(mask[b].any(axis=1)):
+            m_w_given_b = np.asarray(mask[b].any(axis=1))
+            p_w = np_softmax(target[b], m_w_given_b)
+            for w in np.flatnonzero(m_w_given_b):
                 probs[b, w] = p_b[b] * p_w[w] * np_softmax(position[b, w], mask[b, w])
     elif kind == "brick":
         probs[:, 0, 0] = np_softmax(logits, m_b)
@@ -72,11 +82,11 @@ def ref_probs(kind: str, logits: np.ndarray, mask: np.ndarray) -> np.ndarray:
 
 def logit_support(kind: str, mask: np.ndarray) -> np.ndarray:
     """Which logits belong to an allowed option (all others must get zero gradient)."""
-    m_b, m_w, m_p = mask.any(axis=(1, 2)), mask.any(axis=(0, 2)), mask.any(axis=(0, 1))
+    m_b, m_w, m_p = np_marginals(mask)
     return {
         "factorized": np.concatenate([m_b, m_w, m_p]),
         "joint": mask.ravel(),
-        "autoregressive": np.concatenate([m_b, mask.any(axis=2).ravel(), mask.ravel()]),
+        "autoregressive": np.concatenate([m_b, np.asarray(mask.any(axis=2)).ravel(), mask.ravel()]),
         "brick": m_b,
     }[kind]
 
@@ -170,9 +180,8 @@ def test_branch_masks_are_marginals() -> None:
     mask = random_mask(rng, 4, 0.1)
     m_b, m_w, m_p = branch_masks(mask)
     assert m_b.shape == (4,) and m_w.shape == (4,) and m_p.shape == (P,)
-    np.testing.assert_array_equal(m_b, mask.any(axis=(1, 2)))
-    np.testing.assert_array_equal(m_w, mask.any(axis=(0, 2)))
-    np.testing.assert_array_equal(m_p, mask.any(axis=(0, 1)))
+    for got, axes in zip((m_b, m_w, m_p), ((1, 2), (0, 2), (0, 1)), strict=True):
+        np.testing.assert_array_equal(got, np.any(mask, axis=axes))
 
 
 def test_masked_categorical_rule() -> None:
@@ -207,7 +216,7 @@ def test_samples_are_never_masked(kind: str, n: int) -> None:
     assert actions.shape == (len(masks), 64, 3) and actions.dtype == np.int32
     for mask, lg, acts in zip(masks, logits, actions, strict=True):
         b, w, p = acts.T
-        m_b, m_w, m_p = mask.any(axis=(1, 2)), mask.any(axis=(0, 2)), mask.any(axis=(0, 1))
+        m_b, m_w, m_p = np_marginals(mask)
         assert m_b[b].all()
         if kind == "brick":
             assert (w == 0).all() and (p == 0).all()
@@ -362,7 +371,7 @@ def test_mode_is_allowed_with_maximal_logit(case: tuple[str, np.ndarray, np.ndar
     kind, logits, mask = case
     n = mask.shape[0]
     b, w, p = np.asarray(compiled(kind, n).mode(logits, mask))
-    m_b, m_w, m_p = mask.any(axis=(1, 2)), mask.any(axis=(0, 2)), mask.any(axis=(0, 1))
+    m_b, m_w, m_p = np_marginals(mask)
     if kind == "factorized":
         l_b, l_w, l_p = logits[:n], logits[n : 2 * n], logits[2 * n :]
         assert m_b[b] and m_w[w] and m_p[p]
@@ -378,7 +387,7 @@ def test_mode_is_allowed_with_maximal_logit(case: tuple[str, np.ndarray, np.ndar
         l_w = logits[n : n + n * n].reshape(n, n)[b]
         l_p = logits[n + n * n :].reshape(n, n, P)[b, w]
         assert l_b[b] == l_b[m_b].max()
-        assert l_w[w] == l_w[mask[b].any(axis=1)].max()
+        assert l_w[w] == l_w[np.asarray(mask[b].any(axis=1))].max()
         assert l_p[p] == l_p[mask[b, w]].max()
     else:
         assert m_b[b] and w == 0 and p == 0
@@ -390,7 +399,7 @@ def test_brick_log_prob_reads_only_the_brick() -> None:
     mask = random_mask(np.random.default_rng(8), n, 0.4)
     fns = compiled("brick", n)
     logits = np.random.default_rng(9).normal(size=n).astype(np.float32)
-    b = int(np.flatnonzero(mask.any(axis=(1, 2)))[0])
+    b = int(np.flatnonzero(np_marginals(mask)[0])[0])
     actions = np.array([[b, 0, 0], [b, 3, 5], [b, 1, 2]], np.int32)
     log_prob = np.asarray(fns.log_prob_all(logits, mask, actions))
     assert log_prob[0] == log_prob[1] == log_prob[2]

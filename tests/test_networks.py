@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from typing import Any, cast
 
 import jax
 import jax.numpy as jnp
@@ -19,6 +20,11 @@ from reverse_rl.agents.networks import (
 pytestmark = pytest.mark.timeout(300)
 
 F = 12
+
+
+def forward(net: ActorCritic, params: Any, x: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """``net.apply`` with its (logits, value) result type spelled out for mypy."""
+    return cast(tuple[jax.Array, jax.Array], net.apply(params, x))
 
 
 def leaves_with_paths(params: object) -> list[tuple[str, np.ndarray]]:
@@ -56,8 +62,8 @@ def test_actor_and_critic_share_nothing() -> None:
     net = ActorCritic(7)
     params = init_params(net, jax.random.key(0), F)
     x = jax.random.normal(jax.random.key(1), (4, F))
-    g_value = jax.grad(lambda p: net.apply(p, x)[1].sum())(params)["params"]
-    g_logits = jax.grad(lambda p: net.apply(p, x)[0].sum())(params)["params"]
+    g_value = jax.grad(lambda p: forward(net, p, x)[1].sum())(params)["params"]
+    g_logits = jax.grad(lambda p: forward(net, p, x)[0].sum())(params)["params"]
     for _, leaf in leaves_with_paths(g_value["actor"]) + leaves_with_paths(g_logits["critic"]):
         assert (leaf == 0).all()
     assert any((leaf != 0).any() for _, leaf in leaves_with_paths(g_value["critic"]))
@@ -122,7 +128,7 @@ def test_batched_init_equals_per_seed_init() -> None:
     x = jax.random.normal(jax.random.key(6), (3, 4, F))
     logits, value = jax.jit(jax.vmap(net.apply))(batched, x)
     for i, single in enumerate(singles):
-        ref_logits, ref_value = net.apply(single, x[i])
+        ref_logits, ref_value = forward(net, single, x[i])
         np.testing.assert_allclose(logits[i], ref_logits, rtol=1e-5, atol=1e-7)
         np.testing.assert_allclose(value[i], ref_value, rtol=1e-5, atol=1e-6)
 
@@ -144,6 +150,6 @@ def test_activation_choice() -> None:
     params = init_params(tanh_net, key, F)
     # Same parameters (activation does not change init), different functions.
     jax.tree.map(np.testing.assert_array_equal, params, init_params(relu_net, key, F))
-    assert not np.allclose(tanh_net.apply(params, x)[1], relu_net.apply(params, x)[1])
+    assert not np.allclose(forward(tanh_net, params, x)[1], forward(relu_net, params, x)[1])
     with pytest.raises(ValueError, match="activation"):
         init_params(ActorCritic(5, activation="gelu"), key, F)

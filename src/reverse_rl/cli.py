@@ -69,4 +69,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    # Run the importable module, not this ``__main__`` copy, so that the commands'
+    # ``reverse_rl.cli.UsageError`` is the class ``main`` catches.
+    from reverse_rl.cli import main as _main
+
+    sys.exit(_main())

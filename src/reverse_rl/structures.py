@@ -325,6 +325,10 @@ def _from_mapping(data: Any, name: str, rules: str) -> Structure:
     if "connections" in data:
         if "bricks" not in data:
             raise StructureError("'connections' needs 'bricks', the number of bricks")
+        if not isinstance(data["connections"], list):
+            raise StructureError(
+                "'connections' must be a list of tables with brick, parent and position"
+            )
         conns = []
         for k, c in enumerate(data["connections"]):
             if not isinstance(c, dict) or not {"brick", "parent", "position"} <= c.keys():

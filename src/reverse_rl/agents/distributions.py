@@ -20,6 +20,7 @@ import dataclasses
 
 import jax
 import jax.numpy as jnp
+from jax.typing import ArrayLike
 
 from reverse_rl.env.types import NUM_POSITIONS
 
@@ -45,17 +46,18 @@ __all__ = [
 # --------------------------------------------------------------------------- #
 
 
-def mask_logits(logits: jax.Array, mask: jax.Array) -> jax.Array:
+def mask_logits(logits: ArrayLike, mask: ArrayLike) -> jax.Array:
     """Replace masked logits by the dtype's most negative finite value.
 
     The finite floor (rather than ``-inf``) keeps ``logits - max`` and every
     product with a zero probability finite, so neither values nor gradients can
     become NaN; ``exp`` of it still underflows to exactly zero.
     """
-    return jnp.where(mask, logits, jnp.finfo(logits.dtype).min)
+    logits = jnp.asarray(logits)
+    return jnp.where(jnp.asarray(mask, bool), logits, jnp.finfo(logits.dtype).min)
 
 
-def masked_log_softmax(logits: jax.Array, mask: jax.Array) -> jax.Array:
+def masked_log_softmax(logits: ArrayLike, mask: ArrayLike) -> jax.Array:
     """Log-probabilities over the last axis, renormalized over allowed entries.
 
     Masked entries get a huge negative (finite) value and zero gradient. Each
@@ -64,45 +66,49 @@ def masked_log_softmax(logits: jax.Array, mask: jax.Array) -> jax.Array:
     return jax.nn.log_softmax(mask_logits(logits, mask), axis=-1)
 
 
-def masked_entropy(logits: jax.Array, mask: jax.Array) -> jax.Array:
+def masked_entropy(logits: ArrayLike, mask: ArrayLike) -> jax.Array:
     """Entropy of each row's masked categorical (reduces the last axis)."""
+    mask = jnp.asarray(mask, bool)
     log_p = masked_log_softmax(logits, mask)
-    # The ``where`` (not the numerically zero probability) is what makes masked
-    # entries contribute an exact 0 and no gradient.
+    # Masked probabilities already underflow to 0; the ``where`` makes the zero
+    # term (and its zero gradient) a rule instead of a numerical accident.
     terms = jnp.where(mask, jnp.exp(log_p) * log_p, 0.0)
     return -jnp.sum(terms, axis=-1)
 
 
-def _scores(logits: jax.Array, mask: jax.Array) -> jax.Array:
+def _scores(logits: ArrayLike, mask: ArrayLike) -> jax.Array:
     # Allowed entries are clamped to the finite floor and masked ones pushed to
     # -inf, so the argmax lands on an allowed entry even when allowed logits
     # are themselves extreme.
+    logits = jnp.asarray(logits)
     floor = jnp.finfo(logits.dtype).min
-    return jnp.where(mask, jnp.maximum(logits, floor), -jnp.inf)
+    return jnp.where(jnp.asarray(mask, bool), jnp.maximum(logits, floor), -jnp.inf)
 
 
-def masked_argmax(logits: jax.Array, mask: jax.Array) -> jax.Array:
+def masked_argmax(logits: ArrayLike, mask: ArrayLike) -> jax.Array:
     """Index (int32) of the largest allowed logit in each row."""
     return jnp.argmax(_scores(logits, mask), axis=-1).astype(jnp.int32)
 
 
-def masked_sample(key: jax.Array, logits: jax.Array, mask: jax.Array) -> jax.Array:
+def masked_sample(key: jax.Array, logits: ArrayLike, mask: ArrayLike) -> jax.Array:
     """Sample an allowed index (int32) per row from the masked softmax.
 
     Gumbel-max: the argmax of ``logits + Gumbel noise`` is distributed as the
     softmax, and restricting the argmax to allowed entries renormalizes it.
     """
+    logits = jnp.asarray(logits)
     noise = jax.random.gumbel(key, logits.shape, logits.dtype)
     return masked_argmax(logits + noise, mask)
 
 
 def _safe_rows(mask: jax.Array) -> jax.Array:
-    # A conditional row is empty only when it conditions on a disallowed choice;
-    # treating it as unrestricted keeps its softmax finite, and its weight is zero.
+    # A conditional row is empty only when it conditions on a disallowed choice.
+    # The floor alone would keep it finite, but an unrestricted row does so
+    # without relying on that; its weight is zero either way.
     return jnp.where(jnp.any(mask, axis=-1, keepdims=True), mask, True)
 
 
-def branch_masks(mask: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+def branch_masks(mask: ArrayLike) -> tuple[jax.Array, jax.Array, jax.Array]:
     """Marginal masks ``(brick [N], target [N], position [P])`` of a joint mask.
 
     An option is allowed in a branch when some allowed triple uses it.
@@ -149,25 +155,25 @@ class ActionHead(abc.ABC):
         """Length of the flat logit vector this head reads."""
 
     @abc.abstractmethod
-    def sample(self, key: jax.Array, logits: jax.Array, mask: jax.Array) -> jax.Array:
+    def sample(self, key: jax.Array, logits: ArrayLike, mask: ArrayLike) -> jax.Array:
         """Draw an action, int32 ``[3]``."""
 
     @abc.abstractmethod
-    def mode(self, logits: jax.Array, mask: jax.Array) -> jax.Array:
+    def mode(self, logits: ArrayLike, mask: ArrayLike) -> jax.Array:
         """The deterministic (greedy) action, int32 ``[3]``."""
 
     @abc.abstractmethod
-    def log_prob(self, logits: jax.Array, mask: jax.Array, action: jax.Array) -> jax.Array:
+    def log_prob(self, logits: ArrayLike, mask: ArrayLike, action: ArrayLike) -> jax.Array:
         """Log-probability of ``action``, a float scalar.
 
         A masked action gets about ``finfo(dtype).min``: finite, never ``-inf``.
         """
 
     @abc.abstractmethod
-    def entropy(self, logits: jax.Array, mask: jax.Array) -> jax.Array:
+    def entropy(self, logits: ArrayLike, mask: ArrayLike) -> jax.Array:
         """Entropy of the masked distribution, a float scalar."""
 
-    def _check(self, logits: jax.Array, mask: jax.Array) -> tuple[jax.Array, jax.Array]:
+    def _check(self, logits: ArrayLike, mask: ArrayLike) -> tuple[jax.Array, jax.Array]:
         # Shapes are static under jit, so a mismatch fails at trace time with a
         # readable message instead of as a silent mis-slice.
         logits = jnp.asarray(logits)
@@ -201,7 +207,7 @@ class FactorizedHead(ActionHead):
         n = self.n_bricks
         return logits[:n], logits[n : 2 * n], logits[2 * n :]
 
-    def sample(self, key: jax.Array, logits: jax.Array, mask: jax.Array) -> jax.Array:
+    def sample(self, key: jax.Array, logits: ArrayLike, mask: ArrayLike) -> jax.Array:
         """Sample each branch independently."""
         logits, mask = self._check(logits, mask)
         (l_b, l_w, l_p), (m_b, m_w, m_p) = self._branches(logits), branch_masks(mask)
@@ -210,15 +216,16 @@ class FactorizedHead(ActionHead):
             masked_sample(k_b, l_b, m_b), masked_sample(k_w, l_w, m_w), masked_sample(k_p, l_p, m_p)
         )
 
-    def mode(self, logits: jax.Array, mask: jax.Array) -> jax.Array:
+    def mode(self, logits: ArrayLike, mask: ArrayLike) -> jax.Array:
         """Argmax of each branch."""
         logits, mask = self._check(logits, mask)
         (l_b, l_w, l_p), (m_b, m_w, m_p) = self._branches(logits), branch_masks(mask)
         return _triple(masked_argmax(l_b, m_b), masked_argmax(l_w, m_w), masked_argmax(l_p, m_p))
 
-    def log_prob(self, logits: jax.Array, mask: jax.Array, action: jax.Array) -> jax.Array:
+    def log_prob(self, logits: ArrayLike, mask: ArrayLike, action: ArrayLike) -> jax.Array:
         """Sum of the three branch log-probabilities."""
         logits, mask = self._check(logits, mask)
+        action = jnp.asarray(action)
         (l_b, l_w, l_p), (m_b, m_w, m_p) = self._branches(logits), branch_masks(mask)
         return _sum_log_probs(
             masked_log_softmax(l_b, m_b)[action[0]],
@@ -226,7 +233,7 @@ class FactorizedHead(ActionHead):
             masked_log_softmax(l_p, m_p)[action[2]],
         )
 
-    def entropy(self, logits: jax.Array, mask: jax.Array) -> jax.Array:
+    def entropy(self, logits: ArrayLike, mask: ArrayLike) -> jax.Array:
         """Sum of the three branch entropies (exact: the branches are independent)."""
         logits, mask = self._check(logits, mask)
         (l_b, l_w, l_p), (m_b, m_w, m_p) = self._branches(logits), branch_masks(mask)
@@ -250,22 +257,23 @@ class JointHead(ActionHead):
         n, p = self.n_bricks, self.n_positions
         return (action[0] * n + action[1]) * p + action[2]
 
-    def sample(self, key: jax.Array, logits: jax.Array, mask: jax.Array) -> jax.Array:
+    def sample(self, key: jax.Array, logits: ArrayLike, mask: ArrayLike) -> jax.Array:
         """Sample a flat index and unravel it to a triple."""
         logits, mask = self._check(logits, mask)
         return self._unravel(masked_sample(key, logits, mask.reshape(-1)))
 
-    def mode(self, logits: jax.Array, mask: jax.Array) -> jax.Array:
+    def mode(self, logits: ArrayLike, mask: ArrayLike) -> jax.Array:
         """The allowed triple with the largest logit."""
         logits, mask = self._check(logits, mask)
         return self._unravel(masked_argmax(logits, mask.reshape(-1)))
 
-    def log_prob(self, logits: jax.Array, mask: jax.Array, action: jax.Array) -> jax.Array:
+    def log_prob(self, logits: ArrayLike, mask: ArrayLike, action: ArrayLike) -> jax.Array:
         """Log-probability of the triple under the softmax over allowed triples."""
         logits, mask = self._check(logits, mask)
+        action = jnp.asarray(action)
         return masked_log_softmax(logits, mask.reshape(-1))[self._flat_index(action)]
 
-    def entropy(self, logits: jax.Array, mask: jax.Array) -> jax.Array:
+    def entropy(self, logits: ArrayLike, mask: ArrayLike) -> jax.Array:
         """Entropy over allowed triples."""
         logits, mask = self._check(logits, mask)
         return masked_entropy(logits, mask.reshape(-1))
@@ -300,7 +308,7 @@ class AutoregressiveHead(ActionHead):
         # Conditional masks for every prefix at once: [N], [N, N], [N, N, P].
         return jnp.any(mask, axis=(1, 2)), _safe_rows(jnp.any(mask, axis=2)), _safe_rows(mask)
 
-    def sample(self, key: jax.Array, logits: jax.Array, mask: jax.Array) -> jax.Array:
+    def sample(self, key: jax.Array, logits: ArrayLike, mask: ArrayLike) -> jax.Array:
         """Sample b, then w given b, then p given (b, w)."""
         logits, mask = self._check(logits, mask)
         brick, target, position = self._tables(logits)
@@ -311,7 +319,7 @@ class AutoregressiveHead(ActionHead):
         p = masked_sample(k_p, position[b, w], m_p[b, w])
         return _triple(b, w, p)
 
-    def mode(self, logits: jax.Array, mask: jax.Array) -> jax.Array:
+    def mode(self, logits: ArrayLike, mask: ArrayLike) -> jax.Array:
         """Greedy decoding: argmax b, then argmax w given b, then argmax p given (b, w).
 
         This is the step-by-step greedy action, not necessarily the most
@@ -325,11 +333,12 @@ class AutoregressiveHead(ActionHead):
         p = masked_argmax(position[b, w], m_p[b, w])
         return _triple(b, w, p)
 
-    def log_prob(self, logits: jax.Array, mask: jax.Array, action: jax.Array) -> jax.Array:
+    def log_prob(self, logits: ArrayLike, mask: ArrayLike, action: ArrayLike) -> jax.Array:
         """Sum of the three conditional log-probabilities along the action's prefix."""
         logits, mask = self._check(logits, mask)
         brick, target, position = self._tables(logits)
         m_b, m_w, m_p = self._masks(mask)
+        action = jnp.asarray(action)
         b, w, p = action[0], action[1], action[2]
         return _sum_log_probs(
             masked_log_softmax(brick, m_b)[b],
@@ -337,7 +346,7 @@ class AutoregressiveHead(ActionHead):
             masked_log_softmax(position[b, w], m_p[b, w])[p],
         )
 
-    def entropy(self, logits: jax.Array, mask: jax.Array) -> jax.Array:
+    def entropy(self, logits: ArrayLike, mask: ArrayLike) -> jax.Array:
         """Exact entropy ``H(b) + sum_b pi(b) [H(w|b) + sum_w pi(w|b) H(p|b,w)]``."""
         logits, mask = self._check(logits, mask)
         brick, target, position = self._tables(logits)
@@ -364,24 +373,24 @@ class BrickHead(ActionHead):
         """``N``."""
         return self.n_bricks
 
-    def sample(self, key: jax.Array, logits: jax.Array, mask: jax.Array) -> jax.Array:
+    def sample(self, key: jax.Array, logits: ArrayLike, mask: ArrayLike) -> jax.Array:
         """Sample a brick; target and position are 0."""
         logits, mask = self._check(logits, mask)
         b = masked_sample(key, logits, jnp.any(mask, axis=(1, 2)))
         return _triple(b, jnp.zeros_like(b), jnp.zeros_like(b))
 
-    def mode(self, logits: jax.Array, mask: jax.Array) -> jax.Array:
+    def mode(self, logits: ArrayLike, mask: ArrayLike) -> jax.Array:
         """The allowed brick with the largest logit; target and position are 0."""
         logits, mask = self._check(logits, mask)
         b = masked_argmax(logits, jnp.any(mask, axis=(1, 2)))
         return _triple(b, jnp.zeros_like(b), jnp.zeros_like(b))
 
-    def log_prob(self, logits: jax.Array, mask: jax.Array, action: jax.Array) -> jax.Array:
+    def log_prob(self, logits: ArrayLike, mask: ArrayLike, action: ArrayLike) -> jax.Array:
         """Log-probability of the brick ``action[0]``."""
         logits, mask = self._check(logits, mask)
-        return masked_log_softmax(logits, jnp.any(mask, axis=(1, 2)))[action[0]]
+        return masked_log_softmax(logits, jnp.any(mask, axis=(1, 2)))[jnp.asarray(action)[0]]
 
-    def entropy(self, logits: jax.Array, mask: jax.Array) -> jax.Array:
+    def entropy(self, logits: ArrayLike, mask: ArrayLike) -> jax.Array:
         """Entropy of the brick distribution."""
         logits, mask = self._check(logits, mask)
         return masked_entropy(logits, jnp.any(mask, axis=(1, 2)))

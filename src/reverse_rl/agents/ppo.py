@@ -224,6 +224,12 @@ def ppo_loss(
     }
 
 
+LossFn = Callable[
+    [Any, Batch, ActorCritic, ActionHead, PPOConfig], tuple[jax.Array, dict[str, jax.Array]]
+]
+"""``loss(params, minibatch, network, head, config) -> (loss, metrics)``."""
+
+
 def make_optimizer(config: PPOConfig) -> optax.GradientTransformation:
     """Global-norm clipping then Adam, as SB3 does (clip before the step)."""
     lr: Any = config.learning_rate
@@ -245,14 +251,16 @@ def ppo_update(
     head: ActionHead,
     tx: optax.GradientTransformation,
     config: PPOConfig,
+    loss_fn: LossFn | None = None,
 ) -> tuple[Any, Any, dict[str, jax.Array]]:
     """``update_epochs`` shuffled passes of minibatch steps over ``batch``.
 
+    ``loss_fn`` (default :func:`ppo_loss`) has the signature of ``ppo_loss``.
     Returns the new parameters and optimizer state, and the losses averaged
     over every minibatch step (plus the gradient norm before clipping).
     """
     size = batch.action.shape[0]
-    grad_fn = jax.value_and_grad(ppo_loss, has_aux=True)
+    grad_fn = jax.value_and_grad(ppo_loss if loss_fn is None else loss_fn, has_aux=True)
 
     def minibatch_step(carry: tuple[Any, Any], mb: Batch) -> tuple[tuple[Any, Any], Any]:
         params, opt_state = carry
@@ -470,6 +478,31 @@ def eval_metrics(stats: EpisodeStats, prefix: str = "eval") -> dict[str, jax.Arr
 # --------------------------------------------------------------------------------------------
 
 
+@dataclasses.dataclass(frozen=True)
+class PolicySpec:
+    """What it takes to rebuild a saved policy: its head and network shape."""
+
+    head: str
+    """Action head kind."""
+    max_bricks: int
+    """``N`` the policy was built for (fixes its input and output sizes)."""
+    hidden: tuple[int, ...]
+    """Hidden widths."""
+    activation: str
+    """Hidden activation."""
+
+    @classmethod
+    def of(cls, config: PPOConfig, env: BrickEnv) -> PolicySpec:
+        """The spec of a learner trained with ``config`` on ``env``."""
+        return cls(config.head, env.max_bricks, tuple(config.hidden), config.activation)
+
+    def build(self) -> tuple[ActorCritic, ActionHead]:
+        """The network and head."""
+        head = make_head(self.head, self.max_bricks)
+        return ActorCritic(head.num_logits, self.hidden, self.activation), head
+
+
+
 @struct.dataclass
 class Trainer:
     """A PPO run on one task, as pure functions of a :class:`Runner`.
@@ -584,6 +617,18 @@ class Trainer:
         """``eval_episodes`` deterministic episodes of the final policy (one seed)."""
         policy = greedy_policy(self.network, self.head, runner.learner.params)
         return evaluate(self.env, self.env_params, policy, runner.key, self.config.eval_episodes)
+
+    def final_evaluations(self, runner: Runner) -> dict[str, EpisodeStats]:
+        """The final evaluation by direction (one seed): PPO evaluates its own task."""
+        return {self.env.direction: self.final_evaluation(runner)}
+
+    def policies(self, runner: Runner) -> dict[str, Any]:
+        """The trained policy parameters by direction (one seed)."""
+        return {self.env.direction: runner.learner.params}
+
+    def policy_specs(self) -> dict[str, PolicySpec]:
+        """How to rebuild each policy's network, by direction."""
+        return {self.env.direction: PolicySpec.of(self.config, self.env)}
 
     def __call__(self, key: jax.Array) -> tuple[Runner, dict[str, jax.Array], EpisodeStats]:
         """Train from scratch: seeds ``[S]`` (or one key), all updates in one jitted call.

@@ -41,6 +41,7 @@ def make(
     mask: str = "none",
     max_bricks: int | None = None,
     max_steps: int | None = None,
+    reward_mode: str = "per_step",
 ) -> tuple[BrickEnv, EnvParams]:
     """An environment and its parameters for a structure (preset, path, array or Structure)."""
     from reverse_rl.structures import load
@@ -48,4 +49,5 @@ def make(
     struct_ = load(structure, rules=rules)
     size = struct_.n_bricks if max_bricks is None else max_bricks
     env = make_env(direction, size, rules=rules, mask=mask)
-    return env, make_params(struct_, max_bricks=size, max_steps=max_steps)
+    params = make_params(struct_, max_bricks=size, max_steps=max_steps, reward_mode=reward_mode)
+    return env, params

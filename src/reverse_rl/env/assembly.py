@@ -42,6 +42,6 @@ class AssemblyEnv(BrickEnv):
         """Loose bricks (the reference's assembly mask)."""
         return R.movable_bricks(params, self.max_bricks) & ~state.connected
 
-    def is_terminal(self, state: State, next_state: State, params: EnvParams) -> jax.Array:
+    def is_done_state(self, state: State, params: EnvParams) -> jax.Array:
         """The structure is complete."""
-        return R.is_complete(next_state, params)
+        return R.is_complete(state, params)

@@ -80,7 +80,12 @@ class BrickEnv:
         raise NotImplementedError
 
     def is_terminal(self, state: State, next_state: State, params: EnvParams) -> jax.Array:
-        """bool []: whether the step from ``state`` to ``next_state`` ends the task."""
+        """bool []: whether the step from ``state`` to ``next_state`` ends the episode:
+        by default, when it reaches the goal."""
+        return self.is_done_state(next_state, params)
+
+    def is_done_state(self, state: State, params: EnvParams) -> jax.Array:
+        """bool []: the task's goal holds in ``state`` (built, or taken apart)."""
         raise NotImplementedError
 
     # -- the public API ----------------------------------------------------------------------
@@ -135,9 +140,12 @@ class BrickEnv:
         next_state = next_state.replace(step_count=state.step_count + 1)
         terminated = self.is_terminal(state, next_state, params)
         truncated = (next_state.step_count >= params.max_steps) & ~terminated
+        # The step that achieves the goal is the last effective one, even where the
+        # episode ends a step later (reference disassembly).
+        completes = effective & self.is_done_state(next_state, params)
         return next_state, TimeStep(
             observation=self.observe(next_state, params),
-            reward=jnp.where(effective, params.reward, 0.0).astype(jnp.float32),
+            reward=R.step_reward(effective, completes, params),
             terminated=terminated,
             truncated=truncated,
             extras={

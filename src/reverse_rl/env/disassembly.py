@@ -49,8 +49,10 @@ class DisassemblyEnv(BrickEnv):
         """Connected bricks (the reference's disassembly mask)."""
         return R.movable_bricks(params, self.max_bricks) & state.connected
 
+    def is_done_state(self, state: State, params: EnvParams) -> jax.Array:
+        """No brick is connected."""
+        return R.is_disassembled(state)
+
     def is_terminal(self, state: State, next_state: State, params: EnvParams) -> jax.Array:
         """Nothing is connected: before this step (reference) or after it (physical)."""
-        if self.rules == "reference":
-            return R.is_disassembled(state)
-        return R.is_disassembled(next_state)
+        return self.is_done_state(state if self.rules == "reference" else next_state, params)

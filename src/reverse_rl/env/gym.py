@@ -25,6 +25,7 @@ import numpy as np
 from gymnasium import spaces
 
 from reverse_rl.env import make
+from reverse_rl.env.rules import features
 from reverse_rl.env.types import BRICK_WIDTH, NUM_POSITIONS, STUD_OFFSET, State
 from reverse_rl.structures import load
 
@@ -52,6 +53,8 @@ class HostRules:
         self.reward = float(np.float32(params.reward))
         self.initial_parent = np.asarray(initial.parent).tolist()
         self.initial_position = np.asarray(initial.position).tolist()
+        self.initial_features = np.asarray(features(initial))
+        self.initial_children = [self.initial_parent.count(b) for b in range(self.n)]
         n = self.n
         self.not_self = ~np.eye(n, dtype=bool)
         # Static part of rules.placement_mask's overlap test: would a brick at
@@ -68,16 +71,12 @@ class HostRules:
         """Back to the initial state (``BrickEnv.reset``)."""
         self.parent = list(self.initial_parent)
         self.position = list(self.initial_position)
-        self.step_count = 0
-        self.children = [0] * self.n
-        for p in self.parent:
-            if p >= 0:
-                self.children[p] += 1
+        self.features = self.initial_features.copy()
+        self.children = list(self.initial_children)
         self.n_connected = self.n - self.parent.count(-1)
-        self.features = np.zeros(3 * self.n, dtype=np.float32)
-        for b in range(self.n):
-            self._write_features(b)
+        self.step_count = 0
         self._mask: np.ndarray | None = None
+        self._marginals: np.ndarray | None = None
 
     def _write_features(self, b: int) -> None:
         # rules.features, one brick at a time.
@@ -116,7 +115,7 @@ class HostRules:
             terminated = (before if not self.physical else self.n_connected) == 0
         if ok:
             self._write_features(b)
-            self._mask = None
+            self._mask = self._marginals = None
         self.step_count += 1
         truncated = self.step_count >= self.max_steps and not terminated
         return ok, terminated, truncated, augmented
@@ -127,6 +126,16 @@ class HostRules:
             self._mask = self._compute_mask()
             self._mask.flags.writeable = False
         return self._mask
+
+    def marginals(self) -> np.ndarray:
+        """bool [N + N + P]: per-branch marginals of :meth:`joint_mask` (cached, read-only)."""
+        if self._marginals is None:
+            mask = self.joint_mask()
+            self._marginals = np.concatenate(
+                [mask.any(axis=(1, 2)), mask.any(axis=(0, 2)), mask.any(axis=(0, 1))]
+            )
+            self._marginals.flags.writeable = False
+        return self._marginals
 
     def _compute_mask(self) -> np.ndarray:
         n = self.n
@@ -258,8 +267,7 @@ class BrickGymEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         """bool ``[N + N + 7]``: per-branch marginals of the configured mask,
         concatenated, the format sb3-contrib's ``MaskablePPO`` expects for a
         ``MultiDiscrete`` space."""
-        mask = self.host.joint_mask()
-        return np.concatenate([mask.any(axis=(1, 2)), mask.any(axis=(0, 2)), mask.any(axis=(0, 1))])
+        return self.host.marginals().copy()
 
     def core_state(self) -> State:
         """The current state as the functional core's :class:`State`."""
@@ -284,7 +292,11 @@ class BrickGymEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         position = np.array(self.host.position, dtype=np.int32)
         if self.render_mode == "ansi":
             return render.render_text(parent, position, self.structure.n_bricks)
-        return render.structure_rgb(parent, position)
+        # The target's extent and a reserved line of loose bricks keep every frame one size.
+        return render.structure_rgb(
+            parent, position, n_bricks=self.structure.n_bricks, extent=self.structure,
+            show_loose=True,
+        )
 
 
 class BrickAssemblyGymEnv(BrickGymEnv):

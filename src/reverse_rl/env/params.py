@@ -12,8 +12,14 @@ REWARD = 0.1
 """Reward of one successful placement or removal, as in the reference."""
 
 
+REWARD_MODES = ("per_step", "completion")
+
+
 def make_params(
-    structure: Structure, max_bricks: int | None = None, max_steps: int | None = None
+    structure: Structure,
+    max_bricks: int | None = None,
+    max_steps: int | None = None,
+    reward_mode: str = "per_step",
 ) -> EnvParams:
     """Parameters for ``structure``, padded with inert bricks to ``max_bricks``.
 
@@ -25,6 +31,8 @@ def make_params(
     size = n if max_bricks is None else max_bricks
     if size < n:
         raise StructureError(f"structure has {n} bricks, more than max_bricks={size}")
+    if reward_mode not in REWARD_MODES:
+        raise StructureError(f"unknown reward mode {reward_mode!r}; choose per_step or completion")
     steps = default_max_steps(n) if max_steps is None else max_steps
     if steps < 1:
         raise StructureError(f"max_steps must be at least 1, got {steps}")
@@ -42,4 +50,5 @@ def make_params(
         n_bricks=jnp.int32(n),
         max_steps=jnp.int32(steps),
         reward=jnp.float32(REWARD),
+        completion_reward=jnp.bool_(reward_mode == "completion"),
     )

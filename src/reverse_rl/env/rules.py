@@ -166,6 +166,15 @@ def brick_rows(allowed: jax.Array) -> jax.Array:
     return jnp.broadcast_to(allowed[:, None, None], (size, size, NUM_POSITIONS))
 
 
+def step_reward(effective: jax.Array, completes: jax.Array, params: EnvParams) -> jax.Array:
+    """float32 []: a step's reward: per effective step, or all of it on completion."""
+    full = params.reward * (params.n_bricks - 1).astype(jnp.float32)
+    per_step = jnp.where(effective, params.reward, 0.0)
+    return jnp.where(params.completion_reward, jnp.where(completes, full, 0.0), per_step).astype(
+        jnp.float32
+    )
+
+
 def never_empty(mask: jax.Array) -> jax.Array:
     """The mask, or all True where it allows nothing (terminal states)."""
     return jnp.where(mask.any(), mask, True)

@@ -39,6 +39,9 @@ class EnvParams:
     """int32 []: decisions after which an episode is truncated."""
     reward: jax.Array
     """float32 []: reward of one successful placement or removal (0.1)."""
+    completion_reward: jax.Array
+    """bool []: pay the whole ``reward * (n_bricks - 1)`` on the step that completes
+    the task, nothing per step (the ``completion`` reward mode); False in the reference."""
 
 
 @struct.dataclass

@@ -1,0 +1,3 @@
+from reverse_rl.cli import main
+import sys
+sys.exit(main())

@@ -1,0 +1,266 @@
+"""``rrl render``, ``rrl play`` and ``rrl structure``: look at, play and convert structures.
+
+Every argument, the structure and the output file name are checked before the
+pictures module (and with it JAX, which ``reverse_rl.env`` imports) is
+loaded, so bad input is refused in a fraction of a second.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import sys
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+from typing import Any
+
+from reverse_rl.cli import UsageError
+from reverse_rl.structures import RULES, Structure, load, random_structure, validate
+
+RENDER_SUFFIXES = (".png", ".pdf", ".svg", ".ldr", ".txt")
+"""Files ``rrl render`` writes."""
+PLAY_SUFFIXES = (".gif", ".png", ".txt", ".ldr")
+"""Files ``rrl play`` writes."""
+STRUCTURE_SUFFIXES = (".json", ".toml")
+"""Files ``rrl structure`` writes."""
+DIRECTIONS = ("assembly", "disassembly")
+MIN_WIDTH = 64
+
+
+def register(subparsers: Any) -> None:
+    """Add the ``render``, ``play`` and ``structure`` subcommands."""
+    render = subparsers.add_parser(
+        "render", help="draw a structure (image, LDraw model or text)",
+        description="Draw a structure. Without -o, print its text picture.",
+    )  # fmt: skip
+    _structure_argument(render)
+    render.add_argument(
+        "-o", "--output", metavar="OUT", help="output file: " + ", ".join(RENDER_SUFFIXES)
+    )
+    _rules_argument(render)
+    _picture_arguments(render, default_width=640)
+    render.set_defaults(handler=render_command)
+
+    play = subparsers.add_parser(
+        "play", help="play the optimal sequence of a structure in the environment",
+        description="Play the optimal assembly or disassembly of a structure in the core "
+        "environment and draw every step. Without -o, print the steps as text.",
+    )  # fmt: skip
+    _structure_argument(play)
+    play.add_argument(
+        "-o", "--output", metavar="OUT", help="output file: " + ", ".join(PLAY_SUFFIXES)
+    )
+    play.add_argument("--direction", choices=DIRECTIONS, default="assembly",
+                      help="which task to play (default: assembly)")  # fmt: skip
+    _rules_argument(play)
+    _picture_arguments(play, default_width=None)
+    play.set_defaults(handler=play_command)
+
+    structure = subparsers.add_parser(
+        "structure", help="validate, convert or generate a structure",
+        description="Validate a structure and print a one-line summary; write it as JSON or "
+        "TOML with --to. With --random N, generate a random structure of N bricks instead "
+        "(printed as JSON without --to).",
+    )  # fmt: skip
+    structure.add_argument("structure", nargs="?", metavar="STRUCTURE",
+                           help="preset name (5, 10, 25) or a .json/.toml file")  # fmt: skip
+    structure.add_argument("--to", metavar="OUT", help="write to this .json or .toml file")
+    structure.add_argument("--random", type=int, metavar="N",
+                           help="generate a random structure of N bricks")  # fmt: skip
+    structure.add_argument("--seed", type=int, metavar="S",
+                           help="seed of --random (default: 0)")  # fmt: skip
+    _rules_argument(structure)
+    structure.set_defaults(handler=structure_command)
+
+
+def _structure_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("structure", metavar="STRUCTURE",
+                        help="preset name (5, 10, 25) or a .json/.toml file")  # fmt: skip
+
+
+def _rules_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--rules", choices=RULES, default="reference",
+                        help="rules to validate (and play) under (default: reference)")  # fmt: skip
+
+
+def _picture_arguments(parser: argparse.ArgumentParser, default_width: int | None) -> None:
+    parser.add_argument(
+        "--width", type=int, default=default_width, metavar="PX",
+        help="image width in pixels" + (f" (default: {default_width})" if default_width else
+                                         " of one frame (default: 480 for .gif, 320 for .png)"),
+    )  # fmt: skip
+    parser.add_argument("--no-names", dest="names", action="store_false",
+                        help="leave the bricks unlabelled")  # fmt: skip
+
+
+# -- checks, all before anything heavy is imported -------------------------------------------
+
+
+def check_output(path: str | None, allowed: Sequence[str], what: str) -> Path | None:
+    """The output path, or :class:`UsageError` if its suffix is not one of ``allowed``."""
+    if path is None:
+        return None
+    out = Path(path)
+    if out.suffix.lower() not in allowed:
+        raise UsageError(
+            f"cannot write {what} to {path!r}: the file name must end in {', '.join(allowed)}"
+        )
+    if out.is_dir():
+        raise UsageError(f"cannot write {what} to {path!r}: it is a folder")
+    return out
+
+
+def _check_width(width: int | None) -> None:
+    if width is not None and width < MIN_WIDTH:
+        raise UsageError(f"--width must be at least {MIN_WIDTH} pixels, got {width}")
+
+
+def _load(spec: str, rules: str) -> Structure:
+    """The structure (one-line StructureError if bad), its overlap warnings on stderr."""
+    structure = load(spec, rules=rules)
+    for warning in validate(structure.parent, structure.position, rules=rules):
+        print(f"rrl: warning: {warning}", file=sys.stderr)
+    return structure
+
+
+@contextlib.contextmanager
+def _writing(path: Path) -> Iterator[None]:
+    """Around a write: a file system error becomes one line (exit 2); success is reported."""
+    try:
+        yield
+    except OSError as exc:
+        raise UsageError(f"cannot write {str(path)!r}: {exc.strerror or exc}") from None
+    print(f"wrote {path}")
+
+
+# -- render ----------------------------------------------------------------------------------
+
+
+def render_command(args: argparse.Namespace) -> int:
+    """``rrl render``: draw a structure to a file, or as text on stdout."""
+    out = check_output(args.output, RENDER_SUFFIXES, "a picture")
+    _check_width(args.width)
+    structure = _load(args.structure, args.rules)
+
+    from reverse_rl.env import render as R
+
+    if out is None:
+        print(R.render_text(structure, names=args.names))
+        return 0
+    suffix = out.suffix.lower()
+    if suffix == ".txt":
+        from reverse_rl.io import atomic_write_text
+
+        text = R.render_text(structure, names=args.names) + "\n"
+        with _writing(out):
+            atomic_write_text(out, text)
+    elif suffix == ".ldr":
+        with _writing(out):
+            R.save_ldraw(structure, out)
+    else:
+        with _writing(out):
+            R.save_structure_image(structure, out, width=args.width, names=args.names)
+    return 0
+
+
+# -- play ------------------------------------------------------------------------------------
+
+
+def optimal_actions(structure: Structure, direction: str, rules: str) -> list[tuple[int, int, int]]:
+    """The shortest episode of ``direction``: parents before children, or the reverse.
+
+    Under reference rules a disassembly episode ends only one decision after
+    the last removal (the agent acts once more at the empty structure), so one
+    more action, which does nothing, completes the episode there.
+    """
+    if direction == "assembly":
+        return structure.assembly_actions()
+    actions = structure.disassembly_actions()
+    if rules == "reference":
+        actions.append(actions[-1])
+    return actions
+
+
+def play_actions(
+    structure: Structure, actions: Sequence[Any], direction: str, rules: str,
+    output: Path | None, width: int | None = None, names: bool = True,
+) -> list[Any]:  # fmt: skip
+    """Replay ``actions`` in the core environment and write (or print) the episode.
+
+    This is where any source of actions plugs in: the optimal sequence, or the
+    actions of a trained policy. Returns the replayed steps.
+    """
+    from reverse_rl.env import render as R
+
+    if output is None:
+        steps = R.replay(structure, actions, direction, rules=rules)
+        frames = R.episode_frames(structure, (), direction, rules=rules, kind="text",
+                                  names=names, steps=steps)  # fmt: skip
+        print("\n\n".join(frames))
+        return steps
+    with _writing(output):
+        return R.save_episode(
+            structure, actions, direction, output, rules=rules, width=width, names=names
+        )
+
+
+def play_command(args: argparse.Namespace) -> int:
+    """``rrl play``: play the optimal sequence and draw the episode."""
+    out = check_output(args.output, PLAY_SUFFIXES, "an episode")
+    _check_width(args.width)
+    structure = _load(args.structure, args.rules)
+    actions = optimal_actions(structure, args.direction, args.rules)
+    play_actions(structure, actions, args.direction, args.rules, out, args.width, args.names)
+    return 0
+
+
+# -- structure -------------------------------------------------------------------------------
+
+
+def summary(structure: Structure, label: str, rules: str = "reference") -> str:
+    """One line: bricks, layers, width in studs and overlaps."""
+    warnings = validate(structure.parent, structure.position, rules=rules)
+    offsets = structure.offsets()
+    width = int(offsets.max() - offsets.min()) + 4
+    layers = int(structure.layers().max()) + 1
+    overlaps = f"{len(warnings)} overlap{'s' * (len(warnings) != 1)}" if warnings else "no overlaps"
+    return f"{label}: {structure.n_bricks} bricks, {layers} layers, {width} studs wide, {overlaps}"
+
+
+def structure_command(args: argparse.Namespace) -> int:
+    """``rrl structure``: validate, convert, or generate a structure."""
+    out = check_output(args.to, STRUCTURE_SUFFIXES, "a structure")
+    if args.structure is not None and args.random is not None:
+        raise UsageError("give a STRUCTURE or --random N, not both")
+    if args.structure is None and args.random is None:
+        raise UsageError("give a STRUCTURE (preset or file) or --random N")
+    if args.random is None:
+        if args.seed is not None:
+            raise UsageError("--seed only applies to --random")
+        structure = _load(args.structure, args.rules)
+        label = args.structure
+    else:
+        seed = 0 if args.seed is None else args.seed
+        if seed < 0:
+            raise UsageError(f"--seed must not be negative, got {seed}")
+        structure = random_structure(args.random, seed=seed)
+        structure = Structure(structure.parent, structure.position,
+                              name=f"random {args.random} seed {seed}")  # fmt: skip
+        label = structure.name
+    print(summary(structure, label, args.rules))
+    if out is not None:
+        from reverse_rl.structures import save
+
+        with _writing(out):
+            save(structure, out)
+    elif args.random is not None:
+        from reverse_rl.structures import dumps
+
+        sys.stdout.write(dumps(structure, "json"))
+    return 0
+
+
+__all__ = [
+    "PLAY_SUFFIXES", "RENDER_SUFFIXES", "STRUCTURE_SUFFIXES", "check_output", "optimal_actions",
+    "play_actions", "register", "summary",
+]  # fmt: skip

@@ -1,0 +1,68 @@
+"""Named training presets: the paper's setup, and a fast one for everyday work.
+
+``paper`` is the reference's training exactly (see ``reference/README.md``):
+Stable-Baselines3 PPO defaults, which are :class:`PPOConfig`'s defaults, no
+action mask, the reference rules, and the paper's step budgets. ``fast`` trades
+fidelity for wall-clock time: many environments, larger minibatches, a
+feasible-action mask and an autoregressive head.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+from reverse_rl.agents.ppo import PPOConfig
+
+PRESETS = ("paper", "fast")
+"""Preset names, the first the default."""
+
+PAPER_BUDGETS = {("ppo", 5): 100_000, ("ppo", None): 250_000, ("rrl", None): 50_000}
+"""The paper's environment steps per run: direct PPO 100k on 5 bricks and 250k on
+larger structures; Reverse RL 50k on every structure."""
+
+FAST: dict[str, Any] = {
+    "num_envs": 16,
+    "num_steps": 128,
+    "minibatch_size": 256,
+    "update_epochs": 4,
+    "learning_rate": 1e-3,
+    "head": "autoregressive",
+    "total_timesteps": 100_000,
+    "mask": "feasible",
+    "rules": "reference",
+}
+"""The ``fast`` preset: :class:`PPOConfig` fields plus the environment's ``mask`` and
+``rules``; fields not named keep PPOConfig's defaults."""
+
+_ENV_KEYS = ("mask", "rules")
+
+
+def _check(preset: str) -> None:
+    if preset not in PRESETS:
+        raise ValueError(f"unknown preset {preset!r}; choose one of {', '.join(PRESETS)}")
+
+
+def ppo_config(preset: str, bricks: int, algo: str = "ppo", direction: str = "assembly") -> PPOConfig:
+    """The PPO hyper-parameters of ``preset`` for a structure of ``bricks`` bricks.
+
+    ``algo`` (``ppo`` or ``rrl``) and ``direction`` select the step budget of
+    the paper preset; the fast preset uses one budget for all.
+    """
+    _check(preset)
+    if algo not in ("ppo", "rrl"):
+        raise ValueError(f"unknown algo {algo!r}; choose ppo or rrl")
+    if direction not in ("assembly", "disassembly"):
+        raise ValueError(f"unknown direction {direction!r}; choose assembly or disassembly")
+    if preset == "fast":
+        return PPOConfig(**{k: v for k, v in FAST.items() if k not in _ENV_KEYS})
+    budget = PAPER_BUDGETS.get((algo, bricks), PAPER_BUDGETS[(algo, None)])
+    return dataclasses.replace(PPOConfig(), total_timesteps=budget)
+
+
+def env_settings(preset: str) -> dict[str, str]:
+    """The environment settings of ``preset``: ``{"rules": ..., "mask": ...}``."""
+    _check(preset)
+    if preset == "fast":
+        return {k: FAST[k] for k in _ENV_KEYS}
+    return {"mask": "none", "rules": "reference"}

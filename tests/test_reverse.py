@@ -1,0 +1,196 @@
+"""The reversal of disassembly rollouts into assembly experience."""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from reverse_rl.agents.ppo import Transition
+from reverse_rl.agents.reverse import (
+    reverse_rollout,
+    reverse_rollout_reference,
+    segment_permutation,
+    stale_augmentation,
+)
+from reverse_rl.env import AssemblyEnv, AutoReset, make
+from reverse_rl.env import rules as R
+from reverse_rl.structures import load, random_structure
+
+# Brick 3 sits on 1 and brick 4 on 2 in the 5-brick preset.
+FIVE = load("5")
+
+
+@functools.cache
+def jitted_step(env):
+    """One compiled step per environment (environments are hashable config)."""
+    return jax.jit(env.step)
+
+
+def scripted_rollout(env, params, bricks, skip=0):
+    """A disassembly rollout column ``[T]`` of scripted bricks, as ``collect_rollout``
+    stores it; the first ``skip`` steps are played but not kept (so the kept
+    column can start in the middle of an episode)."""
+    wrapped = AutoReset(env)
+    state, ts = wrapped.reset(jax.random.key(0), params)
+    step = jitted_step(wrapped)
+    rows = []
+    for brick in bricks:
+        obs = ts.observation
+        action = jnp.array([brick, 0, 0], jnp.int32)
+        state, ts = step(state, action, params)
+        rows.append(
+            Transition(
+                obs=obs,
+                action=action,
+                log_prob=jnp.float32(0.0),
+                value=jnp.float32(0.0),
+                reward=ts.reward,
+                terminated=ts.terminated,
+                truncated=ts.truncated,
+                next_features=ts.extras["final_observation"].features,
+                effective=ts.extras["effective"],
+                augmented_action=ts.extras["augmented_action"],
+                episode_return=jnp.float32(0.0),
+                episode_length=jnp.int32(0),
+            )
+        )
+    return jax.tree.map(lambda *x: jnp.stack(x), *rows[skip:])
+
+
+def assembly_env_for(env):
+    return AssemblyEnv(max_bricks=env.max_bricks, rules=env.rules, mask=env.mask)
+
+
+def test_segment_permutation_reverses_each_episode_alone():
+    done = jnp.array([False, False, True, False, True, False, False])
+    perm, starts = segment_permutation(done)
+    np.testing.assert_array_equal(perm, [2, 1, 0, 4, 3, 6, 5])
+    np.testing.assert_array_equal(starts, [True, False, False, True, False, True, False])
+
+
+@pytest.mark.parametrize("mask", ["none", "feasible"])
+def test_hand_built_reference_rollout(mask):
+    env, params = make("disassembly", FIVE, rules="reference", mask=mask)
+    # Episode 1: a failed removal (1 carries 3), four removals, the extra final step.
+    # Episode 2: a removal, a failed one, a removal; the rollout ends mid-episode.
+    traj = scripted_rollout(env, params, [1, 3, 4, 1, 2, 0, 4, 1, 3])
+    assert traj.terminated.tolist() == [False] * 5 + [True] + [False] * 3
+    rev = reverse_rollout(traj, assembly_env_for(env), params)
+
+    np.testing.assert_array_equal(rev.source, [5, 4, 3, 2, 1, 0, 8, 7, 6])
+    np.testing.assert_array_equal(rev.weight, [0, 1, 1, 1, 1, 0, 1, 0, 1])
+    np.testing.assert_array_equal(rev.action[1:5], [[2, 0, 6], [1, 0, 2], [4, 2, 5], [3, 1, 3]])
+    np.testing.assert_array_equal(rev.action[np.array([6, 8])], [[3, 1, 3], [4, 2, 5]])
+    np.testing.assert_allclose(rev.reward, 0.1 * np.asarray(rev.weight), rtol=1e-6)
+    # Placing 3 completes episode 1; placing 4 completes episode 2.
+    np.testing.assert_array_equal(rev.terminated, [0, 0, 0, 0, 1, 0, 0, 0, 1])
+    # Each reversed segment's last position closes it: the trailing no-op at the full
+    # structure of episode 1 (weight 0) and nothing in episode 2, which terminated.
+    np.testing.assert_array_equal(rev.cut, [0, 0, 0, 0, 0, 1, 0, 0, 0])
+    # The extra step at the empty structure is a no-op that must not carry a bogus
+    # action into the data: it holds an allowed placeholder and no weight.
+    assert bool(rev.obs.action_mask[0][tuple(np.asarray(rev.action[0]))])
+
+
+def test_segment_cut_by_the_rollout_start_is_bootstrapped():
+    env, params = make("disassembly", FIVE, rules="physical")
+    # Keep only the steps after the first removal: the column opens mid-episode.
+    traj = scripted_rollout(env, params, [3, 4, 1, 2, 4, 2], skip=1)
+    assert traj.terminated.tolist() == [False, False, True, False, False]
+    rev = reverse_rollout(traj, assembly_env_for(env), params)
+    np.testing.assert_array_equal(rev.source, [2, 1, 0, 4, 3])
+    # The first segment's assembly never reaches the full structure (brick 3 was
+    # removed before the rollout began): open end, bootstrap from its last state.
+    np.testing.assert_array_equal(rev.terminated, [0, 0, 0, 0, 1])
+    np.testing.assert_array_equal(rev.cut, [0, 0, 1, 0, 0])
+    # Physical rules: no extra step, so every step of episode 1 is a placement.
+    np.testing.assert_array_equal(rev.weight, [1, 1, 1, 1, 1])
+
+
+def test_completion_reward_stays_at_the_completion_of_the_assembly():
+    env, params = make("disassembly", FIVE, rules="reference", reward_mode="completion")
+    traj = scripted_rollout(env, params, [3, 4, 1, 2, 0])
+    # The disassembly's reward comes with its last removal...
+    np.testing.assert_allclose(traj.reward, [0, 0, 0, 0.4, 0], atol=1e-6)
+    rev = reverse_rollout(traj, assembly_env_for(env), params)
+    # ...and the assembly's with the placement that completes the structure.
+    np.testing.assert_array_equal(rev.source, [4, 3, 2, 1, 0])
+    np.testing.assert_allclose(rev.reward, [0, 0, 0, 0, 0.4], atol=1e-6)
+    np.testing.assert_array_equal(rev.terminated, [0, 0, 0, 0, 1])
+
+
+def test_reference_reversal_flips_the_whole_buffer_with_stale_actions():
+    env, params = make("disassembly", FIVE, rules="reference")
+    traj = scripted_rollout(env, params, [3, 1, 4, 0, 1, 2, 0, 4])
+    stale = stale_augmentation(traj)
+    # Failed removals of 4? no: 1 after 3 succeeds; 0 (the base) fails and keeps (1's) values.
+    np.testing.assert_array_equal(stale[:4], [[3, 1, 3], [1, 0, 2], [4, 2, 5], [0, 2, 5]])
+    rev = reverse_rollout_reference(traj, assembly_env_for(env), params)
+    np.testing.assert_array_equal(rev.source, np.arange(8)[::-1])
+    np.testing.assert_array_equal(rev.weight, np.ones(8))
+    np.testing.assert_array_equal(rev.action, np.asarray(stale)[::-1])
+
+
+PADDED = 7
+"""Random structures are padded to one size so that their programs compile once."""
+
+
+def random_column(structure, rules, seed, length):
+    env, params = make("disassembly", structure, rules=rules, max_bricks=PADDED)
+    rng = np.random.default_rng(seed)
+    bricks = rng.integers(0, structure.n_bricks, size=length).tolist()
+    return env, params, scripted_rollout(env, params, bricks)
+
+
+@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    n=st.integers(2, 7),
+    seed=st.integers(0, 10_000),
+    rules=st.sampled_from(["reference", "physical"]),
+)
+def test_weighted_reversed_transitions_replay_in_the_assembly_env(n, seed, rules):
+    structure = random_structure(n, seed)
+    env, params, traj = random_column(structure, rules, seed, length=24)
+    asm_env = AssemblyEnv(max_bricks=PADDED, rules=rules, mask="feasible")
+    rev = reverse_rollout(traj, asm_env, params)
+    weighted = np.flatnonzero(np.asarray(rev.weight))
+    effective = np.flatnonzero(np.asarray(traj.effective))
+    # Exactly the effective disassembly steps, with their two states swapped.
+    assert sorted(np.asarray(rev.source)[weighted].tolist()) == effective.tolist()
+    src = np.asarray(rev.source)
+    np.testing.assert_array_equal(rev.obs.features[weighted], traj.next_features[src[weighted]])
+    np.testing.assert_array_equal(rev.next_features[weighted], traj.obs.features[src[weighted]])
+    step = jitted_step(asm_env)
+    for i in weighted:
+        start = R.state_from_features(rev.obs.features[i])
+        assert bool(rev.obs.action_mask[i][tuple(np.asarray(rev.action[i]))]), "feasible mask forbids it"
+        _, ts = step(start, rev.action[i], params)
+        np.testing.assert_array_equal(ts.observation.features, rev.next_features[i])
+        assert float(ts.reward) == pytest.approx(float(rev.reward[i]))
+        assert bool(ts.terminated) == bool(rev.terminated[i])
+        assert bool(ts.extras["effective"])
+    # Every segment ends closed: terminated or cut at its last position.
+    done = np.asarray(traj.terminated | traj.truncated)
+    _, starts = segment_permutation(jnp.asarray(done))
+    ends_at = np.flatnonzero(np.asarray(starts))  # reversed segments end where steps started
+    last_positions = [int(np.flatnonzero(src == t)[0]) for t in ends_at]
+    closed = np.asarray(rev.terminated | rev.cut)
+    assert closed[last_positions].all()
+
+
+def test_reversal_is_vmappable_over_columns():
+    env, params = make("disassembly", FIVE)
+    a = scripted_rollout(env, params, [3, 4, 1, 2, 0, 4])
+    b = scripted_rollout(env, params, [4, 3, 2, 1, 0, 0])
+    both = jax.tree.map(lambda x, y: jnp.stack([x, y], axis=1), a, b)
+    rev = jax.jit(jax.vmap(reverse_rollout, in_axes=(1, None, None), out_axes=1),
+                  static_argnums=1)(both, assembly_env_for(env), params)  # fmt: skip
+    single = reverse_rollout(b, assembly_env_for(env), params)
+    np.testing.assert_array_equal(rev.action[:, 1], single.action)
+    np.testing.assert_array_equal(rev.weight[:, 1], single.weight)

@@ -46,7 +46,8 @@ def scripted_rollout(env, params, bricks, skip=0):
         state, ts = step(state, action, params)
         rows.append(
             Transition(
-                obs=obs,
+                features=obs.features,
+                mask=obs.action_mask,
                 action=action,
                 log_prob=jnp.float32(0.0),
                 value=jnp.float32(0.0),
@@ -156,7 +157,7 @@ def random_column(structure, rules, seed, length):
 )
 def test_weighted_reversed_transitions_replay_in_the_assembly_env(n, seed, rules):
     structure = random_structure(n, seed)
-    env, params, traj = random_column(structure, rules, seed, length=24)
+    _, params, traj = random_column(structure, rules, seed, length=24)
     asm_env = AssemblyEnv(max_bricks=PADDED, rules=rules, mask="feasible")
     rev = reverse_rollout(traj, asm_env, params)
     weighted = np.flatnonzero(np.asarray(rev.weight))
@@ -165,11 +166,12 @@ def test_weighted_reversed_transitions_replay_in_the_assembly_env(n, seed, rules
     assert sorted(np.asarray(rev.source)[weighted].tolist()) == effective.tolist()
     src = np.asarray(rev.source)
     np.testing.assert_array_equal(rev.obs.features[weighted], traj.next_features[src[weighted]])
-    np.testing.assert_array_equal(rev.next_features[weighted], traj.obs.features[src[weighted]])
+    np.testing.assert_array_equal(rev.next_features[weighted], traj.features[src[weighted]])
     step = jitted_step(asm_env)
     for i in weighted:
         start = R.state_from_features(rev.obs.features[i])
-        assert bool(rev.obs.action_mask[i][tuple(np.asarray(rev.action[i]))]), "feasible mask forbids it"
+        allowed = rev.obs.action_mask[i][tuple(np.asarray(rev.action[i]))]
+        assert bool(allowed), "the assembly's feasible mask forbids the reversed action"
         _, ts = step(start, rev.action[i], params)
         np.testing.assert_array_equal(ts.observation.features, rev.next_features[i])
         assert float(ts.reward) == pytest.approx(float(rev.reward[i]))

@@ -1,3 +1,5 @@
-from reverse_rl.cli import main
 import sys
+
+from reverse_rl.cli import main
+
 sys.exit(main())

@@ -15,7 +15,7 @@ saved run) without resetting anything else::
 
 Supported field types: ``int``, ``float``, ``str``, ``bool`` (``--flag`` and
 ``--no-flag``), ``tuple[int, ...]`` (``--hidden 64 64``), ``Literal[...]`` or
-a ``choices`` entry in the field's metadata, ``X | None`` (``None`` is only a
+a ``choices`` entry in the field's metadata (``metavar`` names the value in the help), ``X | None`` (``None`` is only a
 default, never typed) and nested config dataclasses. :func:`to_dict` and
 :func:`from_dict` save and load configs as JSON, tuples included.
 """
@@ -199,8 +199,13 @@ def _check(kind: _Kind, value: Any, where: str) -> Any:
     else:
         raise TypeError(f"{where}: nested configs are checked by from_dict")
     if not ok:
-        expected = {bool: "true or false", int: "an integer", float: "a number", str: "a string",
-                    tuple: "a list of integers"}[base]  # fmt: skip
+        expected = {
+            bool: "true or false",
+            int: "an integer",
+            float: "a number",
+            str: "a string",
+            tuple: "a list of integers",
+        }[base]
         raise UsageError(f"{where}: expected {expected}, got {value!r}")
     if kind.choices is not None and value not in kind.choices:
         raise UsageError(
@@ -242,23 +247,30 @@ def add_arguments(
         default = getattr(defaults, f.name) if defaults is not None else _default(f)
         if kind.nested:
             nested_defaults = default if dataclasses.is_dataclass(default) else None
-            add_arguments(parser, kind.base, dotted + ".", nested_defaults,
-                          description=docs.get(f.name))  # fmt: skip
+            add_arguments(
+                parser, kind.base, dotted + ".", nested_defaults, description=docs.get(f.name)
+            )
             continue
         help_text = docs.get(f.name, "")
         if default is not None and default is not dataclasses.MISSING:
             help_text += f" (default: {_show(default)})"
-        kwargs: dict[str, Any] = {"dest": dotted, "default": argparse.SUPPRESS,
-                                  "help": help_text.replace("%", "%%")}  # fmt: skip
+        kwargs: dict[str, Any] = {
+            "dest": dotted,
+            "default": argparse.SUPPRESS,
+            "help": help_text.replace("%", "%%"),
+        }
         if kind.base is bool:
             kwargs["action"] = argparse.BooleanOptionalAction
         else:
             element = {int: _parse_int, float: float, str: str, tuple: _parse_int}[kind.base]
             kwargs["type"] = element
-            kwargs["metavar"] = "N" if kind.base in (int, tuple) else (
-                "X" if kind.base is float else "S")  # fmt: skip
+            kwargs["metavar"] = (
+                "N" if kind.base in (int, tuple) else ("X" if kind.base is float else "S")
+            )
             if kind.base is tuple:
                 kwargs["nargs"] = kind.length if kind.length is not None else "+"
+            if "metavar" in f.metadata:
+                kwargs["metavar"] = f.metadata["metavar"]
             if kind.choices is not None:
                 kwargs["choices"] = kind.choices
                 kwargs.pop("metavar")
@@ -352,8 +364,10 @@ def from_dict(cls: type, data: Mapping[str, Any], base: Any = None, prefix: str 
     :class:`UsageError` naming the option.
     """
     if not isinstance(data, Mapping):
-        raise UsageError(f"{option_name(prefix.rstrip('.')) if prefix else 'config'}: "
-                         f"expected a table of options, got {data!r}")  # fmt: skip
+        raise UsageError(
+            f"{option_name(prefix.rstrip('.')) if prefix else 'config'}: "
+            f"expected a table of options, got {data!r}"
+        )
     names = {f.name for f in dataclasses.fields(cls)}
     unknown = sorted(set(data) - names)
     if unknown:

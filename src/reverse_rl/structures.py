@@ -82,9 +82,7 @@ class Structure:
     # -- construction ------------------------------------------------------------------------
 
     @classmethod
-    def from_goal(
-        cls, goal: Any, name: str = "", rules: str = "reference"
-    ) -> Structure:
+    def from_goal(cls, goal: Any, name: str = "", rules: str = "reference") -> Structure:
         """Build from the paper's array form: a list with ``None`` (or ``[-1, -1]``)
         for the base and ``(parent, position)`` for every other brick, or an
         ``N x 2`` integer array whose base row is ``-1, -1``."""
@@ -110,9 +108,7 @@ class Structure:
         for brick, par, pos in connections:
             _check_int(brick, "connection brick")
             if not 0 <= brick < n_bricks:
-                raise StructureError(
-                    f"brick {brick}: id out of range 0..{n_bricks - 1}"
-                )
+                raise StructureError(f"brick {brick}: id out of range 0..{n_bricks - 1}")
             parents[brick].append((par, pos))
         if parents[0]:
             raise StructureError("brick 0: the base must not have a parent")
@@ -212,7 +208,9 @@ def _goal_rows(goal: Any) -> list[tuple[int, int]]:
             raise StructureError(f"a goal array must hold integers, got {goal.dtype}")
         goal = goal.tolist()
     if isinstance(goal, (str, bytes)) or not isinstance(goal, Sequence):
-        raise StructureError(f"a goal must be a list of (parent, position), got {type(goal).__name__}")
+        raise StructureError(
+            f"a goal must be a list of (parent, position), got {type(goal).__name__}"
+        )
     if len(goal) < 2:
         raise StructureError(f"a structure needs at least 2 bricks, got {len(goal)}")
     rows = []
@@ -260,9 +258,7 @@ def find_overlaps(parent: Sequence[int], position: Sequence[int]) -> list[tuple[
     ]
 
 
-def validate(
-    parent: Sequence[int], position: Sequence[int], rules: str = "reference"
-) -> list[str]:
+def validate(parent: Sequence[int], position: Sequence[int], rules: str = "reference") -> list[str]:
     """Check a structure; raise :class:`StructureError` on the first fault.
 
     Returns warnings: overlapping bricks, which the ``reference`` rules allow
@@ -291,7 +287,9 @@ def validate(
         j = parent[i]
         while j != 0:
             if j in seen:
-                raise StructureError(f"brick {i}: its parents form a cycle and never reach the base")
+                raise StructureError(
+                    f"brick {i}: its parents form a cycle and never reach the base"
+                )
             seen.add(j)
             j = parent[j]
     slots: dict[tuple[int, int], int] = {}

@@ -173,6 +173,20 @@ class ActionHead(abc.ABC):
     def entropy(self, logits: ArrayLike, mask: ArrayLike) -> jax.Array:
         """Entropy of the masked distribution, a float scalar."""
 
+    @property
+    def mask_shape(self) -> tuple[int, ...]:
+        """Shape of the compact mask this head reads (see :meth:`compress`)."""
+        return (self.n_bricks, self.n_bricks, self.n_positions)
+
+    def compress(self, mask: ArrayLike) -> jax.Array:
+        """The part of a joint mask ``[N, N, P]`` this head needs.
+
+        Rollouts store this instead of the joint mask, so every later pass over
+        the data (each epoch's minibatches) reads and reduces less. Every method
+        accepts either form.
+        """
+        return jnp.asarray(mask, bool)
+
     def _check(self, logits: ArrayLike, mask: ArrayLike) -> tuple[jax.Array, jax.Array]:
         # Shapes are static under jit, so a mismatch fails at trace time with a
         # readable message instead of as a silent mis-slice.
@@ -184,8 +198,12 @@ class ActionHead(abc.ABC):
                 f"{type(self).__name__} expects logits of shape ({self.num_logits},), "
                 f"got {logits.shape}; vmap over batch axes"
             )
-        if mask.shape != (n, n, p):
-            raise ValueError(f"expected a mask of shape {(n, n, p)}, got {mask.shape}")
+        if mask.shape == (n, n, p):
+            mask = self.compress(mask)
+        if mask.shape != self.mask_shape:
+            raise ValueError(
+                f"expected a mask of shape {(n, n, p)} or {self.mask_shape}, got {mask.shape}"
+            )
         return logits, mask
 
 
@@ -207,10 +225,19 @@ class FactorizedHead(ActionHead):
         n = self.n_bricks
         return logits[:n], logits[n : 2 * n], logits[2 * n :]
 
+    @property
+    def mask_shape(self) -> tuple[int, ...]:
+        """The three branch masks concatenated: ``(N + N + P,)``."""
+        return (self.num_logits,)
+
+    def compress(self, mask: ArrayLike) -> jax.Array:
+        """The branch marginals of the joint mask, concatenated like the logits."""
+        return jnp.concatenate(branch_masks(mask))
+
     def sample(self, key: jax.Array, logits: ArrayLike, mask: ArrayLike) -> jax.Array:
         """Sample each branch independently."""
         logits, mask = self._check(logits, mask)
-        (l_b, l_w, l_p), (m_b, m_w, m_p) = self._branches(logits), branch_masks(mask)
+        (l_b, l_w, l_p), (m_b, m_w, m_p) = self._branches(logits), self._branches(mask)
         k_b, k_w, k_p = jax.random.split(key, 3)
         return _triple(
             masked_sample(k_b, l_b, m_b), masked_sample(k_w, l_w, m_w), masked_sample(k_p, l_p, m_p)
@@ -219,14 +246,14 @@ class FactorizedHead(ActionHead):
     def mode(self, logits: ArrayLike, mask: ArrayLike) -> jax.Array:
         """Argmax of each branch."""
         logits, mask = self._check(logits, mask)
-        (l_b, l_w, l_p), (m_b, m_w, m_p) = self._branches(logits), branch_masks(mask)
+        (l_b, l_w, l_p), (m_b, m_w, m_p) = self._branches(logits), self._branches(mask)
         return _triple(masked_argmax(l_b, m_b), masked_argmax(l_w, m_w), masked_argmax(l_p, m_p))
 
     def log_prob(self, logits: ArrayLike, mask: ArrayLike, action: ArrayLike) -> jax.Array:
         """Sum of the three branch log-probabilities."""
         logits, mask = self._check(logits, mask)
         action = jnp.asarray(action)
-        (l_b, l_w, l_p), (m_b, m_w, m_p) = self._branches(logits), branch_masks(mask)
+        (l_b, l_w, l_p), (m_b, m_w, m_p) = self._branches(logits), self._branches(mask)
         return _sum_log_probs(
             masked_log_softmax(l_b, m_b)[action[0]],
             masked_log_softmax(l_w, m_w)[action[1]],
@@ -236,7 +263,7 @@ class FactorizedHead(ActionHead):
     def entropy(self, logits: ArrayLike, mask: ArrayLike) -> jax.Array:
         """Sum of the three branch entropies (exact: the branches are independent)."""
         logits, mask = self._check(logits, mask)
-        (l_b, l_w, l_p), (m_b, m_w, m_p) = self._branches(logits), branch_masks(mask)
+        (l_b, l_w, l_p), (m_b, m_w, m_p) = self._branches(logits), self._branches(mask)
         return masked_entropy(l_b, m_b) + masked_entropy(l_w, m_w) + masked_entropy(l_p, m_p)
 
 
@@ -373,27 +400,36 @@ class BrickHead(ActionHead):
         """``N``."""
         return self.n_bricks
 
+    @property
+    def mask_shape(self) -> tuple[int, ...]:
+        """The brick marginal: ``(N,)``."""
+        return (self.n_bricks,)
+
+    def compress(self, mask: ArrayLike) -> jax.Array:
+        """The brick marginal of the joint mask."""
+        return jnp.any(jnp.asarray(mask, bool), axis=(1, 2))
+
     def sample(self, key: jax.Array, logits: ArrayLike, mask: ArrayLike) -> jax.Array:
         """Sample a brick; target and position are 0."""
         logits, mask = self._check(logits, mask)
-        b = masked_sample(key, logits, jnp.any(mask, axis=(1, 2)))
+        b = masked_sample(key, logits, mask)
         return _triple(b, jnp.zeros_like(b), jnp.zeros_like(b))
 
     def mode(self, logits: ArrayLike, mask: ArrayLike) -> jax.Array:
         """The allowed brick with the largest logit; target and position are 0."""
         logits, mask = self._check(logits, mask)
-        b = masked_argmax(logits, jnp.any(mask, axis=(1, 2)))
+        b = masked_argmax(logits, mask)
         return _triple(b, jnp.zeros_like(b), jnp.zeros_like(b))
 
     def log_prob(self, logits: ArrayLike, mask: ArrayLike, action: ArrayLike) -> jax.Array:
         """Log-probability of the brick ``action[0]``."""
         logits, mask = self._check(logits, mask)
-        return masked_log_softmax(logits, jnp.any(mask, axis=(1, 2)))[jnp.asarray(action)[0]]
+        return masked_log_softmax(logits, mask)[jnp.asarray(action)[0]]
 
     def entropy(self, logits: ArrayLike, mask: ArrayLike) -> jax.Array:
         """Entropy of the brick distribution."""
         logits, mask = self._check(logits, mask)
-        return masked_entropy(logits, jnp.any(mask, axis=(1, 2)))
+        return masked_entropy(logits, mask)
 
 
 HEAD_KINDS: dict[str, type[ActionHead]] = {

@@ -23,6 +23,7 @@ import jax
 import jax.numpy as jnp
 import optax
 from flax import struct
+from jax.flatten_util import ravel_pytree
 
 from reverse_rl.agents.distributions import ActionHead, make_head
 from reverse_rl.agents.networks import ActorCritic, init_params_batched
@@ -168,7 +169,7 @@ class Batch:
     features: jax.Array
     """float32 [B, F]: observations."""
     mask: jax.Array
-    """bool [B, N, N, P]: their action masks."""
+    """bool [B, ...]: their action masks, joint or compressed for the head."""
     action: jax.Array
     """int32 [B, 3]: actions taken."""
     log_prob: jax.Array
@@ -260,15 +261,20 @@ def ppo_update(
     over every minibatch step (plus the gradient norm before clipping).
     """
     size = batch.action.shape[0]
-    grad_fn = jax.value_and_grad(ppo_loss if loss_fn is None else loss_fn, has_aux=True)
+    loss = ppo_loss if loss_fn is None else loss_fn
+    # The optimizer works on one flat vector: a handful of fused ops per step
+    # instead of a dozen per parameter tensor (see init_opt_state).
+    flat, unravel = ravel_pytree(params)
+    grad_fn = jax.value_and_grad(
+        lambda f, mb: loss(unravel(f), mb, network, head, config), has_aux=True
+    )
 
     def minibatch_step(carry: tuple[Any, Any], mb: Batch) -> tuple[tuple[Any, Any], Any]:
-        params, opt_state = carry
-        (_, metrics), grads = grad_fn(params, mb, network, head, config)
-        updates, opt_state = tx.update(grads, opt_state, params)
-        params = optax.apply_updates(params, updates)
+        flat, opt_state = carry
+        (_, metrics), grads = grad_fn(flat, mb)
+        updates, opt_state = tx.update(grads, opt_state, flat)
         metrics["losses/grad_norm"] = optax.global_norm(grads)
-        return (params, opt_state), metrics
+        return (flat + updates, opt_state), metrics
 
     def epoch(carry: tuple[Any, Any], epoch_key: jax.Array) -> tuple[tuple[Any, Any], Any]:
         order = jax.random.permutation(epoch_key, size)
@@ -278,12 +284,19 @@ def ppo_update(
         return jax.lax.scan(minibatch_step, carry, shuffled)
 
     keys = jax.random.split(key, config.update_epochs)
-    (params, opt_state), metrics = jax.lax.scan(epoch, (params, opt_state), keys)
-    return params, opt_state, jax.tree.map(jnp.mean, metrics)
+    (flat, opt_state), metrics = jax.lax.scan(epoch, (flat, opt_state), keys)
+    return unravel(flat), opt_state, jax.tree.map(jnp.mean, metrics)
+
+
+def init_opt_state(tx: optax.GradientTransformation, params: Any) -> Any:
+    """The optimizer state of one learner: over its parameters raveled into one
+    vector, the form :func:`ppo_update` steps."""
+    return tx.init(ravel_pytree(params)[0])
 
 
 def explained_variance(values: jax.Array, targets: jax.Array, weight: jax.Array) -> jax.Array:
     """``1 - Var[target - value] / Var[target]`` over weighted samples (SB3's diagnostic)."""
+
     def var(x: jax.Array) -> jax.Array:
         return weighted_mean((x - weighted_mean(x, weight)) ** 2, weight)
 
@@ -301,7 +314,10 @@ class Transition:
     """One rollout step of every environment; fields have leading shape ``[E]``
     (``[T, E]`` once stacked by the rollout scan)."""
 
-    obs: Observation
+    features: jax.Array
+    """float32 [E, F]: the observation the action was chosen at."""
+    mask: jax.Array
+    """bool [E, ...]: its action mask, compressed for the acting head (``head.compress``)."""
     action: jax.Array
     """int32 [E, 3]"""
     log_prob: jax.Array
@@ -414,7 +430,8 @@ def collect_rollout(
         log_prob = jax.vmap(head.log_prob)(logits, obs.action_mask, action)
         env_state, ts = step_env(env_state, action, env_params)
         transition = Transition(
-            obs=obs,
+            features=obs.features,
+            mask=jax.vmap(head.compress)(obs.action_mask),
             action=action,
             log_prob=log_prob,
             value=value,
@@ -502,7 +519,6 @@ class PolicySpec:
         return ActorCritic(head.num_logits, self.hidden, self.activation), head
 
 
-
 @struct.dataclass
 class Trainer:
     """A PPO run on one task, as pure functions of a :class:`Runner`.
@@ -535,7 +551,7 @@ class Trainer:
     def init_learners(self, keys: jax.Array) -> Learner:
         """Initial parameters and optimizer states for a batch of keys ``[S]``."""
         params = init_params_batched(self.network, keys, self.env.feature_size)
-        opt_state = jax.vmap(self.optimizer.init)(params)
+        opt_state = jax.vmap(lambda p: init_opt_state(self.optimizer, p))(params)
         return Learner(params, opt_state)
 
     def init(self, key: jax.Array) -> Runner:
@@ -576,8 +592,8 @@ class Trainer:
             cfg.gamma, cfg.gae_lambda,
         )  # fmt: skip
         batch = Batch(
-            features=traj.obs.features,
-            mask=traj.obs.action_mask,
+            features=traj.features,
+            mask=traj.mask,
             action=traj.action,
             log_prob=traj.log_prob,
             value=traj.value,

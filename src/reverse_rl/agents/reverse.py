@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from reverse_rl.agents.distributions import ActionHead, make_head
+from reverse_rl.agents.distributions import ActionHead
 from reverse_rl.agents.networks import ActorCritic, init_params_batched
 from reverse_rl.agents.ppo import (
     Batch,
@@ -36,6 +36,7 @@ from reverse_rl.agents.ppo import (
     eval_metrics,
     explained_variance,
     greedy_policy,
+    init_opt_state,
     make_optimizer,
     ppo_loss,
     ppo_update,
@@ -62,7 +63,7 @@ REVERSALS = ("corrected", "reference")
 class RRLConfig:
     """Reverse RL: one PPO config for both learners, and how the reversal trains assembly."""
 
-    ppo: PPOConfig = PPOConfig(total_timesteps=50_000)
+    ppo: PPOConfig = dataclasses.field(default_factory=lambda: PPOConfig(total_timesteps=50_000))
     """Rollouts and optimization of both learners (the paper uses one set for both)."""
     disassembly_head: str = "factorized"
     """Disassembly action head: ``factorized`` (the paper's three branches) or ``brick``."""
@@ -182,7 +183,7 @@ def reverse_rollout(
     final disassembly step did nothing and so carries no weight.
     """
     before = jax.vmap(R.state_from_features)(traj.next_features)
-    after = jax.vmap(R.state_from_features)(traj.obs.features)
+    after = jax.vmap(R.state_from_features)(traj.features)
     obs = jax.vmap(assembly_env.observe, in_axes=(0, None))(before, params)
     effective = traj.effective
     completes = effective & jax.vmap(R.is_complete, in_axes=(0, None))(after, params)
@@ -197,7 +198,7 @@ def reverse_rollout(
         obs=obs,
         action=jnp.where(effective[:, None], traj.augmented_action, placeholder),
         reward=jax.vmap(R.step_reward, in_axes=(0, 0, None))(effective, completes, params),
-        next_features=traj.obs.features,
+        next_features=traj.features,
         terminated=completes,
         cut=starts & ~completes,
         weight=effective.astype(jnp.float32),
@@ -247,7 +248,7 @@ def reverse_rollout_reference(
         obs=obs,
         action=stale_augmentation(traj),
         reward=traj.reward,
-        next_features=traj.obs.features,
+        next_features=traj.features,
         terminated=jnp.zeros_like(done),
         cut=jnp.zeros_like(done),
         weight=jnp.ones_like(traj.reward),
@@ -357,7 +358,9 @@ class RRLTrainer:
             network, _ = self.parts(direction)
             params = init_params_batched(network, split[:, i], self.assembly_env.feature_size)
             tx = make_optimizer(self.config.learner_config(direction))
-            learners[direction] = Learner(params, jax.vmap(tx.init)(params))
+            learners[direction] = Learner(
+                params, jax.vmap(lambda p, tx=tx: init_opt_state(tx, p))(params)
+            )
         return _start_jitted(self, learners["disassembly"], learners["assembly"], split[:, 2])
 
     def _start(self, disassembly: Learner, assembly: Learner, key: jax.Array) -> RRLRunner:
@@ -407,10 +410,10 @@ class RRLTrainer:
             # Borrowed numbers, as published: the assembly policy is queried at s_t (the
             # disassembly observation), samples its own action there and keeps that
             # action's log-probability and the value of s_t, stored beside (s_{t+1}, a^_t).
-            logits_t, values_t = network.apply(params, traj.obs.features)
+            logits_t, values_t = network.apply(params, traj.features)
             asm_mask_t = jax.vmap(jax.vmap(self.assembly_env.observe, in_axes=(0, None)),
                                   in_axes=(0, None))(
-                jax.vmap(jax.vmap(R.state_from_features))(traj.obs.features), self.env_params
+                jax.vmap(jax.vmap(R.state_from_features))(traj.features), self.env_params
             ).action_mask  # fmt: skip
             sample_keys = jax.random.split(key, traj.reward.size)
             own = jax.vmap(head.sample)(
@@ -428,7 +431,7 @@ class RRLTrainer:
             )  # fmt: skip
         batch = Batch(
             features=rev.obs.features,
-            mask=rev.obs.action_mask,
+            mask=jax.vmap(jax.vmap(head.compress))(rev.obs.action_mask),
             action=rev.action,
             log_prob=log_prob,
             value=values,
@@ -474,7 +477,7 @@ class RRLTrainer:
             # The published code wrote the augmentation into the action array that the
             # disassembly buffer stores too.
             actions = jax.vmap(stale_augmentation, in_axes=1, out_axes=1)(traj)
-        dis_batch = Batch(traj.obs.features, traj.obs.action_mask, actions, traj.log_prob,
+        dis_batch = Batch(traj.features, traj.mask, actions, traj.log_prob,
                           traj.value, advantages, targets, jnp.ones_like(traj.reward))  # fmt: skip
         dis_batch = jax.tree.map(lambda x: x.reshape((-1, *x.shape[2:])), dis_batch)
         dis_params, dis_opt, dis_losses = ppo_update(

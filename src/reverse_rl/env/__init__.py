@@ -27,7 +27,9 @@ __all__ = [
 ]  # fmt: skip
 
 
-def make_env(direction: str, max_bricks: int, rules: str = "reference", mask: str = "none") -> BrickEnv:
+def make_env(
+    direction: str, max_bricks: int, rules: str = "reference", mask: str = "none"
+) -> BrickEnv:
     """The environment object for ``direction`` (``assembly`` or ``disassembly``)."""
     if direction not in DIRECTIONS:
         raise ValueError(f"unknown direction {direction!r}; choose assembly or disassembly")

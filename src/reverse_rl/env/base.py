@@ -36,7 +36,9 @@ class BrickEnv:
 
     def __post_init__(self) -> None:
         if self.rules not in R.RULE_SETS:
-            raise ValueError(f"unknown rules {self.rules!r}; choose one of {', '.join(R.RULE_SETS)}")
+            raise ValueError(
+                f"unknown rules {self.rules!r}; choose one of {', '.join(R.RULE_SETS)}"
+            )
         if self.mask not in R.MASKS:
             raise ValueError(f"unknown mask {self.mask!r}; choose one of {', '.join(R.MASKS)}")
         if self.max_bricks < 2:
@@ -121,9 +123,7 @@ class BrickEnv:
             },
         )
 
-    def step(
-        self, state: State, action: jax.Array, params: EnvParams
-    ) -> tuple[State, TimeStep]:
+    def step(self, state: State, action: jax.Array, params: EnvParams) -> tuple[State, TimeStep]:
         """Take ``action = (brick, target, position)``; deterministic.
 
         Out-of-range actions (a policy can't produce them; the Gymnasium face

@@ -103,7 +103,9 @@ def place(state: State, brick: jax.Array, target: jax.Array, position: jax.Array
 def can_remove(state: State, params: EnvParams, brick: jax.Array) -> jax.Array:
     """bool []: ``brick`` is connected and nothing is attached on top of it."""
     size = state.parent.shape[0]
-    return movable_bricks(params, size)[brick] & state.connected[brick] & ~has_children(state)[brick]
+    return (
+        movable_bricks(params, size)[brick] & state.connected[brick] & ~has_children(state)[brick]
+    )
 
 
 def remove(state: State, brick: jax.Array) -> State:
@@ -182,9 +184,11 @@ def never_empty(mask: jax.Array) -> jax.Array:
 
 def features(state: State) -> jax.Array:
     """float32 [3N]: per brick ``[is_connected, connected_to, position]``, as in the reference."""
-    return jnp.stack(
-        [state.connected.astype(jnp.int32), state.parent, state.position], axis=1
-    ).reshape(-1).astype(jnp.float32)
+    return (
+        jnp.stack([state.connected.astype(jnp.int32), state.parent, state.position], axis=1)
+        .reshape(-1)
+        .astype(jnp.float32)
+    )
 
 
 def state_from_features(feats: jax.Array) -> State:

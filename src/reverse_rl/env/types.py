@@ -15,7 +15,16 @@ from flax import struct
 
 from reverse_rl.structures import BRICK_WIDTH, NUM_POSITIONS, STUD_OFFSET
 
-__all__ = ["BRICK_WIDTH", "NUM_POSITIONS", "STUD_OFFSET", "EnvParams", "Observation", "State", "TimeStep"]
+__all__ = [
+    "BRICK_WIDTH",
+    "NUM_POSITIONS",
+    "STUD_OFFSET",
+    "EnvParams",
+    "Observation",
+    "State",
+    "TimeStep",
+]
+
 
 @struct.dataclass
 class EnvParams:

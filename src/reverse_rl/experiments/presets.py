@@ -43,7 +43,9 @@ def _check(preset: str) -> None:
         raise ValueError(f"unknown preset {preset!r}; choose one of {', '.join(PRESETS)}")
 
 
-def ppo_config(preset: str, bricks: int, algo: str = "ppo", direction: str = "assembly") -> PPOConfig:
+def ppo_config(
+    preset: str, bricks: int, algo: str = "ppo", direction: str = "assembly"
+) -> PPOConfig:
     """The PPO hyper-parameters of ``preset`` for a structure of ``bricks`` bricks.
 
     ``algo`` (``ppo`` or ``rrl``) and ``direction`` select the step budget of

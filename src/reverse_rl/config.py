@@ -15,8 +15,9 @@ saved run) without resetting anything else::
 
 Supported field types: ``int``, ``float``, ``str``, ``bool`` (``--flag`` and
 ``--no-flag``), ``tuple[int, ...]`` (``--hidden 64 64``), ``Literal[...]`` or
-a ``choices`` entry in the field's metadata (``metavar`` names the value in the help), ``X | None`` (``None`` is only a
-default, never typed) and nested config dataclasses. :func:`to_dict` and
+a ``choices`` entry in the field's metadata, ``X | None`` (``None`` is only a
+default, never typed) and nested config dataclasses; a ``metavar`` entry in the
+metadata names the value in the help. :func:`to_dict` and
 :func:`from_dict` save and load configs as JSON, tuples included.
 """
 

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import jax
@@ -557,10 +557,13 @@ class Trainer:
     def init(self, key: jax.Array) -> Runner:
         """Runners for a batch of seed keys ``[S]`` (a single key gives ``S = 1``)."""
         keys = key[None] if key.ndim == 0 else key
+        return self.init_many(batch_trainer(self, keys.shape[0]), keys)
+
+    def init_many(self, trainers: Trainer, keys: jax.Array) -> Runner:
+        """Runners for trainers batched ``[B]`` (see :func:`stack_trainers`), one key each."""
         pairs = jax.vmap(jax.random.split)(keys)
-        init_keys, run_keys = pairs[:, 0], pairs[:, 1]
-        learners = self.init_learners(init_keys)
-        return _start_jitted(self, learners, run_keys)
+        learners = self.init_learners(pairs[:, 0])
+        return _start_jitted(trainers, learners, pairs[:, 1])
 
     def _start(self, learner: Learner, key: jax.Array) -> Runner:
         key, reset_key = jax.random.split(key)
@@ -646,32 +649,52 @@ class Trainer:
         """How to rebuild each policy's network, by direction."""
         return {self.env.direction: PolicySpec.of(self.config, self.env)}
 
-    def __call__(self, key: jax.Array) -> tuple[Runner, dict[str, jax.Array], EpisodeStats]:
+    def __call__(
+        self, key: jax.Array
+    ) -> tuple[Runner, dict[str, jax.Array], dict[str, EpisodeStats]]:
         """Train from scratch: seeds ``[S]`` (or one key), all updates in one jitted call.
 
         Returns the final runners, the metrics ``[S, U]`` and the final
-        evaluation ``[S, eval_episodes]``.
+        evaluations by direction ``[S, eval_episodes]``.
         """
         runner = self.init(key)
-        return run_jitted(self, runner, self.config.num_updates)
+        trainers = batch_trainer(self, runner.key.shape[0])
+        return run_batched(trainers, runner, self.config.num_updates)
 
 
-def _run_and_evaluate(
-    trainer: Trainer, runner: Runner, num_updates: int
-) -> tuple[Runner, dict[str, jax.Array], EpisodeStats]:
+# --------------------------------------------------------------------------------------------
+# Many runs in one program (shared by every trainer with run/final_evaluations)
+# --------------------------------------------------------------------------------------------
+
+
+def batch_trainer(trainer: Any, size: int) -> Any:
+    """``trainer`` repeated ``size`` times along a new leading axis of its traced part."""
+    return jax.tree.map(lambda x: jnp.broadcast_to(x, (size, *jnp.shape(x))), trainer)
+
+
+def stack_trainers(trainers: Sequence[Any]) -> Any:
+    """Trainers of one static configuration (different structures of one padded size,
+    say) stacked along a new leading axis, for :func:`run_batched`."""
+    return jax.tree.map(lambda *x: jnp.stack(x), *trainers)
+
+
+def _run_and_evaluate(trainer: Any, runner: Any, num_updates: int) -> tuple[Any, Any, Any]:
     runner, metrics = trainer.run(runner, num_updates)
-    return runner, metrics, trainer.final_evaluation(runner)
+    return runner, metrics, trainer.final_evaluations(runner)
 
 
-_start_jitted = jax.jit(lambda trainer, learners, keys: jax.vmap(trainer._start)(learners, keys))
+_start_jitted = jax.jit(lambda trainers, learners, keys: jax.vmap(lambda t, lrn, k: t._start(lrn, k))(
+    trainers, learners, keys
+))  # fmt: skip
 
-run_jitted = jax.jit(
-    lambda trainer, runner, num_updates: jax.vmap(
-        lambda r: _run_and_evaluate(trainer, r, num_updates)
-    )(runner),
+run_batched = jax.jit(
+    lambda trainers, runners, num_updates: jax.vmap(
+        lambda t, r: _run_and_evaluate(t, r, num_updates)
+    )(trainers, runners),
     static_argnums=(2,),
 )
-"""``run_jitted(trainer, runners [S], num_updates)``: train every seed and evaluate."""
+"""``run_batched(trainers [B], runners [B], num_updates)``: every run trained and
+evaluated in one compiled program; metrics ``[B, U]``, evaluations ``[B, episodes]``."""
 
 
 def make_train(config: PPOConfig, env: BrickEnv, env_params: EnvParams) -> Trainer:

@@ -31,6 +31,7 @@ from reverse_rl.agents.ppo import (
     PolicySpec,
     PPOConfig,
     Transition,
+    batch_trainer,
     collect_rollout,
     compute_gae,
     eval_metrics,
@@ -41,6 +42,7 @@ from reverse_rl.agents.ppo import (
     ppo_loss,
     ppo_update,
     rollout_metrics,
+    run_batched,
     standardize,
     weighted_mean,
 )
@@ -352,16 +354,19 @@ class RRLTrainer:
     def init(self, key: jax.Array) -> RRLRunner:
         """Runners for a batch of seed keys ``[S]``; parameters made eagerly, outside jit."""
         keys = key[None] if key.ndim == 0 else key
+        return self.init_many(batch_trainer(self, keys.shape[0]), keys)
+
+    def init_many(self, trainers: RRLTrainer, keys: jax.Array) -> RRLRunner:
+        """Runners for trainers batched ``[B]`` (see ``stack_trainers``), one key each."""
         split = jax.vmap(lambda k: jax.random.split(k, 3))(keys)
         learners = {}
         for i, direction in enumerate(("disassembly", "assembly")):
             network, _ = self.parts(direction)
             params = init_params_batched(network, split[:, i], self.assembly_env.feature_size)
             tx = make_optimizer(self.config.learner_config(direction))
-            learners[direction] = Learner(
-                params, jax.vmap(lambda p, tx=tx: init_opt_state(tx, p))(params)
-            )
-        return _start_jitted(self, learners["disassembly"], learners["assembly"], split[:, 2])
+            opt_state = jax.vmap(lambda p, tx=tx: init_opt_state(tx, p))(params)
+            learners[direction] = Learner(params, opt_state)
+        return _start_jitted(trainers, learners["disassembly"], learners["assembly"], split[:, 2])
 
     def _start(self, disassembly: Learner, assembly: Learner, key: jax.Array) -> RRLRunner:
         key, reset_key = jax.random.split(key)
@@ -545,23 +550,16 @@ class RRLTrainer:
         self, key: jax.Array
     ) -> tuple[RRLRunner, dict[str, jax.Array], dict[str, EpisodeStats]]:
         """Train from scratch: seeds ``[S]`` (or one key), everything in one jitted call."""
-        return run_jitted(self, self.init(key), self.config.num_updates)
+        runner = self.init(key)
+        trainers = batch_trainer(self, runner.key.shape[0])
+        return run_batched(trainers, runner, self.config.num_updates)
 
 
-def _run_and_evaluate(trainer: Any, runner: Any, num_updates: int) -> tuple[Any, Any, Any]:
-    runner, metrics = trainer.run(runner, num_updates)
-    return runner, metrics, trainer.final_evaluations(runner)
-
-
-_start_jitted = jax.jit(lambda t, d, a, k: jax.vmap(t._start)(d, a, k))
-
-run_jitted = jax.jit(
-    lambda trainer, runner, num_updates: jax.vmap(
-        lambda r: _run_and_evaluate(trainer, r, num_updates)
-    )(runner),
-    static_argnums=(2,),
+_start_jitted = jax.jit(
+    lambda trainers, dis, asm, keys: jax.vmap(lambda t, d, a, k: t._start(d, a, k))(
+        trainers, dis, asm, keys
+    )
 )
-"""``run_jitted(trainer, runners [S], num_updates)``: train every seed and evaluate both."""
 
 
 def make_rrl_train(

@@ -160,8 +160,9 @@ def evaluate_command(args: argparse.Namespace) -> int:
         raise UsageError(f"--out: {out} is a folder")
     source = _locate(args.checkpoint, args.direction)
     if source.kind == "policy":
+        # A model's description is plain JSON: check the task fits before loading JAX.
         info = json.loads(source.path.with_suffix(".json").read_text())
-        rules = args.rules or info.get("rules", "reference")
+        rules = args.rules or str(info.get("rules", "reference"))
         structure = _structure(args.structure, info.get("structure"), rules)
         max_bricks = int(info.get("spec", {}).get("max_bricks", structure.n_bricks))
         if structure.n_bricks > max_bricks:
@@ -174,26 +175,22 @@ def evaluate_command(args: argparse.Namespace) -> int:
 
     if source.kind == "policy":
         spec, params, info = runs.load_policy(source.path)
-        trained_on = str(info["direction"])
-        seeds = [int(s) for s in info["seeds"]]
-        saved_mask, saved_steps = str(info["mask"]), info.get("max_steps")
+        trained_on, seeds = str(info["direction"]), [int(s) for s in info["seeds"]]
     else:
-        spec, params, trained_on, seeds, cfg = _from_checkpoint(runs, source.path, args.direction)
-        info = {"structure": runs.load_structure(cfg).to_dict()}
-        rules = args.rules or str(cfg.rules)
-        saved_mask, saved_steps = str(cfg.mask), cfg.max_steps
+        spec, params, trained_on, seeds, info = _from_checkpoint(runs, source.path, args.direction)
+        rules = args.rules or str(info["rules"])
         structure = _structure(args.structure, info["structure"], rules)
     if args.seed is not None:
         if args.seed not in seeds:
             raise UsageError(
                 f"--seed {args.seed}: the policy has seeds {', '.join(map(str, seeds))}"
             )
-        index = seeds.index(args.seed)
-        params = _take(params, index)
+        params = _take(params, seeds.index(args.seed))
         seeds = [args.seed]
     direction = args.direction or trained_on
-    mask = args.mask or saved_mask
-    max_steps = saved_steps if args.structure is None else None
+    mask = args.mask or str(info["mask"])
+    # The saved episode limit belongs to the saved structure; another one gets its own.
+    max_steps = info.get("max_steps") if args.structure is None else None
     stats = runs.evaluate_policies(
         spec, params, seeds, direction, structure, rules, mask, max_steps, args.episodes
     )
@@ -219,7 +216,8 @@ def _take(params: Any, index: int) -> Any:
 
 
 def _from_checkpoint(runs: Any, path: Path, direction: str | None) -> tuple[Any, ...]:
-    """Spec, parameters [S], trained direction, seeds and config of a run's checkpoint."""
+    """Spec, parameters [S], trained direction, seeds and task (as a model's description
+    has it) of the policy in a run's checkpoint."""
     run = path.parent.parent
     cfg = runs.saved_config(run)
     if cfg is None:
@@ -235,4 +233,10 @@ def _from_checkpoint(runs: Any, path: Path, direction: str | None) -> tuple[Any,
         raise UsageError(
             f"the checkpoint has policies for {', '.join(policies)}; choose one with --direction"
         )
-    return specs[chosen], policies[chosen], chosen, list(cfg.seed_values), cfg
+    task = {
+        "structure": runs.load_structure(cfg).to_dict(),
+        "rules": cfg.rules,
+        "mask": cfg.mask,
+        "max_steps": cfg.max_steps,
+    }
+    return specs[chosen], policies[chosen], chosen, list(cfg.seed_values), task

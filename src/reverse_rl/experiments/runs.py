@@ -33,8 +33,10 @@ from __future__ import annotations
 import contextlib
 import csv
 import dataclasses
+import functools
 import hashlib
 import importlib.metadata
+import importlib.util
 import io
 import json
 import platform
@@ -304,6 +306,7 @@ def _reason(exc: BaseException) -> str:
 # --------------------------------------------------------------------------------------------
 
 
+@functools.cache
 def versions() -> dict[str, str]:
     """Versions of Python and of the packages that decide a run's numbers."""
     out = {"python": platform.python_version()}
@@ -520,13 +523,11 @@ class Checkpoint:
             },
         )
 
-    def load(
-        self, runner_template: Any, best_template: Best, num_updates: int
-    ) -> tuple[Any, Best, int]:
-        """The runner, best policies and update count saved; :class:`UsageError` if the
-        checkpoint is missing, damaged or from another config."""
-        what = "checkpoint"
-        state = _read_msgpack(self.path, what)
+    def load(self, trainer: Any, keys: jax.Array) -> tuple[Any, Best, int]:
+        """The runner, best policies and update count saved for ``trainer`` and seed ``keys``;
+        :class:`UsageError` if the checkpoint is missing, damaged or from another config."""
+        num_updates = int(trainer.config.num_updates)
+        state = _read_msgpack(self.path, "checkpoint")
         try:
             meta = state["meta"]
             updates, saved_hash = int(meta["update"]), str(meta["config_hash"])
@@ -541,7 +542,10 @@ class Checkpoint:
             raise UsageError(
                 f"checkpoint {self.path} has {updates} updates; the run has {num_updates}"
             )
-        runner = _restore(runner_template, state.get("runner"), f"checkpoint {self.path}")
+        # Templates by tracing alone: loading never pays for initializing parameters.
+        template = jax.eval_shape(trainer.init, keys)
+        best_template = jax.eval_shape(lambda r: initial_best(trainer, r), template)
+        runner = _restore(template, state.get("runner"), f"checkpoint {self.path}")
         best = _restore(best_template, state.get("best"), f"checkpoint {self.path}")
         return runner, best, updates
 
@@ -723,12 +727,14 @@ def tensorboard_writer_class() -> Any:
         return SummaryWriter
     except ImportError:
         pass
-    try:
-        from torch.utils.tensorboard import SummaryWriter
+    # torch's writer needs the tensorboard package: look for it before paying for torch.
+    if importlib.util.find_spec("tensorboard") is not None:
+        try:
+            from torch.utils.tensorboard import SummaryWriter
 
-        return SummaryWriter
-    except ImportError:
-        pass
+            return SummaryWriter
+        except ImportError:
+            pass
     raise UsageError(
         "--tensorboard: TensorBoard output is unavailable: install tensorboardX "
         "(pip install 'reverse-rl[tensorboard]')"
@@ -875,6 +881,7 @@ def train(cfg: TrainConfig) -> int:
     run = cfg.run_dir
     if cfg.tensorboard:
         tensorboard_writer_class()  # refuse now, not after compiling
+    trainer = build_trainer(cfg)  # cheap (nothing compiles) and may refuse: before --force deletes
     _prepare_folder(run, cfg)
     seeds = cfg.seed_values
     checkpoint = Checkpoint(
@@ -882,13 +889,12 @@ def train(cfg: TrainConfig) -> int:
         config_hash(cfg, structure),
         _hashed_json(cfg, structure),
     )
-    trainer = build_trainer(cfg)
     num_updates = int(trainer.config.num_updates)
     keys = _seed_keys(seeds)
 
     with _stop_on_signals() as stop:
         if cfg.resume:
-            runner, best, done = _load(checkpoint, trainer, keys)
+            runner, best, done = checkpoint.load(trainer, keys)
         else:
             _write_json(
                 run / "config.json",
@@ -967,13 +973,6 @@ def train(cfg: TrainConfig) -> int:
     return 0
 
 
-def _load(checkpoint: Checkpoint, trainer: Any, keys: jax.Array) -> tuple[Any, Best, int]:
-    # Templates by tracing alone: a resume never pays for initializing parameters.
-    template = jax.eval_shape(trainer.init, keys)
-    best_template = jax.eval_shape(lambda r: initial_best(trainer, r), template)
-    return checkpoint.load(template, best_template, int(trainer.config.num_updates))
-
-
 def load_checkpoint(
     cfg: TrainConfig, trainer: Any, path: str | Path | None = None
 ) -> tuple[Any, Best, int]:
@@ -983,7 +982,7 @@ def load_checkpoint(
     structure = load_structure(cfg)
     where = Path(path) if path is not None else cfg.run_dir / "checkpoints" / "latest.msgpack"
     checkpoint = Checkpoint(where, config_hash(cfg, structure), _hashed_json(cfg, structure))
-    return _load(checkpoint, trainer, _seed_keys(cfg.seed_values))
+    return checkpoint.load(trainer, _seed_keys(cfg.seed_values))
 
 
 def evaluate_policies(

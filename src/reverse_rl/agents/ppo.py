@@ -683,9 +683,11 @@ def _run_and_evaluate(trainer: Any, runner: Any, num_updates: int) -> tuple[Any,
     return runner, metrics, trainer.final_evaluations(runner)
 
 
-_start_jitted = jax.jit(lambda trainers, learners, keys: jax.vmap(lambda t, lrn, k: t._start(lrn, k))(
-    trainers, learners, keys
-))  # fmt: skip
+_start_jitted = jax.jit(
+    lambda trainers, learners, keys: jax.vmap(lambda t, lrn, k: t._start(lrn, k))(
+        trainers, learners, keys
+    )
+)
 
 run_batched = jax.jit(
     lambda trainers, runners, num_updates: jax.vmap(

@@ -1,13 +1,16 @@
 """Environment steps per second: the vmapped functional core and the Gymnasium face.
 
 Core: ``AutoReset`` environments vmapped over 1, 64 and 4096 copies, stepped
-under one jitted ``lax.scan``. Actions are uniform over the three branches
-(drawn beforehand into a table, so the random number generator is not what is
-timed), or, for ``policy = masked``, drawn inside the scan from each
-observation's action mask as a masked policy would. Every step's reward,
-features and mask are folded into a checksum, so XLA cannot drop the work of
-observing. Compilation is timed separately; the best of ``--repeats`` warm
-calls is reported.
+under one jitted ``lax.scan``. Actions are uniform over the three branches,
+from an integer hash of (step, environment) computed in the scan: a table of
+pre-drawn actions indexed by the step turned out to cost more than the
+environment itself, and so would a random number generator. For ``policy =
+masked`` they are instead drawn from each observation's action mask (Gumbel
+noise over all ``N * N * 7`` actions), as a masked policy would; that row
+times the sampling too. Each step's observation (features and mask) is carried
+to the next step and returned, so XLA must materialize it, as a learner would.
+Compilation is timed separately; the best of ``--repeats`` warm calls is
+reported.
 
 Face: ``gymnasium.make`` of one environment, stepped in a Stable-Baselines3-like
 loop (step, reset when done), with uniform actions, and with ``action_masks()``
@@ -27,58 +30,60 @@ import sys
 import time
 from pathlib import Path
 
-import reverse_rl  # noqa: F401  (sets XLA_FLAGS before JAX is imported)
-
 import gymnasium
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+import reverse_rl  # noqa: F401  (sets XLA_FLAGS before JAX is imported)
 from reverse_rl.env import AutoReset, make
 from reverse_rl.io import atomic_write_text
 
 DEFAULT_OUT = Path(__file__).parent / "results" / "env_throughput.json"
-TABLE = 256
-"""Rows of the pre-drawn action table; step ``t`` uses row ``t % TABLE``."""
 WORK = 1 << 20
-"""Environment steps per timed call of the core (at least 64 scan steps)."""
+"""Environment steps per timed call of the core (at least 64 scan steps); a 16th for masked."""
 GYM_IDS = {"assembly": "reverse_rl/BrickAssembly-v0", "disassembly": "reverse_rl/BrickDisassembly-v0"}
+
+
+def hashed_actions(t: jax.Array, n_envs: int, shape: tuple[int, int, int]) -> jax.Array:
+    """int32 [n_envs, 3]: uniform-looking actions from a murmur3 finalizer of (t, env)."""
+    h = t.astype(jnp.uint32) * jnp.uint32(n_envs) + jnp.arange(n_envs, dtype=jnp.uint32)
+    h = (h ^ (h >> 16)) * jnp.uint32(0x85EBCA6B)
+    h = (h ^ (h >> 13)) * jnp.uint32(0xC2B2AE35)
+    h = h ^ (h >> 16)
+    return jnp.stack([h % shape[0], (h >> 8) % shape[1], (h >> 16) % shape[2]], -1).astype(jnp.int32)
 
 
 def core_runner(direction: str, structure: str, rules: str, mask: str, policy: str,
                 n_envs: int, steps: int):  # fmt: skip
-    """A jitted ``key -> checksum`` running ``n_envs x steps`` environment steps."""
+    """A jitted ``key -> (state, observation, reward sum)`` of ``n_envs x steps`` steps."""
     core, params = make(direction, structure, rules=rules, mask=mask)
     env = AutoReset(core)
     shape = core.action_shape
 
     def run(key):
-        key, table_key = jax.random.split(key)
-        table = jax.random.randint(table_key, (TABLE, n_envs, 3), 0, jnp.array(shape))
         state, ts = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(key, n_envs), params)
 
         def body(carry, t):
-            state, obs, acc, key = carry
+            state, obs, total, key = carry
             if policy == "masked":
                 key, sample_key = jax.random.split(key)
                 flat = obs.action_mask.reshape(n_envs, -1)
                 index = jax.random.categorical(sample_key, jnp.where(flat, 0.0, -jnp.inf))
                 action = jnp.stack(jnp.unravel_index(index, shape), axis=-1).astype(jnp.int32)
             else:
-                action = table[t % TABLE]
+                action = hashed_actions(t, n_envs, shape)
             state, ts = jax.vmap(env.step, in_axes=(0, 0, None))(state, action, params)
-            acc = acc + ts.reward.sum() + ts.observation.features.sum()
-            acc = acc + ts.observation.action_mask.sum(dtype=jnp.int32)
-            return (state, ts.observation, acc, key), None
+            return (state, ts.observation, total + ts.reward.sum(), key), None
 
         carry = (state, ts.observation, jnp.float32(0.0), key)
-        return jax.lax.scan(body, carry, jnp.arange(steps))[0][2]
+        return jax.lax.scan(body, carry, jnp.arange(steps))[0][:3]
 
     return jax.jit(run)
 
 
 def time_core(direction, structure, rules, mask, policy, n_envs, repeats):
-    steps = max(64, WORK // n_envs)
+    steps = max(64, (WORK // 16 if policy == "masked" else WORK) // n_envs)
     run = core_runner(direction, structure, rules, mask, policy, n_envs, steps)
     key = jax.random.key(0)
     start = time.perf_counter()

@@ -164,6 +164,8 @@ def _parse_int(text: str) -> int:
 
 _parse_int.__name__ = "int"  # argparse names the type in its error message
 
+_METAVARS = {int: "N", tuple: "N", float: "X", str: "S"}
+
 
 def _show(value: Any) -> str:
     if isinstance(value, bool):
@@ -225,7 +227,6 @@ def add_arguments(
     cls: type,
     prefix: str = "",
     defaults: Any = None,
-    skip: tuple[str, ...] = (),
     description: str | None = None,
 ) -> None:
     """Add one option per field of ``cls`` (recursively for nested configs) to ``parser``.
@@ -233,16 +234,14 @@ def add_arguments(
     Help texts are the field docstrings with the default shown (taken from
     ``defaults``, an instance, when given). Every option's argparse default
     is suppressed, so only options on the command line reach the namespace;
-    see :func:`overrides`. Fields named in ``skip`` get no option. Nested
-    configs get an argument group whose ``description`` is their field's docstring.
+    see :func:`overrides`. Nested configs get an argument group whose
+    ``description`` is their field's docstring.
     """
     docs = field_docs(cls)
     group: Any = parser
     if prefix:
         group = parser.add_argument_group(f"{prefix.rstrip('.')} options", description)
     for f in dataclasses.fields(cls):
-        if f.name in skip:
-            continue
         kind = _kinds(cls)[f.name]
         dotted = prefix + f.name
         default = getattr(defaults, f.name) if defaults is not None else _default(f)
@@ -263,18 +262,13 @@ def add_arguments(
         if kind.base is bool:
             kwargs["action"] = argparse.BooleanOptionalAction
         else:
-            element = {int: _parse_int, float: float, str: str, tuple: _parse_int}[kind.base]
-            kwargs["type"] = element
-            kwargs["metavar"] = (
-                "N" if kind.base in (int, tuple) else ("X" if kind.base is float else "S")
-            )
+            kwargs["type"] = _parse_int if kind.base in (int, tuple) else kind.base
             if kind.base is tuple:
                 kwargs["nargs"] = kind.length if kind.length is not None else "+"
-            if "metavar" in f.metadata:
-                kwargs["metavar"] = f.metadata["metavar"]
             if kind.choices is not None:
-                kwargs["choices"] = kind.choices
-                kwargs.pop("metavar")
+                kwargs["choices"] = kind.choices  # argparse shows them in place of a metavar
+            else:
+                kwargs["metavar"] = f.metadata.get("metavar", _METAVARS[kind.base])
         group.add_argument(option_name(dotted), **kwargs)
 
 

@@ -68,3 +68,31 @@ def env_settings(preset: str) -> dict[str, str]:
     if preset == "fast":
         return {k: FAST[k] for k in _ENV_KEYS}
     return {"mask": "none", "rules": "reference"}
+
+
+def padded_bricks(preset: str, bricks: int) -> int:
+    """``max_bricks`` of a structure under ``preset``.
+
+    The paper preset keeps each structure's own size (its observation and action
+    space are exactly the reference's). The fast preset masks infeasible actions,
+    so padding bricks are never chosen and 5- and 10-brick runs can share one
+    compiled program at size 10."""
+    _check(preset)
+    return max(bricks, 10) if preset == "fast" else bricks
+
+
+def rrl_config(preset: str, reversal: str, ppo: PPOConfig) -> Any:
+    """Reverse RL settings of ``preset`` with ``ppo`` as both learners' PPO config.
+
+    The corrected method trains assembly by advantage-weighted regression: every
+    weighted reversed action is a correct placement, and PPO's update on reversed
+    data is the paper's flawed variant's (``reversal="reference"``) and is kept
+    there, as published."""
+    from reverse_rl.agents.reverse import RRLConfig
+
+    _check(preset)
+    if reversal == "reference":
+        return RRLConfig(ppo=ppo, reversal="reference", assembly_update="ppo",
+                         disassembly_head="factorized", assembly_head="factorized")  # fmt: skip
+    heads = {"disassembly_head": "brick", "assembly_head": ppo.head} if preset == "fast" else {}
+    return RRLConfig(ppo=ppo, reversal="corrected", assembly_update="awr", **heads)

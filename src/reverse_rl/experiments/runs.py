@@ -69,6 +69,8 @@ from reverse_rl.structures import RULES, Structure, default_max_steps, load, val
 ALGOS = ("ppo", "rrl")
 """Training algorithms: direct PPO on one direction, or Reverse RL."""
 DIRECTIONS = ("assembly", "disassembly")
+REVERSALS = ("corrected", "reference")
+"""Reverse RL variants (``RRLConfig.reversal``)."""
 EXIT_NONFINITE = 3
 """Exit code of a run stopped by a non-finite loss."""
 EXIT_INTERRUPTED = 130
@@ -111,6 +113,9 @@ class TrainConfig:
     """Action head of the policy (same as --ppo.head); the preset's when not given."""
     total_timesteps: int | None = None
     """Environment steps per seed (same as --ppo.total-timesteps); the preset's when not given."""
+    reversal: str = dataclasses.field(default="corrected", metadata={"choices": REVERSALS})
+    """Reverse RL's reversal: corrected (per episode, sanitized) or reference (the published
+    whole-buffer flip, an ablation); the heads and assembly update follow the preset."""
     seeds: int = 8
     """Number of seeds, trained side by side (vmapped)."""
     seed0: int = 100
@@ -251,19 +256,14 @@ def build_trainer(cfg: TrainConfig) -> Any:
     structure = load_structure(cfg)
     if cfg.algo == "rrl":
         try:
-            from reverse_rl.agents import reverse
-        except ModuleNotFoundError as exc:
-            if exc.name != "reverse_rl.agents.reverse":
+            from reverse_rl.agents.reverse import make_rrl_train
+        except ImportError as exc:  # the module, or its entry point, missing
+            if exc.name not in ("reverse_rl.agents.reverse", None):
                 raise
             raise UsageError("algo rrl is not available") from None
-        make_rrl_train = getattr(reverse, "make_rrl_train", None)
-        rrl_config_cls = getattr(reverse, "RRLConfig", None)
-        if make_rrl_train is None or rrl_config_cls is None:
-            raise UsageError("algo rrl is not available")
         try:
-            return make_rrl_train(
-                _rrl_config(rrl_config_cls, cfg.ppo), structure, cfg.rules, cfg.mask, cfg.max_steps
-            )
+            rrl = presets.rrl_config(cfg.preset, cfg.reversal, cfg.ppo)
+            return make_rrl_train(rrl, structure, cfg.rules, cfg.mask, cfg.max_steps)
         except ValueError as exc:
             raise UsageError(str(exc)) from None
 
@@ -276,14 +276,6 @@ def build_trainer(cfg: TrainConfig) -> Any:
     return make_train(cfg.ppo, env, env_params)
 
 
-def _rrl_config(cls: Any, ppo: PPOConfig) -> Any:
-    """RRL's config from the PPO hyper-parameters: nested as ``ppo`` or as its own fields."""
-    names = {f.name for f in dataclasses.fields(cls)}
-    if "ppo" in names:
-        return cls(ppo=ppo)
-    return cls(**{f.name: getattr(ppo, f.name) for f in dataclasses.fields(ppo) if f.name in names})
-
-
 def saved_config(run_dir: str | Path) -> TrainConfig | None:
     """The config saved in a run folder's ``config.json``; None if there is none."""
     path = Path(run_dir) / "config.json"
@@ -292,7 +284,7 @@ def saved_config(run_dir: str | Path) -> TrainConfig | None:
     try:
         data = json.loads(path.read_text())
         return C.from_dict(TrainConfig, data["config"])
-    except (OSError, ValueError, KeyError, TypeError) as exc:
+    except (OSError, ValueError, KeyError, TypeError, UsageError) as exc:
         raise UsageError(f"cannot read {path}: {_reason(exc)}") from None
 
 

@@ -23,24 +23,24 @@ def register(subparsers: Any) -> None:
         "Figure 3 (PNG, PDF) beside the paper's numbers. Finished experiments on disk are "
         "reused; results made with other settings are never overwritten without --force.",
     )
-    p.add_argument("what", nargs="?", choices=TARGETS, default="all",
-                   help="what to produce (default: all)")  # fmt: skip
-    p.add_argument("--preset", choices=PRESETS, default="fast",
-                   help="fast: our quick setup (default); paper: the paper's exact setup")  # fmt: skip
-    p.add_argument("--seeds", type=int, default=8, metavar="N",
-                   help="seeds per experiment: 100, 200, ... (default: 8, as the paper)")  # fmt: skip
-    p.add_argument("--out", metavar="DIR",
-                   help="results folder (default: results/<preset>, results/smoke-<preset>)")  # fmt: skip
-    p.add_argument("--smoke", action="store_true",
-                   help="tiny budgets: exercises the pipeline, results are meaningless")  # fmt: skip
-    p.add_argument("--force", action="store_true",
-                   help="replace experiments on disk that were made with other settings")  # fmt: skip
-    p.add_argument("--workers", type=int, default=2, metavar="K",
-                   help="worker processes, one core each (default: 2)")  # fmt: skip
-    p.add_argument("--no-cache", action="store_true",
-                   help="do not keep compiled programs on disk between runs")  # fmt: skip
-    p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
-                   help="progress bar (default: on a terminal)")  # fmt: skip
+    add = p.add_argument
+    add("what", nargs="?", choices=TARGETS, default="all", help="what to produce (default: all)")
+    add("--preset", choices=PRESETS, default="fast",
+        help="fast: our quick setup (default); paper: the paper's exact setup")
+    add("--seeds", type=int, default=8, metavar="N",
+        help="seeds per experiment: 100, 200, ... (default: 8, as the paper)")
+    add("--out", metavar="DIR",
+        help="results folder (default: results/<preset>, results/smoke-<preset>)")
+    add("--smoke", action="store_true",
+        help="tiny budgets: exercises the pipeline, results are meaningless")
+    add("--force", action="store_true",
+        help="replace experiments on disk that were made with other settings")
+    add("--workers", type=int, default=2, metavar="K",
+        help="worker processes, one core each (default: 2)")
+    add("--no-cache", action="store_true",
+        help="do not keep compiled programs on disk between runs")
+    add("--progress", action=argparse.BooleanOptionalAction, default=None,
+        help="progress bar (default: on a terminal)")
     p.set_defaults(handler=reproduce_command)
 
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import csv
 import io
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -62,7 +63,10 @@ def reference_curves(kind: str) -> dict[tuple[str, str, str], tuple[np.ndarray, 
 
 
 def _band(ax: Any, x: np.ndarray, y: np.ndarray, color: str, label: str, dashed: bool) -> None:
-    mean, std = np.nanmean(y, axis=0), np.nanstd(y, axis=0)
+    # Before any episode has ended a rollout statistic is NaN; those points are skipped.
+    with np.errstate(all="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        mean, std = np.nanmean(y, axis=0), np.nanstd(y, axis=0)
     ax.plot(x, mean, color=color, lw=1.6, ls="--" if dashed else "-", label=label)
     ax.fill_between(x, mean - std, mean + std, color=color, alpha=0.15 if dashed else 0.25, lw=0)
 
@@ -118,7 +122,7 @@ def figure3(experiments: Sequence[Experiment], out: Path) -> list[Path]:
         ax.set_title(f"{task.capitalize()}, {bricks} bricks ({method_name})")
         ax.set_xlabel("environment steps")
         ax.set_ylabel("rollout return (normalized)")
-        ax.set_ylim(-0.05, 1.05)
+        ax.set_ylim(bottom=-0.05)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7, loc="lower right")
     return _save(fig, out / "figure3")
@@ -168,7 +172,7 @@ def assembly_curves(experiments: Sequence[Experiment], out: Path) -> tuple[list[
             level = {"ppo": -0.03, "corrected": -0.06, "reference": -0.09}[variant]
             ax.plot(hit, [level] * len(hit), "|", color=VARIANT[variant], ms=8)
             for seed, first in zip(exp.seeds, firsts, strict=True):
-                rows.append([exp.method, exp.reversal, bricks, seed, "" if first is None else first])
+                rows.append([exp.method, exp.reversal, bricks, seed, first if first else ""])
         ax.set_title(f"Assembly policy, {bricks} bricks")
         ax.set_xlabel("environment steps (ticks: first full assembly per seed)")
         ax.set_ylabel("deterministic evaluation return")

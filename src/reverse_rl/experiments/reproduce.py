@@ -34,7 +34,7 @@ from typing import Any
 import numpy as np
 
 from reverse_rl.experiments import presets
-from reverse_rl.experiments.stats import iqm, stratified_bootstrap_ci
+from reverse_rl.experiments.stats import stratified_bootstrap_ci
 from reverse_rl.io import atomic_write_text
 
 SEED_VALUES = tuple(range(100, 900, 100))
@@ -209,10 +209,11 @@ def run_group(group: Sequence[Experiment], out: str) -> dict[str, float]:
     finals = jax.device_get(finals)
     wall = time.perf_counter() - start
     for i, exp in enumerate(group):
-        rows = slice(i * n, (i + 1) * n)
-        write_experiment(exp, Path(out), {k: v[rows] for k, v in metrics.items()},
-                         {d: jax.tree.map(lambda x: x[rows], s) for d, s in finals.items()},
-                         wall)  # fmt: skip
+        mine = slice(i * n, (i + 1) * n)
+        write_experiment(
+            exp, Path(out), {k: v[mine] for k, v in metrics.items()},
+            {d: jax.tree.map(lambda x, sl=mine: x[sl], s) for d, s in finals.items()}, wall,
+        )  # fmt: skip
     return {exp.name: wall for exp in group}
 
 
@@ -314,7 +315,8 @@ def experiment_status(exp: Experiment, out: Path) -> str:
     except (OSError, json.JSONDecodeError):
         return "different"
     files = ("metrics.csv", "evaluation.csv", "episodes.csv")
-    if data.get("fingerprint") != exp.fingerprint() or not all((folder / f).is_file() for f in files):
+    complete = all((folder / f).is_file() for f in files)
+    if data.get("fingerprint") != exp.fingerprint() or not complete:
         return "different"
     return "done"
 

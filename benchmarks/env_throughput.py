@@ -30,19 +30,25 @@ import sys
 import time
 from pathlib import Path
 
-import gymnasium
+# isort: off
+import reverse_rl  # noqa: F401  (sets XLA_FLAGS, which JAX reads once, on import)
 import jax
 import jax.numpy as jnp
+
+# isort: on
+import gymnasium
 import numpy as np
 
-import reverse_rl  # noqa: F401  (sets XLA_FLAGS before JAX is imported)
 from reverse_rl.env import AutoReset, make
 from reverse_rl.io import atomic_write_text
 
 DEFAULT_OUT = Path(__file__).parent / "results" / "env_throughput.json"
 WORK = 1 << 20
 """Environment steps per timed call of the core (at least 64 scan steps); a 16th for masked."""
-GYM_IDS = {"assembly": "reverse_rl/BrickAssembly-v0", "disassembly": "reverse_rl/BrickDisassembly-v0"}
+GYM_IDS = {
+    "assembly": "reverse_rl/BrickAssembly-v0",
+    "disassembly": "reverse_rl/BrickDisassembly-v0",
+}
 
 
 def hashed_actions(t: jax.Array, n_envs: int, shape: tuple[int, int, int]) -> jax.Array:
@@ -51,11 +57,13 @@ def hashed_actions(t: jax.Array, n_envs: int, shape: tuple[int, int, int]) -> ja
     h = (h ^ (h >> 16)) * jnp.uint32(0x85EBCA6B)
     h = (h ^ (h >> 13)) * jnp.uint32(0xC2B2AE35)
     h = h ^ (h >> 16)
-    return jnp.stack([h % shape[0], (h >> 8) % shape[1], (h >> 16) % shape[2]], -1).astype(jnp.int32)
+    branches = [h % shape[0], (h >> 8) % shape[1], (h >> 16) % shape[2]]
+    return jnp.stack(branches, axis=-1).astype(jnp.int32)
 
 
-def core_runner(direction: str, structure: str, rules: str, mask: str, policy: str,
-                n_envs: int, steps: int):  # fmt: skip
+def core_runner(
+    direction: str, structure: str, rules: str, mask: str, policy: str, n_envs: int, steps: int
+):
     """A jitted ``key -> (state, observation, reward sum)`` of ``n_envs x steps`` steps."""
     core, params = make(direction, structure, rules=rules, mask=mask)
     env = AutoReset(core)
@@ -153,14 +161,16 @@ def time_core_per_call(direction, structure, steps):
     }  # fmt: skip
 
 
-def machine() -> dict:
+def machine(load_at_start: float) -> dict:
     import jaxlib
 
     return {
         "platform": platform.platform(),
         "processor": platform.processor() or platform.machine(),
         "cpu_count": os.cpu_count(),
-        "load_average_1m": round(os.getloadavg()[0], 2),
+        # The machine may be shared: other processes' load lowers every number here.
+        "load_average_1m_start": round(load_at_start, 2),
+        "load_average_1m_end": round(os.getloadavg()[0], 2),
         "python": platform.python_version(),
         "jax": jax.__version__,
         "jaxlib": jaxlib.__version__,
@@ -181,31 +191,39 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--skip-gym", action="store_true", help="time the core only")
     args = parser.parse_args(argv)
 
+    load_at_start = os.getloadavg()[0]
     rows = []
 
     def report(row):
         rows.append(row)
         extra = f"  compile {row['compile_s']:.2f} s" if "compile_s" in row else ""
-        print(f"{row['face']:>27} {row['direction']:>11} mask={row['mask']:<8} "
-              f"policy={row['policy']:<7} envs={row['n_envs']:>5} "
-              f"{row['steps_per_s']:>12,} steps/s{extra}", flush=True)  # fmt: skip
+        print(
+            f"{row['face']:>27} {row['direction']:>11} mask={row['mask']:<8} "
+            f"policy={row['policy']:<7} envs={row['n_envs']:>5} "
+            f"{row['steps_per_s']:>12,} steps/s{extra}",
+            flush=True,
+        )
 
     for direction in ("assembly", "disassembly"):
         for mask, policy in (("none", "uniform"), ("feasible", "uniform"), ("feasible", "masked")):
             for n_envs in args.envs:
-                report(time_core(direction, args.structure, "reference", mask, policy, n_envs,
-                                 args.repeats))  # fmt: skip
+                report(
+                    time_core(
+                        direction, args.structure, "reference", mask, policy, n_envs, args.repeats
+                    )
+                )
     if not args.skip_gym:
         for direction in ("assembly", "disassembly"):
             report(time_gym(direction, args.structure, "none", False, args.gym_steps, args.repeats))
-            report(time_gym(direction, args.structure, "feasible", True, args.gym_steps,
-                            args.repeats))  # fmt: skip
+            report(
+                time_gym(direction, args.structure, "feasible", True, args.gym_steps, args.repeats)
+            )
             report(time_core_per_call(direction, args.structure, 5000))
 
     result = {
         "benchmark": "env_throughput",
         "command": " ".join(["python", *sys.argv]),
-        "machine": machine(),
+        "machine": machine(load_at_start),
         "results": rows,
     }
     atomic_write_text(args.out, json.dumps(result, indent=1) + "\n")

@@ -122,7 +122,9 @@ def test_presets() -> None:
     assert presets.env_settings("paper") == {"mask": "none", "rules": "reference"}
     fast = presets.ppo_config("fast", 5)
     fast.validate()
-    assert (fast.num_envs, fast.head) == (16, "autoregressive")
+    assert (fast.num_envs, fast.head) == (16, "joint")
+    assert fast.total_timesteps == presets.FAST_BUDGETS["ppo"]
+    assert presets.ppo_config("fast", 10, "rrl").total_timesteps == presets.FAST_BUDGETS["rrl"]
     assert presets.env_settings("fast")["mask"] == "feasible"
 
 

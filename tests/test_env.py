@@ -51,6 +51,7 @@ def play(direction, rules, structure, actions, mask="none", size=PAD, max_steps=
         state, ts = step(state, jnp.asarray(action, dtype=jnp.int32), params)
         states.append(state)
         steps.append(ts)
+
     def stacked(items):
         return jax.tree.map(lambda *x: np.stack(x), *items)
 
@@ -111,8 +112,9 @@ def test_same_key_same_trajectory():
     assert not np.array_equal(np.asarray(first[0]), np.asarray(other[0]))
 
 
-def check_valid_states(parent, position, step_count, goal_parent, goal_position, n_bricks,
-                       max_steps, closed):  # fmt: skip
+def check_valid_states(
+    parent, position, step_count, goal_parent, goal_position, n_bricks, max_steps, closed
+):
     """Every invariant of a reachable state, over arrays ``[..., N]``."""
     ids = np.arange(parent.shape[-1])
     real = ids < n_bricks[..., None]
@@ -135,19 +137,23 @@ def check_valid_states(parent, position, step_count, goal_parent, goal_position,
 @pytest.mark.parametrize("rules", RULES)
 @pytest.mark.parametrize("direction", DIRECTIONS)
 def test_random_rollouts_stay_valid(direction, rules):
-    mask = "feasible"  # uniform actions are among the mixture; this adds mask-drawn ones
     structures = some_structures(1)
     max_steps = 60
     params = batch_params(structures, max_steps)
-    run = random_rollout(direction, rules, mask, 200)
+    # Uniform actions are part of the mixture; the feasible mask adds mask-drawn ones.
+    run = random_rollout(direction, rules, "feasible", 200)
     actions, obs, ts = run(jax.random.split(jax.random.key(1), len(structures)), params)
     final = ts.extras["final_state"]
     check_valid_states(
-        np.asarray(final.parent), np.asarray(final.position), np.asarray(final.step_count),
-        np.asarray(params.goal_parent)[None], np.asarray(params.goal_position)[None],
-        np.asarray(params.n_bricks)[None], max_steps,
+        np.asarray(final.parent),
+        np.asarray(final.position),
+        np.asarray(final.step_count),
+        np.asarray(params.goal_parent)[None],
+        np.asarray(params.goal_position)[None],
+        np.asarray(params.n_bricks)[None],
+        max_steps,
         closed=direction == "disassembly" or rules == "physical",
-    )  # fmt: skip
+    )
     features = np.asarray(ts.extras["final_observation"].features)
     expected = jax.vmap(jax.vmap(R.features))(final)
     np.testing.assert_array_equal(features, np.asarray(expected))
@@ -156,7 +162,8 @@ def test_random_rollouts_stay_valid(direction, rules):
     assert not (np.asarray(ts.terminated) & np.asarray(ts.truncated)).any()
     effective = np.asarray(ts.extras["effective"])
     np.testing.assert_allclose(np.asarray(ts.reward), np.where(effective, 0.1, 0.0), rtol=1e-6)
-    if mask == "feasible" and direction == "disassembly":
+    assert np.asarray(obs.action_mask).any(axis=(-3, -2, -1)).all(), "masks are never empty"
+    if direction == "disassembly":
         # Before the end, a removal succeeds exactly when the mask allows its brick.
         a = np.asarray(actions)
         t, e = np.indices(a.shape[:2])
@@ -276,8 +283,10 @@ def brute_force_mask(direction, rules, structure: Structure, parent, position):
                     if not present[w]:
                         continue
                     new_layer, new_x = where[w][0] + 1, where[w][1] + p - STUD_OFFSET
-                    if any(lay == new_layer and abs(xx - new_x) < BRICK_WIDTH
-                           for lay, xx in where.values()):  # fmt: skip
+                    if any(
+                        lay == new_layer and abs(xx - new_x) < BRICK_WIDTH
+                        for lay, xx in where.values()
+                    ):
                         continue
                 mask[b, w, p] = True
     return mask
@@ -371,22 +380,25 @@ def test_masks_follow_the_spec(direction, rules, n, seed):
     )
     # The goal decides which action succeeds, never which is allowed.
     other = mask_fn(direction, rules)(state, params_of(regrow(structure, keep, rng)))
-    for a, b in zip(jax.tree.leaves((got, feasible, brick)), jax.tree.leaves(other[:3]),
-                    strict=True):  # fmt: skip
+    for a, b in zip(
+        jax.tree.leaves((got, feasible, brick)), jax.tree.leaves(other[:3]), strict=True
+    ):
         np.testing.assert_array_equal(a, np.asarray(b))
 
     connected = parent >= 0
     movable = (np.arange(PAD) >= 1) & (np.arange(PAD) < n)
-    np.testing.assert_array_equal(brick, movable & (connected if direction == "disassembly"
-                                                    else ~connected))  # fmt: skip
+    np.testing.assert_array_equal(
+        brick, movable & (connected if direction == "disassembly" else ~connected)
+    )
     expected = brute_force_mask(direction, rules, structure, parent, position)
     np.testing.assert_array_equal(feasible, expected)
     if direction == "disassembly":
         assert (effective[feasible]).all(), "every allowed removal succeeds"
     ended = connected[1:n].all() if direction == "assembly" else not connected.any()
     assert got[0].all(), "mask none allows everything"
-    for mask, raw in zip(got[1:], (np.broadcast_to(brick[:, None, None], got[0].shape), feasible),
-                         strict=True):  # fmt: skip
+    for mask, raw in zip(
+        got[1:], (np.broadcast_to(brick[:, None, None], got[0].shape), feasible), strict=True
+    ):
         if ended:
             assert not raw.any() and mask.all(), "at the end an empty mask becomes all True"
         else:
@@ -415,8 +427,9 @@ def test_auto_reset_keeps_the_true_end_and_episode_stats():
             last = t == n - 1
             assert bool(ts.terminated) is last and not bool(ts.truncated)
             assert int(ts.extras["episode_length"]) == (n if last else 0)
-            np.testing.assert_allclose(float(ts.extras["episode_return"]),
-                                       0.1 * (n - 1) if last else 0.0, rtol=1e-6)  # fmt: skip
+            np.testing.assert_allclose(
+                float(ts.extras["episode_return"]), 0.1 * (n - 1) if last else 0.0, rtol=1e-6
+            )
         ts = out[episode * n + n - 1]
         np.testing.assert_array_equal(ts.observation.features, first.observation.features)
         final = np.asarray(ts.extras["final_observation"].features).reshape(-1, 3)
@@ -435,7 +448,7 @@ def test_auto_reset_on_truncation():
     assert bool(ts.truncated) and not bool(ts.terminated)
     assert int(ts.extras["episode_length"]) == 3
     np.testing.assert_allclose(float(ts.extras["episode_return"]), 0.1, rtol=1e-6)
-    assert float(ts.extras["final_observation"].features[0 * 3 + 3]) == 1.0  # brick 1 stayed
+    assert float(ts.extras["final_observation"].features[3]) == 1.0  # brick 1 stayed on
     np.testing.assert_array_equal(ts.observation.features, first.observation.features)
     assert int(state.env_state.step_count) == 0 and int(state.episode_length) == 0
 

@@ -200,8 +200,9 @@ def core_rollout(direction: str, rules: str, mask: str, size: int):
     max_steps=st.integers(1, 40),
     greedy=st.sampled_from([0.0, 0.5, 0.9]),
 )
-def test_face_matches_core(direction, rules, mask, n, structure_seed, action_seed, max_steps,
-                           greedy):  # fmt: skip
+def test_face_matches_core(
+    direction, rules, mask, n, structure_seed, action_seed, max_steps, greedy
+):
     steps = 40
     structure = random_structure(n, structure_seed)
     env = face(direction, structure=structure, rules=rules, mask=mask, max_steps=max_steps)
@@ -225,7 +226,7 @@ def test_face_matches_core(direction, rules, mask, n, structure_seed, action_see
         joint, marginals = env.joint_action_mask().copy(), env.action_masks()
         out = env.step(action)
         guide.step(action)
-        record.append((action, joint, marginals, obs, *out))
+        record.append((action, joint, marginals, obs, *out, env.core_state()))
         obs = out[0]
         if out[2] or out[3]:
             break
@@ -238,13 +239,15 @@ def test_face_matches_core(direction, rules, mask, n, structure_seed, action_see
     features = np.asarray(ts.observation.features)
     core_mask = np.asarray(ts.observation.action_mask)
     first_mask = np.asarray(first.observation.action_mask)
-    for t, (_, joint, marginals, before, after, reward, terminated, truncated, info) in (
-        enumerate(record)
-    ):
+    for t, step in enumerate(record):
+        _, joint, marginals, before, after, reward, terminated, truncated, info, state = step
         mask_before = first_mask if t == 0 else core_mask[t - 1]
         np.testing.assert_array_equal(joint, mask_before[:n, :n])
-        expected = [mask_before[:n, :n].any(axis=(1, 2)), mask_before[:n, :n].any(axis=(0, 2)),
-                    mask_before[:n, :n].any(axis=(0, 1))]  # fmt: skip
+        expected = [
+            mask_before[:n, :n].any(axis=(1, 2)),
+            mask_before[:n, :n].any(axis=(0, 2)),
+            mask_before[:n, :n].any(axis=(0, 1)),
+        ]
         np.testing.assert_array_equal(marginals, np.concatenate(expected))
         np.testing.assert_array_equal(after, features[t, : 3 * n], err_msg=f"step {t}")
         assert (features[t, 3 * n :].reshape(-1, 3) == [0, -1, -1]).all()
@@ -256,7 +259,9 @@ def test_face_matches_core(direction, rules, mask, n, structure_seed, action_see
             assert info["augmented_action"] == augmented
         else:
             assert "augmented_action" not in info
-        assert int(states.step_count[t]) == t + 1
+        assert int(states.step_count[t]) == t + 1 == int(state.step_count)
+        np.testing.assert_array_equal(state.parent, states.parent[t, :n])
+        np.testing.assert_array_equal(state.position, states.position[t, :n])
         assert len(before) == 3 * n
 
 

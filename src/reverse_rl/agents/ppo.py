@@ -273,7 +273,7 @@ def ppo_update(
         flat, opt_state = carry
         (_, metrics), grads = grad_fn(flat, mb)
         updates, opt_state = tx.update(grads, opt_state, flat)
-        metrics["losses/grad_norm"] = optax.global_norm(grads)
+        metrics["losses/grad_norm"] = optax.tree.norm(grads)
         return (flat + updates, opt_state), metrics
 
     def epoch(carry: tuple[Any, Any], epoch_key: jax.Array) -> tuple[tuple[Any, Any], Any]:

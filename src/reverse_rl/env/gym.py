@@ -5,14 +5,15 @@ mask="none", max_steps=None, render_mode=None)`` (and ``BrickDisassembly-v0``)
 gives an ordinary single environment for Stable-Baselines3, sb3-contrib's
 ``MaskablePPO`` or any other Gymnasium client.
 
-Speed: one jitted core step costs about 100 µs of dispatch on a small CPU, so a
-face that called it per step would run near 10 thousand steps per second. The
-face instead keeps one unbatched episode on the host in :class:`HostRules`, the
-fast host path of the same rules: the core (``make``) still builds the task's
-parameters and initial state, and tests/test_gym.py proves, by property tests
-over random structures and actions, that both give identical trajectories and
-masks. A change to ``rules.py`` or ``BrickEnv.step`` must be made here as well;
-those tests fail until it is.
+Speed: a jitted core step called from Python costs 50 to 150 µs of dispatch
+and conversion on a small CPU, so a face built on it would run at about 10
+thousand steps per second (see benchmarks/env_throughput.py). The face instead
+keeps one unbatched episode on the host in :class:`HostRules`, the fast host
+path of the same rules: the core (``make``) still builds the task's parameters
+and initial state, and tests/test_gym.py proves, by property tests over random
+structures and actions, that both give identical trajectories and masks. A
+change to ``rules.py`` or ``BrickEnv.step`` must be made here as well; those
+tests fail until it is.
 """
 
 from __future__ import annotations
@@ -154,9 +155,10 @@ class HostRules:
             slot_ok[parent[connected], position[connected]] = False  # rules.occupied_slots
             target_ok = np.ones(n, dtype=bool)
             if self.physical:
-                target_ok = connected.copy()
-                target_ok[0] = True
-                slot_ok &= ~(self.clash & target_ok).any(axis=-1)
+                present = connected.copy()  # rules.in_structure
+                present[0] = True
+                target_ok = present
+                slot_ok &= ~(self.clash & present).any(axis=-1)
             mask = (
                 (movable & ~connected)[:, None, None]
                 & target_ok[None, :, None]
@@ -182,7 +184,8 @@ class BrickGymEnv(gymnasium.Env[np.ndarray, np.ndarray]):
     :meth:`action_masks` gives the configured mask in sb3-contrib's format.
     """
 
-    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["ansi", "rgb_array"], "render_fps": 4}
+    # Gymnasium declares ``metadata`` as an instance attribute, so no ClassVar here.
+    metadata: dict[str, Any] = {"render_modes": ["ansi", "rgb_array"], "render_fps": 4}  # noqa: RUF012
     direction: ClassVar[str] = ""
 
     def __init__(
@@ -292,9 +295,13 @@ class BrickGymEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         position = np.array(self.host.position, dtype=np.int32)
         if self.render_mode == "ansi":
             return render.render_text(parent, position, self.structure.n_bricks)
-        # The target's extent and a reserved line of loose bricks keep every frame one size.
+        # The target's extent and a reserved line of loose bricks keep an episode's frames
+        # one size (only a line of bricks on loose bricks, reference rules, can add to it).
         return render.structure_rgb(
-            parent, position, n_bricks=self.structure.n_bricks, extent=self.structure,
+            parent,
+            position,
+            n_bricks=self.structure.n_bricks,
+            extent=self.structure,
             show_loose=True,
         )
 

@@ -44,6 +44,10 @@ class AutoReset:
     env: BrickEnv
 
     def __getattr__(self, name: str) -> Any:
+        # Only called for names the wrapper lacks; ``env`` itself may be missing while
+        # copy or pickle rebuild the object, and must not recurse.
+        if name == "env" or name.startswith("__"):
+            raise AttributeError(name)
         return getattr(self.env, name)
 
     def reset(self, key: jax.Array, params: EnvParams) -> tuple[AutoResetState, TimeStep]:

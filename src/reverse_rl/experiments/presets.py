@@ -24,16 +24,23 @@ larger structures; Reverse RL 50k on every structure."""
 FAST: dict[str, Any] = {
     "num_envs": 16,
     "num_steps": 128,
-    "minibatch_size": 256,
+    "minibatch_size": 512,
     "update_epochs": 4,
     "learning_rate": 1e-3,
-    "head": "autoregressive",
-    "total_timesteps": 100_000,
+    "head": "joint",
     "mask": "feasible",
     "rules": "reference",
 }
 """The ``fast`` preset: :class:`PPOConfig` fields plus the environment's ``mask`` and
-``rules``; fields not named keep PPOConfig's defaults."""
+``rules``; fields not named keep PPOConfig's defaults. Tuned on 10-brick assembly (8
+seeds): the joint head over feasible actions solved every seed by 55k steps, where the
+factorized head (whose per-branch masks still allow infeasible triples) solved none by
+50k and the autoregressive head was as good but 40% slower."""
+
+FAST_BUDGETS = {"ppo": 60_000, "rrl": 10_000}
+"""The fast preset's environment steps per run. Reverse RL's assembly policy is solved
+after its first update there: a masked disassembly policy removes a brick every step,
+so every reversed step is a correct placement."""
 
 _ENV_KEYS = ("mask", "rules")
 
@@ -57,7 +64,8 @@ def ppo_config(
     if direction not in ("assembly", "disassembly"):
         raise ValueError(f"unknown direction {direction!r}; choose assembly or disassembly")
     if preset == "fast":
-        return PPOConfig(**{k: v for k, v in FAST.items() if k not in _ENV_KEYS})
+        fields = {k: v for k, v in FAST.items() if k not in _ENV_KEYS}
+        return PPOConfig(**fields, total_timesteps=FAST_BUDGETS[algo])
     budget = PAPER_BUDGETS.get((algo, bricks), PAPER_BUDGETS[(algo, None)])
     return dataclasses.replace(PPOConfig(), total_timesteps=budget)
 
@@ -81,7 +89,9 @@ def padded_bricks(preset: str, bricks: int) -> int:
     return max(bricks, 10) if preset == "fast" else bricks
 
 
-def rrl_config(preset: str, reversal: str, ppo: PPOConfig) -> Any:
+def rrl_config(
+    preset: str, reversal: str, ppo: PPOConfig, assembly_update: str | None = None
+) -> Any:
     """Reverse RL settings of ``preset`` with ``ppo`` as both learners' PPO config.
 
     The corrected method trains assembly by advantage-weighted regression: every
@@ -92,7 +102,8 @@ def rrl_config(preset: str, reversal: str, ppo: PPOConfig) -> Any:
 
     _check(preset)
     if reversal == "reference":
-        return RRLConfig(ppo=ppo, reversal="reference", assembly_update="ppo",
+        return RRLConfig(ppo=ppo, reversal="reference", assembly_update=assembly_update or "ppo",
                          disassembly_head="factorized", assembly_head="factorized")  # fmt: skip
     heads = {"disassembly_head": "brick", "assembly_head": ppo.head} if preset == "fast" else {}
-    return RRLConfig(ppo=ppo, reversal="corrected", assembly_update="awr", **heads)
+    return RRLConfig(ppo=ppo, reversal=reversal, assembly_update=assembly_update or "awr",
+                     **heads)  # fmt: skip

@@ -58,7 +58,9 @@ from flax import struct
 from reverse_rl import config as C
 from reverse_rl.agents.distributions import HEAD_KINDS
 from reverse_rl.agents.ppo import PolicySpec, PPOConfig
+from reverse_rl.agents.reverse import ASSEMBLY_UPDATES, REVERSALS
 from reverse_rl.cli import UsageError
+from reverse_rl.env.params import REWARD_MODES
 from reverse_rl.env.rules import MASKS
 from reverse_rl.evaluation import EpisodeStats
 from reverse_rl.experiments import presets
@@ -69,8 +71,6 @@ from reverse_rl.structures import RULES, Structure, default_max_steps, load, val
 ALGOS = ("ppo", "rrl")
 """Training algorithms: direct PPO on one direction, or Reverse RL."""
 DIRECTIONS = ("assembly", "disassembly")
-REVERSALS = ("corrected", "reference")
-"""Reverse RL variants (``RRLConfig.reversal``)."""
 EXIT_NONFINITE = 3
 """Exit code of a run stopped by a non-finite loss."""
 EXIT_INTERRUPTED = 130
@@ -116,6 +116,14 @@ class TrainConfig:
     reversal: str = dataclasses.field(default="corrected", metadata={"choices": REVERSALS})
     """Reverse RL's reversal: corrected (per episode, sanitized) or reference (the published
     whole-buffer flip, an ablation); the heads and assembly update follow the preset."""
+    assembly_update: str | None = dataclasses.field(
+        default=None, metadata={"choices": ASSEMBLY_UPDATES}
+    )
+    """How Reverse RL trains assembly on reversed experience: ppo (the paper's), awr
+    (advantage-weighted regression) or bc (cloning); the preset's when not given."""
+    reward_mode: str = dataclasses.field(default="per_step", metadata={"choices": REWARD_MODES})
+    """per_step (0.1 per successful step, the reference) or completion (the whole reward on
+    the step that completes the task)."""
     seeds: int = 8
     """Number of seeds, trained side by side (vmapped)."""
     seed0: int = 100
@@ -262,8 +270,9 @@ def build_trainer(cfg: TrainConfig) -> Any:
                 raise
             raise UsageError("algo rrl is not available") from None
         try:
-            rrl = presets.rrl_config(cfg.preset, cfg.reversal, cfg.ppo)
-            return make_rrl_train(rrl, structure, cfg.rules, cfg.mask, cfg.max_steps)
+            rrl = presets.rrl_config(cfg.preset, cfg.reversal, cfg.ppo, cfg.assembly_update)
+            return make_rrl_train(rrl, structure, cfg.rules, cfg.mask, cfg.max_steps,
+                                  reward_mode=cfg.reward_mode)  # fmt: skip
         except ValueError as exc:
             raise UsageError(str(exc)) from None
 
@@ -271,8 +280,9 @@ def build_trainer(cfg: TrainConfig) -> Any:
     from reverse_rl.env import make
 
     env, env_params = make(
-        cfg.direction, structure, rules=cfg.rules, mask=cfg.mask, max_steps=cfg.max_steps
-    )
+        cfg.direction, structure, rules=cfg.rules, mask=cfg.mask, max_steps=cfg.max_steps,
+        reward_mode=cfg.reward_mode,
+    )  # fmt: skip
     return make_train(cfg.ppo, env, env_params)
 
 

@@ -65,11 +65,10 @@ def run_sb3(bricks: str, steps: int, seed: int, core: int | None) -> dict[str, A
 def run_ours(bricks: str, steps: int, seeds: list[int], core: int | None) -> dict[str, Any]:
     """Our ``paper`` preset, every seed in one jitted, vmapped program (compile included)."""
     _pin(core)
-    import reverse_rl  # noqa: F401
-
     import jax
     import numpy as np
 
+    import reverse_rl  # noqa: F401
     from reverse_rl.agents.ppo import PPOConfig, make_train
     from reverse_rl.env import make
 

@@ -299,7 +299,7 @@ def deferred_parser(
     JAX to build the options of ``rrl train``.
     """
     parser = subparsers.add_parser(name, **kwargs)
-    parser.__class__ = _deferred_class(type(parser))
+    parser.__class__ = _deferred_class(type(parser))  # type: ignore[arg-type]  # classes hash
     parser._fill = fill  # type: ignore[attr-defined]
     return parser
 

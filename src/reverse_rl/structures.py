@@ -297,7 +297,8 @@ def validate(parent: Sequence[int], position: Sequence[int], rules: str = "refer
         key = (parent[i], position[i])
         if key in slots:
             raise StructureError(
-                f"brick {i}: position {position[i]} on brick {parent[i]} is taken by brick {slots[key]}"
+                f"brick {i}: position {position[i]} on brick {parent[i]} "
+                f"is taken by brick {slots[key]}"
             )
         slots[key] = i
     warnings = [

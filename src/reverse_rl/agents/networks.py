@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from typing import Any
+from typing import Any, cast
 
 import flax.linen as nn
 import jax
@@ -23,6 +23,7 @@ __all__ = [
     "POLICY_GAIN",
     "VALUE_GAIN",
     "ActorCritic",
+    "forward",
     "init_params",
     "init_params_batched",
 ]
@@ -96,6 +97,12 @@ class ActorCritic(nn.Module):
         logits = MLP(self.num_logits, hidden, self.activation, POLICY_GAIN, name="actor")(x)
         value = MLP(1, hidden, self.activation, VALUE_GAIN, name="critic")(x)
         return logits, value[..., 0]
+
+
+def forward(network: ActorCritic, params: Any, features: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """``network.apply(params, features)`` with its result typed: ``(logits, value)``."""
+    out = network.apply(params, features)
+    return cast(tuple[jax.Array, jax.Array], out)
 
 
 def init_params(network: nn.Module, key: jax.Array, feature_size: int) -> Any:

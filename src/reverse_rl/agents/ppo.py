@@ -26,7 +26,7 @@ from flax import struct
 from jax.flatten_util import ravel_pytree
 
 from reverse_rl.agents.distributions import ActionHead, make_head
-from reverse_rl.agents.networks import ActorCritic, init_params_batched
+from reverse_rl.agents.networks import ActorCritic, forward, init_params_batched
 from reverse_rl.env.base import BrickEnv
 from reverse_rl.env.types import EnvParams, Observation
 from reverse_rl.env.wrappers import AutoReset, AutoResetState
@@ -202,7 +202,7 @@ def ppo_loss(
     params: Any, batch: Batch, network: ActorCritic, head: ActionHead, config: PPOConfig
 ) -> tuple[jax.Array, dict[str, jax.Array]]:
     """The clipped-surrogate loss of SB3's PPO on one minibatch, sample-weighted."""
-    logits, value = network.apply(params, batch.features)
+    logits, value = forward(network, params, batch.features)
     log_prob = jax.vmap(head.log_prob)(logits, batch.mask, batch.action)
     entropy = jax.vmap(head.entropy)(logits, batch.mask)
     w = batch.weight
@@ -424,7 +424,7 @@ def collect_rollout(
 
     def one_step(carry: tuple[Any, ...], step_key: jax.Array) -> tuple[tuple[Any, ...], Transition]:
         env_state, obs = carry
-        logits, value = network.apply(params, obs.features)
+        logits, value = forward(network, params, obs.features)
         keys = jax.random.split(step_key, obs.features.shape[0])
         action = jax.vmap(head.sample)(keys, logits, obs.action_mask)
         log_prob = jax.vmap(head.log_prob)(logits, obs.action_mask, action)
@@ -461,7 +461,7 @@ def greedy_policy(
 
     def act(key: jax.Array, obs: Observation) -> jax.Array:
         del key
-        logits, _ = network.apply(params, obs.features)
+        logits, _ = forward(network, params, obs.features)
         return head.mode(logits, obs.action_mask)
 
     return act
@@ -589,7 +589,7 @@ class Trainer:
             params, runner.env_state, runner.obs, rollout_key, AutoReset(self.env),
             self.env_params, network, head, cfg.num_steps,
         )  # fmt: skip
-        _, next_values = network.apply(params, traj.next_features)
+        _, next_values = forward(network, params, traj.next_features)
         advantages, targets = compute_gae(
             traj.reward, traj.value, next_values, traj.terminated, traj.truncated,
             cfg.gamma, cfg.gae_lambda,

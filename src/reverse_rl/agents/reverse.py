@@ -23,7 +23,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from reverse_rl.agents.distributions import ActionHead
-from reverse_rl.agents.networks import ActorCritic, init_params_batched
+from reverse_rl.agents.networks import ActorCritic, forward, init_params_batched
 from reverse_rl.agents.ppo import (
     Batch,
     EpisodeWindow,
@@ -285,7 +285,7 @@ def regression_loss(
     positive (every weighted reversed action is a correct placement); without it,
     plain behavioural cloning.
     """
-    logits, value = network.apply(params, batch.features)
+    logits, value = forward(network, params, batch.features)
     log_prob = jax.vmap(head.log_prob)(logits, batch.mask, batch.action)
     entropy = jax.vmap(head.entropy)(logits, batch.mask)
     if beta is None:
@@ -401,9 +401,9 @@ class RRLTrainer:
             rev = jax.vmap(reverse_rollout, in_axes=(1, None, None), out_axes=1)(
                 traj, self.assembly_env, self.env_params
             )
-            logits, values = network.apply(params, rev.obs.features)
+            logits, values = forward(network, params, rev.obs.features)
             log_prob = jax.vmap(jax.vmap(head.log_prob))(logits, rev.obs.action_mask, rev.action)
-            _, next_values = network.apply(params, rev.next_features)
+            _, next_values = forward(network, params, rev.next_features)
             advantages, targets = compute_gae(
                 rev.reward, values, next_values, rev.terminated, rev.cut,
                 cfg.ppo.gamma, cfg.ppo.gae_lambda,
@@ -415,7 +415,7 @@ class RRLTrainer:
             # Borrowed numbers, as published: the assembly policy is queried at s_t (the
             # disassembly observation), samples its own action there and keeps that
             # action's log-probability and the value of s_t, stored beside (s_{t+1}, a^_t).
-            logits_t, values_t = network.apply(params, traj.features)
+            logits_t, values_t = forward(network, params, traj.features)
             asm_mask_t = jax.vmap(jax.vmap(self.assembly_env.observe, in_axes=(0, None)),
                                   in_axes=(0, None))(
                 jax.vmap(jax.vmap(R.state_from_features))(traj.features), self.env_params
@@ -428,7 +428,7 @@ class RRLTrainer:
             own_log_prob = jax.vmap(jax.vmap(head.log_prob))(logits_t, asm_mask_t, own)
             log_prob = own_log_prob[::-1]
             values = values_t[::-1]
-            _, last_value = network.apply(params, traj.next_features[-1])
+            _, last_value = forward(network, params, traj.next_features[-1])
             next_values = jnp.concatenate([values[1:], last_value[None]], axis=0)
             advantages, targets = compute_gae(
                 rev.reward, values, next_values, rev.terminated, jnp.zeros_like(rev.terminated),
@@ -472,7 +472,7 @@ class RRLTrainer:
             params, runner.env_state, runner.obs, rollout_key, AutoReset(self.disassembly_env),
             self.env_params, dis_net, dis_head, cfg.ppo.num_steps,
         )  # fmt: skip
-        _, next_values = dis_net.apply(params, traj.next_features)
+        _, next_values = forward(dis_net, params, traj.next_features)
         advantages, targets = compute_gae(
             traj.reward, traj.value, next_values, traj.terminated, traj.truncated,
             cfg.ppo.gamma, cfg.ppo.gae_lambda,
@@ -578,5 +578,6 @@ def make_rrl_train(
     dis_env, params = make("disassembly", structure, rules=rules, mask=mask,
                            max_bricks=max_bricks, max_steps=max_steps,
                            reward_mode=reward_mode)  # fmt: skip
+    assert isinstance(dis_env, DisassemblyEnv)
     asm_env = AssemblyEnv(max_bricks=dis_env.max_bricks, rules=rules, mask=mask)
     return RRLTrainer(config, dis_env, asm_env, params)

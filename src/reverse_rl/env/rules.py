@@ -17,6 +17,8 @@ Rule sets:
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 
@@ -94,7 +96,8 @@ def can_place(
 
 def place(state: State, brick: jax.Array, target: jax.Array, position: jax.Array) -> State:
     """The state with ``brick`` attached to ``target`` at ``position``."""
-    return state.replace(
+    return dataclasses.replace(
+        state,
         parent=state.parent.at[brick].set(target),
         position=state.position.at[brick].set(position),
     )
@@ -110,7 +113,8 @@ def can_remove(state: State, params: EnvParams, brick: jax.Array) -> jax.Array:
 
 def remove(state: State, brick: jax.Array) -> State:
     """The state with ``brick`` detached."""
-    return state.replace(
+    return dataclasses.replace(
+        state,
         parent=state.parent.at[brick].set(-1),
         position=state.position.at[brick].set(-1),
     )

@@ -62,7 +62,7 @@ class AutoReset:
             "episode_length": jnp.int32(0),
         }
         state = AutoResetState(env_state, jnp.float32(0.0), jnp.int32(0), key)
-        return state, ts.replace(extras=extras)
+        return state, dataclasses.replace(ts, extras=extras)
 
     def step(
         self, state: AutoResetState, action: jax.Array, params: EnvParams
@@ -91,5 +91,5 @@ class AutoReset:
             "episode_return": jnp.where(done, ep_return, 0.0),
             "episode_length": jnp.where(done, ep_length, 0),
         }
-        return next_state, ts.replace(observation=pick(reset_ts.observation, ts.observation),
-                                      extras=extras)  # fmt: skip
+        observation = pick(reset_ts.observation, ts.observation)
+        return next_state, dataclasses.replace(ts, observation=observation, extras=extras)

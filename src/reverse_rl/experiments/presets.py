@@ -104,6 +104,11 @@ def rrl_config(
     if reversal == "reference":
         return RRLConfig(ppo=ppo, reversal="reference", assembly_update=assembly_update or "ppo",
                          disassembly_head="factorized", assembly_head="factorized")  # fmt: skip
-    heads = {"disassembly_head": "brick", "assembly_head": ppo.head} if preset == "fast" else {}
-    return RRLConfig(ppo=ppo, reversal=reversal, assembly_update=assembly_update or "awr",
-                     **heads)  # fmt: skip
+    fast = preset == "fast"
+    return RRLConfig(
+        ppo=ppo,
+        reversal=reversal,
+        assembly_update=assembly_update or "awr",
+        disassembly_head="brick" if fast else "factorized",
+        assembly_head=ppo.head if fast else "factorized",
+    )

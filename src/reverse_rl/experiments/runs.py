@@ -219,7 +219,7 @@ def resolve(cfg: TrainConfig, ppo_overrides: Mapping[str, Any] | None = None) ->
     ppo = cfg.ppo
     if ppo is None:
         ppo = presets.ppo_config(cfg.preset, structure.n_bricks, cfg.algo, cfg.direction)
-    shortcuts = {"head": cfg.head, "total_timesteps": cfg.total_timesteps}
+    shortcuts: dict[str, Any] = {"head": cfg.head, "total_timesteps": cfg.total_timesteps}
     ppo = dataclasses.replace(ppo, **{k: v for k, v in shortcuts.items() if v is not None})
     ppo = C.from_dict(PPOConfig, dict(ppo_overrides or {}), base=ppo, prefix="ppo.")
     try:
@@ -447,7 +447,8 @@ def _restore(template: Any, state: Any, what: str) -> Any:
     try:
         restored = flax.serialization.from_state_dict(host, state)
         paths = jax.tree_util.tree_leaves_with_path(host)
-        leaves = jax.tree.structure(host).flatten_up_to(restored)
+        treedef: Any = jax.tree.structure(host)
+        leaves = treedef.flatten_up_to(restored)
     except (ValueError, KeyError, TypeError, AttributeError) as exc:
         raise UsageError(f"{what} does not fit this run: {_reason(exc)}") from None
     for (path, want), got in zip(paths, leaves, strict=True):
@@ -457,7 +458,7 @@ def _restore(template: Any, state: Any, what: str) -> Any:
                 f"{what} does not fit this run: {jax.tree_util.keystr(path)} is "
                 f"{got.dtype}{list(got.shape)}, expected {want.dtype}{list(want.shape)}"
             )
-    arrays = jax.tree.structure(host).unflatten(jnp.asarray(x) for x in leaves)
+    arrays = treedef.unflatten(jnp.asarray(x) for x in leaves)
     return jax.tree.map(
         lambda t, x: jax.random.wrap_key_data(x) if _is_key(t) else x, template, arrays
     )

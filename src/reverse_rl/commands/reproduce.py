@@ -9,7 +9,7 @@ from typing import Any
 
 from reverse_rl.cli import UsageError
 
-TARGETS = ("all", "table1", "figure3")
+TARGETS = ("all", "table1", "figure3", "updates")
 PRESETS = ("fast", "paper")
 
 
@@ -24,23 +24,58 @@ def register(subparsers: Any) -> None:
         "reused; results made with other settings are never overwritten without --force.",
     )
     add = p.add_argument
-    add("what", nargs="?", choices=TARGETS, default="all", help="what to produce (default: all)")
-    add("--preset", choices=PRESETS, default="fast",
-        help="fast: our quick setup (default); paper: the paper's exact setup")
-    add("--seeds", type=int, default=8, metavar="N",
-        help="seeds per experiment: 100, 200, ... (default: 8, as the paper)")
-    add("--out", metavar="DIR",
-        help="results folder (default: results/<preset>, results/smoke-<preset>)")
-    add("--smoke", action="store_true",
-        help="tiny budgets: exercises the pipeline, results are meaningless")
-    add("--force", action="store_true",
-        help="replace experiments on disk that were made with other settings")
-    add("--workers", type=int, default=2, metavar="K",
-        help="worker processes, one core each (default: 2)")
-    add("--no-cache", action="store_true",
-        help="do not keep compiled programs on disk between runs")
-    add("--progress", action=argparse.BooleanOptionalAction, default=None,
-        help="progress bar (default: on a terminal)")
+    add(
+        "what",
+        nargs="?",
+        choices=TARGETS,
+        default="all",
+        help="all (Table 1 and the figures, the default), table1, figure3, or updates (corrected "
+        "RRL with each assembly update: ppo, awr, bc)",
+    )
+    add(
+        "--preset",
+        choices=PRESETS,
+        default="fast",
+        help="fast: our quick setup (default); paper: the paper's exact setup",
+    )
+    add(
+        "--seeds",
+        type=int,
+        default=8,
+        metavar="N",
+        help="seeds per experiment: 100, 200, ... (default: 8, as the paper)",
+    )
+    add(
+        "--out",
+        metavar="DIR",
+        help="results folder (default: results/<preset>, results/smoke-<preset>)",
+    )
+    add(
+        "--smoke",
+        action="store_true",
+        help="tiny budgets: exercises the pipeline, results are meaningless",
+    )
+    add(
+        "--force",
+        action="store_true",
+        help="replace experiments on disk that were made with other settings",
+    )
+    add(
+        "--workers",
+        type=int,
+        default=2,
+        metavar="K",
+        help="worker processes, one core each (default: 2)",
+    )
+    add(
+        "--no-cache", action="store_true", help="do not keep compiled programs on disk between runs"
+    )
+    add(
+        "--progress",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="progress bar (default: on a terminal)",
+    )
     p.set_defaults(handler=reproduce_command)
 
 

@@ -64,11 +64,13 @@ class Experiment:
     """Seed values."""
     smoke: bool = False
     """Tiny budgets that only exercise the pipeline."""
+    update: str = ""
+    """For ``rrl``: the assembly update (``ppo``, ``awr``, ``bc``); empty for the preset's."""
 
     @property
     def name(self) -> str:
-        """Folder name, e.g. ``ppo-5`` or ``rrl-reference-10``."""
-        parts = [self.method, self.reversal, self.bricks]
+        """Folder name, e.g. ``ppo-5``, ``rrl-reference-10`` or ``rrl-corrected-bc-5``."""
+        parts = [self.method, self.reversal, self.update, self.bricks]
         return "-".join(p for p in parts if p)
 
     @property
@@ -83,8 +85,6 @@ class Experiment:
 
     def settings(self) -> dict[str, Any]:
         """The resolved configuration: everything that changes the results."""
-        from reverse_rl.agents.reverse import RRLConfig
-
         env = presets.env_settings(self.preset)
         ppo = presets.ppo_config(self.preset, int(self.bricks), self.method, self.trained_on)
         if self.smoke:
@@ -107,9 +107,8 @@ class Experiment:
         if self.method == "ppo":
             out["ppo"] = dataclasses.asdict(ppo)
         else:
-            rrl = presets.rrl_config(self.preset, self.reversal, ppo)
+            rrl = presets.rrl_config(self.preset, self.reversal, ppo, self.update or None)
             out["rrl"] = dataclasses.asdict(rrl)
-            del rrl, RRLConfig
         return out
 
     def fingerprint(self) -> str:
@@ -129,6 +128,18 @@ def table1_experiments(
     for reversal in ("corrected", "reference"):
         out += [Experiment("rrl", reversal, b, preset, tuple(seeds), smoke) for b in ("5", "10")]
     return out
+
+
+def update_experiments(
+    preset: str, seeds: Sequence[int] = SEED_VALUES, smoke: bool = False
+) -> list[Experiment]:
+    """The assembly-update comparison: corrected RRL with ``ppo`` (the paper's update),
+    ``awr`` and ``bc`` on 5 and 10 bricks."""
+    return [
+        Experiment("rrl", "corrected", b, preset, tuple(seeds), smoke, update=u)
+        for u in ("ppo", "awr", "bc")
+        for b in ("5", "10")
+    ]
 
 
 def build_trainer(exp: Experiment) -> Any:
@@ -456,6 +467,7 @@ def table1_rows(experiments: Sequence[Experiment], out: Path) -> list[dict[str, 
             rows.append({
                 "method": exp.method,
                 "reversal": exp.reversal,
+                "assembly_update": settings["rrl"]["assembly_update"] if "rrl" in settings else "",
                 "trained_on": exp.trained_on,
                 "evaluated_on": direction,
                 "bricks": int(exp.bricks),
@@ -492,6 +504,8 @@ def format_table(rows: Sequence[dict[str, Any]]) -> str:
     lines = []
     for r in rows:
         method = r["method"].upper() + (f" ({r['reversal']})" if r["reversal"] else "")
+        if r["assembly_update"]:
+            method += f" {r['assembly_update']}"
         lines.append([
             method, r["evaluated_on"], str(r["bricks"]), f"{r['steps'] // 1000}k",
             pm(r["return_mean"], r["return_std"], 2),
@@ -508,17 +522,19 @@ def format_table(rows: Sequence[dict[str, Any]]) -> str:
 
 def markdown_table(rows: Sequence[dict[str, Any]]) -> str:
     """Table 1 in Markdown, ours beside the paper's, with IQM and 95% intervals."""
-    out = ["| method | reversal | evaluated on | bricks | steps | return | paper return "
+    out = ["| method / assembly update | reversal | evaluated on | bricks | steps | return "
+           "| paper return "
            "| length | paper length | success | IQM return [95% CI] |",
            "|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for r in rows:
+        method = r["method"] + (f" / {r['assembly_update']}" if r["assembly_update"] else "")
         paper_ret = (f"{r['paper_return_mean']:.2f} ± {r['paper_return_std']:.2f}"
                      if "paper_return_mean" in r else "")  # fmt: skip
         paper_len = (f"{r['paper_length_mean']:.1f} ± {r['paper_length_std']:.1f}"
                      if "paper_length_mean" in r else "")  # fmt: skip
         low, high = r["return_iqm_ci95"]
         out.append(
-            f"| {r['method']} | {r['reversal'] or '-'} | {r['evaluated_on']} | {r['bricks']} "
+            f"| {method} | {r['reversal'] or '-'} | {r['evaluated_on']} | {r['bricks']} "
             f"| {r['steps']:,} | {r['return_mean']:.2f} ± {r['return_std']:.2f} | {paper_ret} "
             f"| {r['length_mean']:.1f} ± {r['length_std']:.1f} | {paper_len} "
             f"| {r['success_rate']:.2f} | {r['return_iqm']:.2f} [{low:.2f}, {high:.2f}] |"
@@ -559,7 +575,10 @@ def reproduce(
 ) -> dict[str, Any]:
     """Run (or reuse) Table 1's experiments, then write the table and the figures."""
     start = time.perf_counter()
-    experiments = table1_experiments(preset, seed_values(seeds), smoke)
+    if what == "updates":
+        experiments = update_experiments(preset, seed_values(seeds), smoke)
+    else:
+        experiments = table1_experiments(preset, seed_values(seeds), smoke)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     summary = run_experiments(
@@ -578,6 +597,13 @@ def reproduce(
         rows = table1_rows(experiments, out)
         meta["wall_seconds"] = round(time.perf_counter() - start, 3)
         write_table1(rows, out, meta)
+        log(format_table(rows))
+    if what == "updates":
+        rows = table1_rows(experiments, out)
+        atomic_write_text(out / "assembly_updates.md", markdown_table(rows))
+        atomic_write_text(
+            out / "assembly_updates.json", json.dumps({**meta, "rows": rows}, indent=1)
+        )
         log(format_table(rows))
     if what in ("all", "figure3"):
         from reverse_rl.experiments.figures import assembly_curves, figure3

@@ -135,8 +135,18 @@ def update_experiments(
 ) -> list[Experiment]:
     """The assembly-update comparison: corrected RRL with ``ppo`` (the paper's update),
     ``awr`` and ``bc`` on 5 and 10 bricks."""
+    default = presets.rrl_config(preset, "corrected", presets.ppo_config(preset, 5, "rrl"))
+    # The preset's own update is Table 1's experiment: same name, so it is reused.
     return [
-        Experiment("rrl", "corrected", b, preset, tuple(seeds), smoke, update=u)
+        Experiment(
+            "rrl",
+            "corrected",
+            b,
+            preset,
+            tuple(seeds),
+            smoke,
+            update="" if u == default.assembly_update else u,
+        )
         for u in ("ppo", "awr", "bc")
         for b in ("5", "10")
     ]

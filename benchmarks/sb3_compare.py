@@ -25,6 +25,8 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
+import reverse_rl  # noqa: F401  (the safe XLA flag before any JAX import; registers the ids)
+
 SEEDS = [100 * (i + 1) for i in range(16)]
 
 
@@ -41,8 +43,6 @@ def run_sb3(bricks: str, steps: int, seed: int, core: int | None) -> dict[str, A
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.evaluation import evaluate_policy
-
-    import reverse_rl  # noqa: F401  (registers the ids)
 
     torch.set_num_threads(1)
     env = gym.make("reverse_rl/BrickAssembly-v0", structure=bricks)
@@ -68,7 +68,6 @@ def run_ours(bricks: str, steps: int, seeds: list[int], core: int | None) -> dic
     import jax
     import numpy as np
 
-    import reverse_rl  # noqa: F401
     from reverse_rl.agents.ppo import PPOConfig, make_train
     from reverse_rl.env import make
 
@@ -88,6 +87,32 @@ def run_ours(bricks: str, steps: int, seeds: list[int], core: int | None) -> dic
             for i, s in enumerate(seeds)
         ],
     }  # fmt: skip
+
+
+def run_fast(bricks: str, seeds: list[int], core: int | None) -> dict[str, Any]:
+    """Our ``fast`` preset on the same structure: environment steps per second, all seeds."""
+    _pin(core)
+    import jax
+    import numpy as np
+
+    from reverse_rl.agents.ppo import make_train
+    from reverse_rl.env import make
+    from reverse_rl.experiments import presets
+
+    start = time.perf_counter()
+    cfg = presets.ppo_config("fast", int(bricks), "ppo", "assembly")
+    env, params = make("assembly", bricks, **presets.env_settings("fast"))
+    trainer = make_train(cfg, env, params)
+    _, _, finals = trainer(jax.numpy.stack([jax.random.key(s) for s in seeds]))
+    jax.block_until_ready(finals)
+    wall = time.perf_counter() - start
+    steps = cfg.num_updates * cfg.batch_size * len(seeds)
+    return {
+        "wall_seconds": wall,
+        "env_steps": steps,
+        "env_steps_per_second": steps / wall,
+        "solved_seeds": int(np.sum(np.asarray(finals["assembly"].success).all(axis=1))),
+    }
 
 
 def machine() -> dict[str, str]:
@@ -134,6 +159,8 @@ def main(argv: list[str] | None = None) -> int:
                       flush=True)  # fmt: skip
     with ProcessPoolExecutor(max_workers=1) as pool:
         data["ours"] = pool.submit(run_ours, args.bricks, args.steps, seeds, 0).result()
+    with ProcessPoolExecutor(max_workers=1) as pool:
+        data["fast"] = pool.submit(run_fast, args.bricks, seeds, 0).result()
     sb3_total = sum(data["sb3"][str(s)]["wall_seconds"] for s in seeds if str(s) in data["sb3"])
     done = [s for s in seeds if str(s) in data["sb3"]]
     data["summary"] = {
@@ -141,6 +168,8 @@ def main(argv: list[str] | None = None) -> int:
         "sb3_wall_seconds_one_core": round(sb3_total, 1),
         "ours_wall_seconds_one_core": round(data["ours"]["wall_seconds"], 1),
         "ratio": round(sb3_total / data["ours"]["wall_seconds"], 1) if done else None,
+        "fast_env_steps_per_second": round(data["fast"]["env_steps_per_second"]),
+        "fast_solved_seeds": data["fast"]["solved_seeds"],
     }
     atomic_write_text(out, json.dumps(data, indent=1))
     print(json.dumps(data["summary"]))

@@ -196,3 +196,17 @@ def test_reversal_is_vmappable_over_columns():
     single = reverse_rollout(b, assembly_env_for(env), params)
     np.testing.assert_array_equal(rev.action[:, 1], single.action)
     np.testing.assert_array_equal(rev.weight[:, 1], single.weight)
+
+
+@pytest.mark.slow
+def test_rrl_learns_5_brick_assembly_from_disassembly():
+    """The paper's budget (50k steps, SB3 defaults, no mask): the assembly policy, which
+    never acted in the assembly environment, completes the assembly."""
+    from reverse_rl.agents.reverse import RRLConfig, make_rrl_train
+
+    trainer = make_rrl_train(RRLConfig(), "5")
+    _, metrics, finals = trainer(jax.random.split(jax.random.key(1), 2))
+    assembly = finals["assembly"]
+    assert bool(assembly.success.all()), assembly.return_normalized
+    np.testing.assert_array_equal(assembly.length, 4)  # N - 1 placements, no wasted step
+    assert metrics["assembly/eval/return_normalized"].shape == (2, trainer.config.num_updates)

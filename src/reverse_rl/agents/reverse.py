@@ -71,9 +71,10 @@ class RRLConfig:
     """Disassembly action head: ``factorized`` (the paper's three branches) or ``brick``."""
     assembly_head: str = "factorized"
     """Assembly action head: ``factorized``, ``joint`` or ``autoregressive``."""
-    assembly_update: str = "ppo"
-    """How reversed experience trains assembly: ``ppo`` (the paper's clipped surrogate on
-    GAE advantages), ``awr`` (advantage-weighted regression) or ``bc`` (cloning)."""
+    assembly_update: str = "awr"
+    """How reversed experience trains assembly: ``awr`` (advantage-weighted regression,
+    the corrected method's), ``ppo`` (the paper's clipped surrogate on GAE advantages) or
+    ``bc`` (cloning)."""
     reversal: str = "corrected"
     """``corrected`` (per episode, sanitized, own log-probabilities) or ``reference``
     (the published update, kept as an ablation)."""

@@ -11,7 +11,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from reverse_rl.agents.ppo import Transition
+from reverse_rl.agents.ppo import make_transition
 from reverse_rl.agents.reverse import (
     reverse_rollout,
     reverse_rollout_reference,
@@ -44,23 +44,8 @@ def scripted_rollout(env, params, bricks, skip=0):
         obs = ts.observation
         action = jnp.array([brick, 0, 0], jnp.int32)
         state, ts = step(state, action, params)
-        rows.append(
-            Transition(
-                features=obs.features,
-                mask=obs.action_mask,
-                action=action,
-                log_prob=jnp.float32(0.0),
-                value=jnp.float32(0.0),
-                reward=ts.reward,
-                terminated=ts.terminated,
-                truncated=ts.truncated,
-                next_features=ts.extras["final_observation"].features,
-                effective=ts.extras["effective"],
-                augmented_action=ts.extras["augmented_action"],
-                episode_return=jnp.float32(0.0),
-                episode_length=jnp.int32(0),
-            )
-        )
+        zero = jnp.float32(0.0)
+        rows.append(make_transition(obs, obs.action_mask, action, zero, zero, ts, params))
     return jax.tree.map(lambda *x: jnp.stack(x), *rows[skip:])
 
 

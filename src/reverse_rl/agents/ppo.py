@@ -28,7 +28,7 @@ from jax.flatten_util import ravel_pytree
 from reverse_rl.agents.distributions import ActionHead, make_head
 from reverse_rl.agents.networks import ActorCritic, forward, init_params_batched
 from reverse_rl.env.base import BrickEnv
-from reverse_rl.env.types import EnvParams, Observation
+from reverse_rl.env.types import EnvParams, Observation, TimeStep
 from reverse_rl.env.wrappers import AutoReset, AutoResetState
 from reverse_rl.evaluation import EpisodeStats, evaluate, normalized, run_episode
 
@@ -408,6 +408,34 @@ class Runner:
     """int32 []: updates done."""
 
 
+def make_transition(
+    obs: Observation,
+    mask: jax.Array,
+    action: jax.Array,
+    log_prob: jax.Array,
+    value: jax.Array,
+    ts: TimeStep,
+    env_params: EnvParams,
+) -> Transition:
+    """The stored step: the observation acted on, with ``mask`` (as the head reads it),
+    and what the auto-reset environment's timestep ``ts`` says the action did."""
+    return Transition(
+        features=obs.features,
+        mask=mask,
+        action=action,
+        log_prob=log_prob,
+        value=value,
+        reward=ts.reward,
+        terminated=ts.terminated,
+        truncated=ts.truncated,
+        next_features=ts.extras["final_observation"].features,
+        effective=ts.extras["effective"],
+        augmented_action=ts.extras["augmented_action"],
+        episode_return=jnp.where(ts.done, normalized(ts.extras["episode_return"], env_params), 0.0),
+        episode_length=ts.extras["episode_length"],
+    )
+
+
 def collect_rollout(
     params: Any,
     env_state: AutoResetState,
@@ -429,23 +457,8 @@ def collect_rollout(
         action = jax.vmap(head.sample)(keys, logits, obs.action_mask)
         log_prob = jax.vmap(head.log_prob)(logits, obs.action_mask, action)
         env_state, ts = step_env(env_state, action, env_params)
-        transition = Transition(
-            features=obs.features,
-            mask=jax.vmap(head.compress)(obs.action_mask),
-            action=action,
-            log_prob=log_prob,
-            value=value,
-            reward=ts.reward,
-            terminated=ts.terminated,
-            truncated=ts.truncated,
-            next_features=ts.extras["final_observation"].features,
-            effective=ts.extras["effective"],
-            augmented_action=ts.extras["augmented_action"],
-            episode_return=jnp.where(
-                ts.done, normalized(ts.extras["episode_return"], env_params), 0.0
-            ),
-            episode_length=ts.extras["episode_length"],
-        )
+        mask = jax.vmap(head.compress)(obs.action_mask)
+        transition = make_transition(obs, mask, action, log_prob, value, ts, env_params)
         return (env_state, ts.observation), transition
 
     (env_state, obs), traj = jax.lax.scan(

@@ -69,8 +69,10 @@ class RRLConfig:
     """Rollouts and optimization of both learners (the paper uses one set for both)."""
     disassembly_head: str = "factorized"
     """Disassembly action head: ``factorized`` (the paper's three branches) or ``brick``."""
-    assembly_head: str = "factorized"
-    """Assembly action head: ``factorized``, ``joint`` or ``autoregressive``."""
+    assembly_head: str = "joint"
+    """Assembly action head: ``joint`` (the corrected method's: one categorical over every
+    ``(brick, target, position)``), ``autoregressive`` or ``factorized`` (the paper's three
+    independent branches, which mix the branches of different correct placements)."""
     assembly_update: str = "awr"
     """How reversed experience trains assembly: ``awr`` (advantage-weighted regression,
     the corrected method's), ``ppo`` (the paper's clipped surrogate on GAE advantages) or

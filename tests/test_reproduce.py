@@ -3,6 +3,7 @@
 import csv
 import json
 
+import numpy as np
 import pytest
 from PIL import Image
 
@@ -57,7 +58,7 @@ def test_smoke_writes_figures_that_open(smoke):
     for name in ("figure3", "assembly_curves"):
         with Image.open(smoke / f"{name}.png") as img:
             assert img.size[0] > 400 and img.size[1] > 200
-            assert len(set(img.convert("L").getdata())) > 10  # not blank
+            assert len(np.unique(np.asarray(img.convert("L")))) > 10  # not blank
         pdf = (smoke / f"{name}.pdf").read_bytes()
         assert pdf.startswith(b"%PDF") and len(pdf) > 1000
     first = list(csv.DictReader((smoke / "first_assembly.csv").open()))

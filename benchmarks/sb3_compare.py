@@ -18,7 +18,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -115,15 +114,12 @@ def run_fast(bricks: str, seeds: list[int], core: int | None) -> dict[str, Any]:
     }
 
 
-def machine() -> dict[str, str]:
-    """Machine and versions."""
-    from importlib.metadata import version
+def machine() -> dict[str, Any]:
+    """Machine and versions, SB3's stack included."""
+    from reverse_rl.experiments import runs
 
-    info = {"platform": platform.platform(), "cpus": str(os.cpu_count()),
-            "python": platform.python_version()}  # fmt: skip
-    for pkg in ("jax", "jaxlib", "numpy", "torch", "stable-baselines3", "gymnasium", "reverse-rl"):
-        info[pkg] = version(pkg)
-    return info
+    extra = ("torch", "stable-baselines3", "gymnasium")
+    return {**runs.versions(extra), **runs.machine()}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -23,7 +23,6 @@ import io
 import json
 import multiprocessing as mp
 import os
-import platform
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -277,19 +276,11 @@ def write_experiment(
     atomic_write_text(folder / "summary.json", json.dumps(summary, indent=1) + "\n")
 
 
-def versions() -> dict[str, str]:
-    """Versions of Python and of the numerical stack, and the machine."""
-    from importlib.metadata import PackageNotFoundError, version
+def versions() -> dict[str, Any]:
+    """Package versions and the machine, as ``rrl train`` records them."""
+    from reverse_rl.experiments import runs
 
-    out = {"python": platform.python_version(), "machine": platform.platform(),
-           "processor": platform.processor() or platform.machine(),
-           "cpus": str(os.cpu_count())}  # fmt: skip
-    for pkg in ("reverse-rl", "jax", "jaxlib", "numpy", "flax", "optax"):
-        try:
-            out[pkg] = version(pkg)
-        except PackageNotFoundError:
-            out[pkg] = "absent"
-    return out
+    return {**runs.versions(), **runs.machine()}
 
 
 def _worker_init(counter: Any, cache_dir: str | None) -> None:

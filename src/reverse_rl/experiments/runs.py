@@ -39,6 +39,7 @@ import importlib.metadata
 import importlib.util
 import io
 import json
+import os
 import platform
 import shutil
 import signal
@@ -309,10 +310,10 @@ def _reason(exc: BaseException) -> str:
 
 
 @functools.cache
-def versions() -> dict[str, str]:
-    """Versions of Python and of the packages that decide a run's numbers."""
+def versions(extra: Sequence[str] = ()) -> dict[str, str]:
+    """Versions of Python and of the packages that decide a run's numbers (and ``extra``)."""
     out = {"python": platform.python_version()}
-    for package in ("jax", "jaxlib", "numpy", "flax", "optax", "reverse-rl"):
+    for package in ("jax", "jaxlib", "numpy", "flax", "optax", "reverse-rl", *extra):
         try:
             out[package.replace("-", "_")] = importlib.metadata.version(package)
         except importlib.metadata.PackageNotFoundError:
@@ -326,6 +327,7 @@ def machine() -> dict[str, Any]:
         "platform": platform.platform(),
         "machine": platform.machine(),
         "processor": platform.processor(),
+        "cpus": os.cpu_count(),
         "jax_backend": jax.default_backend(),
         "devices": [d.device_kind for d in jax.devices()],
     }

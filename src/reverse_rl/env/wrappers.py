@@ -72,8 +72,10 @@ class AutoReset:
         ep_return = state.episode_return + ts.reward
         ep_length = state.episode_length + 1
         done = ts.done
-        key, reset_key = jax.random.split(state.key)
-        reset_state, reset_ts = self.env.reset(reset_key, params)
+        # These tasks start deterministically; the key still advances per episode, as a
+        # randomized start would need it to.
+        key = jax.random.split(state.key)[0]
+        reset_state = self.env.initial_state(params)
 
         def pick(new: Any, old: Any) -> Any:
             return jax.tree.map(lambda a, b: jnp.where(done, a, b), new, old)
@@ -91,5 +93,7 @@ class AutoReset:
             "episode_return": jnp.where(done, ep_return, 0.0),
             "episode_length": jnp.where(done, ep_length, 0),
         }
-        observation = pick(reset_ts.observation, ts.observation)
+        # Observing the chosen state once is cheaper than observing the reset state
+        # too and selecting between two observations (masks are [N, N, P] each).
+        observation = self.env.observe(next_state.env_state, params)
         return next_state, dataclasses.replace(ts, observation=observation, extras=extras)

@@ -249,20 +249,18 @@ def write_experiment(
         for u in range(metrics[names[0]].shape[1]):
             rows.append([seed, u, *(_fmt(metrics[k][s, u]) for k in names)])
     atomic_write_text(folder / "metrics.csv", _csv_text(["seed", "update", *names], rows))
-    per_seed, episodes = [], []
-    for direction in exp.evaluated_on:
-        stats = finals[direction]
+    from reverse_rl.experiments.runs import evaluation_rows, write_evaluation_csv
+
+    evaluated = {d: finals[d] for d in exp.evaluated_on}
+    write_evaluation_csv(folder / "evaluation.csv", evaluation_rows(exp.seeds, evaluated))
+    episodes = []
+    for direction, stats in evaluated.items():
         for s, seed in enumerate(exp.seeds):
             ret, length = stats.return_normalized[s], stats.length[s]
             success = stats.success[s]
-            per_seed.append([seed, direction, len(ret), _fmt(ret.mean()), _fmt(length.mean()),
-                             _fmt(success.mean())])  # fmt: skip
             for e in range(len(ret)):
                 episodes.append([seed, direction, e, _fmt(ret[e]), int(length[e]),
                                  int(success[e])])  # fmt: skip
-    atomic_write_text(folder / "evaluation.csv", _csv_text(
-        ["seed", "evaluated_on", "episodes", "return_normalized", "episode_length",
-         "success_rate"], per_seed))  # fmt: skip
     atomic_write_text(folder / "episodes.csv", _csv_text(
         ["seed", "evaluated_on", "episode", "return_normalized", "episode_length", "success"],
         episodes))  # fmt: skip

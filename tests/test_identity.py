@@ -1,0 +1,71 @@
+"""The reshaped house trains exactly what the old one did.
+
+``tests/data/identity/`` holds the metrics, final evaluations and model-file
+hashes of five short fixed runs (2 updates of 2 seeds), recorded with the
+trainers as they were before the rules, the learners and the experiment layer
+were reorganized. The same command lines must give the same files: bitwise
+where the arithmetic is unchanged (the model hashes), and the metrics of the
+first update to 1e-5 in any case.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from reverse_rl import cli
+
+DATA = Path(__file__).parent / "data" / "identity"
+
+COMMON = ["--seeds", "2", "--checkpoint-every", "1", "--total-timesteps", "4096", "--no-progress"]
+RUNS = {
+    "ppo-paper": ["--algo", "ppo", "--structure", "5", "--preset", "paper"],
+    "ppo-fast": ["--algo", "ppo", "--structure", "5", "--preset", "fast"],
+    "rrl-paper": ["--algo", "rrl", "--structure", "5", "--preset", "paper"],
+    "rrl-reference": ["--algo", "rrl", "--structure", "5", "--preset", "paper",
+                      "--reversal", "reference"],  # fmt: skip
+    "rrl-fast": ["--algo", "rrl", "--structure", "10", "--preset", "fast"],
+}
+"""The recorded runs, as ``rrl train`` command lines (without ``--out``)."""
+
+
+def read_csv(path: Path) -> list[dict[str, str]]:
+    with path.open(newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def hashes(run: Path) -> dict[str, str]:
+    return {
+        str(p.relative_to(run)): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(run.glob("models/*/*.msgpack"))
+    }
+
+
+def recorded_hashes(name: str) -> dict[str, str]:
+    lines = (DATA / name / "models.sha256").read_text().splitlines()
+    return {path: digest for digest, path in (line.split() for line in lines)}
+
+
+@pytest.mark.parametrize("name", sorted(RUNS))
+def test_same_run_same_files(name: str, tmp_path: Path) -> None:
+    out = tmp_path / name
+    assert cli.main(["train", *RUNS[name], *COMMON, "--out", str(out)]) == 0
+    want = read_csv(DATA / name / "metrics.csv")
+    got = read_csv(out / "metrics.csv")
+    assert [r.keys() for r in got] == [r.keys() for r in want]
+    assert [(r["seed"], r["update"]) for r in got] == [(r["seed"], r["update"]) for r in want]
+    # The first update's metrics (losses included) agree to 1e-5 whatever the arithmetic.
+    for g, w in zip(got, want, strict=True):
+        if w["update"] != "1":
+            continue
+        for column, expected in w.items():
+            np.testing.assert_allclose(float(g[column]), float(expected), rtol=1e-5, atol=1e-5,
+                                       err_msg=f"{name}: {column}, seed {w['seed']}")  # fmt: skip
+    # Unchanged arithmetic gives the same bits: every metric, evaluation and model file.
+    assert got == want
+    assert read_csv(out / "evaluation.csv") == read_csv(DATA / name / "evaluation.csv")
+    assert hashes(out) == recorded_hashes(name)

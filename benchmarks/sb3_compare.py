@@ -67,7 +67,8 @@ def run_ours(bricks: str, steps: int, seeds: list[int], core: int | None) -> dic
     import jax
     import numpy as np
 
-    from reverse_rl.agents.ppo import PPOConfig, make_train
+    from reverse_rl.agents.config import PPOConfig
+    from reverse_rl.agents.ppo import make_train
     from reverse_rl.env import make
 
     start = time.perf_counter()

@@ -14,7 +14,7 @@ import pytest
 
 from reverse_rl import cli
 from reverse_rl import config as C
-from reverse_rl.agents.ppo import PPOConfig
+from reverse_rl.agents.config import PPOConfig
 from reverse_rl.cli import UsageError
 from reverse_rl.experiments import presets, runs
 

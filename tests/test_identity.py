@@ -26,8 +26,9 @@ RUNS = {
     "ppo-paper": ["--algo", "ppo", "--structure", "5", "--preset", "paper"],
     "ppo-fast": ["--algo", "ppo", "--structure", "5", "--preset", "fast"],
     "rrl-paper": ["--algo", "rrl", "--structure", "5", "--preset", "paper"],
-    "rrl-reference": ["--algo", "rrl", "--structure", "5", "--preset", "paper",
-                      "--reversal", "reference"],  # fmt: skip
+    "rrl-reference": [
+        *("--algo", "rrl", "--structure", "5", "--preset", "paper", "--reversal", "reference")
+    ],
     "rrl-fast": ["--algo", "rrl", "--structure", "10", "--preset", "fast"],
 }
 """The recorded runs, as ``rrl train`` command lines (without ``--out``)."""

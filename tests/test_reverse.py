@@ -187,9 +187,11 @@ def test_reversal_is_vmappable_over_columns():
 def test_rrl_learns_5_brick_assembly_from_disassembly():
     """The paper's budget (50k steps, SB3 defaults, no mask): the assembly policy, which
     never acted in the assembly environment, completes the assembly."""
-    from reverse_rl.agents.reverse import RRLConfig, make_rrl_train
+    from reverse_rl.agents.config import RRLConfig
+    from reverse_rl.agents.reverse import make_rrl_train
+    from reverse_rl.env import make
 
-    trainer = make_rrl_train(RRLConfig(), "5")
+    trainer = make_rrl_train(RRLConfig(), *make("disassembly", "5"))
     _, metrics, finals = trainer(jax.random.split(jax.random.key(1), 2))
     assembly = finals["assembly"]
     assert bool(assembly.success.all()), assembly.return_normalized

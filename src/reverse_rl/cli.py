@@ -15,6 +15,10 @@ import sys
 from collections.abc import Sequence
 from typing import NoReturn
 
+from reverse_rl.errors import StructureError, UsageError
+
+__all__ = ["EXIT_USAGE", "StructureError", "UsageError", "build_parser", "main"]
+
 COMMAND_MODULES = (
     "reverse_rl.commands.pictures",
     "reverse_rl.commands.train",
@@ -23,10 +27,6 @@ COMMAND_MODULES = (
 
 EXIT_USAGE = 2
 """Exit code of bad input: arguments, structures, configs, checkpoints."""
-
-
-class UsageError(Exception):
-    """Bad input found after parsing; printed as one line, exit code 2."""
 
 
 class Parser(argparse.ArgumentParser):
@@ -57,8 +57,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run ``rrl``; returns the exit code (also used by the console script)."""
-    from reverse_rl.structures import StructureError
-
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

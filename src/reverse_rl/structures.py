@@ -38,6 +38,8 @@ from typing import Any
 
 import numpy as np
 
+from reverse_rl.errors import StructureError
+
 NUM_POSITIONS = 7
 STUD_OFFSET = 3
 BRICK_WIDTH = 4
@@ -53,10 +55,6 @@ PRESETS: dict[str, list[tuple[int, int] | None]] = {
     ],
 }  # fmt: skip
 """The reference implementation's structures, by number of bricks."""
-
-
-class StructureError(ValueError):
-    """A structure that cannot be used; the message is one line naming the fault."""
 
 
 @dataclasses.dataclass(frozen=True)

@@ -432,7 +432,7 @@ class BrickHead(ActionHead):
         return masked_entropy(logits, mask)
 
 
-HEAD_KINDS: dict[str, type[ActionHead]] = {
+HEAD_KINDS: dict[str, type[ActionHead]] = {  # keys: reverse_rl.agents.config.HEADS
     "factorized": FactorizedHead,
     "joint": JointHead,
     "autoregressive": AutoregressiveHead,

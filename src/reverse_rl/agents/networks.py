@@ -8,6 +8,7 @@ with gain ``1``; every bias starts at zero.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable, Sequence
 from typing import Any, cast
@@ -15,6 +16,9 @@ from typing import Any, cast
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
+
+from reverse_rl.agents.config import PPOConfig
+from reverse_rl.agents.distributions import ActionHead, make_head
 
 __all__ = [
     "ACTIVATIONS",
@@ -131,3 +135,27 @@ def init_params_batched(
         raise ValueError("init_params_batched needs at least one key")
     per_seed = [init_params(network, keys[i], feature_size) for i in range(len(keys))]
     return jax.tree.map(lambda *x: jnp.stack(x), *per_seed)
+
+
+@dataclasses.dataclass(frozen=True)
+class PolicySpec:
+    """What it takes to rebuild a saved policy: its head and network shape."""
+
+    head: str
+    """Action head kind."""
+    max_bricks: int
+    """``N`` the policy was built for (fixes its input and output sizes)."""
+    hidden: tuple[int, ...]
+    """Hidden widths."""
+    activation: str
+    """Hidden activation."""
+
+    @classmethod
+    def of(cls, config: PPOConfig, max_bricks: int) -> PolicySpec:
+        """The spec of a learner trained with ``config`` on ``max_bricks`` bricks."""
+        return cls(config.head, max_bricks, tuple(config.hidden), config.activation)
+
+    def build(self) -> tuple[ActorCritic, ActionHead]:
+        """The network and head."""
+        head = make_head(self.head, self.max_bricks)
+        return ActorCritic(head.num_logits, self.hidden, self.activation), head

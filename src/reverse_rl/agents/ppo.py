@@ -8,15 +8,13 @@ value of their true final observation.
 
 Layout, top to bottom: the config; the pure pieces (GAE, the loss, one update
 over a batch of experience); rollouts; the training loop. ``make_train`` builds
-a :class:`Trainer` whose ``__call__(key)`` runs a whole training, vmapped over
+a :class:`PPOTrainer` whose ``__call__(key)`` runs a whole training, vmapped over
 seeds when given several keys.
 """
 
 from __future__ import annotations
 
-import dataclasses
-import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from typing import Any
 
 import jax
@@ -25,102 +23,14 @@ import optax
 from flax import struct
 from jax.flatten_util import ravel_pytree
 
+from reverse_rl.agents.config import PPOConfig
 from reverse_rl.agents.distributions import ActionHead, make_head
-from reverse_rl.agents.networks import ActorCritic, forward, init_params_batched
+from reverse_rl.agents.networks import ActorCritic, PolicySpec, forward, init_params_batched
+from reverse_rl.agents.trainer import batch_trainer, run_batched
 from reverse_rl.env.base import BrickEnv
 from reverse_rl.env.types import EnvParams, Observation, TimeStep
 from reverse_rl.env.wrappers import AutoReset, AutoResetState
 from reverse_rl.evaluation import EpisodeStats, evaluate, normalized, run_episode
-
-# --------------------------------------------------------------------------------------------
-# Config
-# --------------------------------------------------------------------------------------------
-
-
-@dataclasses.dataclass(frozen=True)
-class PPOConfig:
-    """Hyper-parameters of one PPO learner. Defaults are Stable-Baselines3's."""
-
-    total_timesteps: int = 100_000
-    """Environment steps to train for; rounded up to whole rollouts, as SB3 does."""
-    num_envs: int = 1
-    """Environments stepped in parallel per rollout."""
-    num_steps: int = 2048
-    """Steps per environment per rollout (SB3's ``n_steps``)."""
-    minibatch_size: int = 64
-    """Samples per gradient step (SB3's ``batch_size``); must divide the rollout."""
-    update_epochs: int = 10
-    """Passes over each rollout (SB3's ``n_epochs``)."""
-    learning_rate: float = 3e-4
-    """Adam step size."""
-    anneal_lr: bool = False
-    """Decay the step size linearly to 0 over the run."""
-    adam_eps: float = 1e-5
-    """Adam's epsilon (SB3 sets 1e-5, not Adam's usual 1e-8)."""
-    gamma: float = 0.99
-    """Discount factor."""
-    gae_lambda: float = 0.95
-    """GAE's lambda."""
-    clip_eps: float = 0.2
-    """PPO's ratio clipping range."""
-    ent_coef: float = 0.0
-    """Weight of the entropy bonus."""
-    vf_coef: float = 0.5
-    """Weight of the value loss."""
-    max_grad_norm: float = 0.5
-    """Clip the global gradient norm (actor and critic together) to this."""
-    normalize_advantages: bool = True
-    """Standardize advantages within each minibatch."""
-    hidden: tuple[int, ...] = (64, 64)
-    """Hidden layer widths of the actor and of the critic (separate networks)."""
-    activation: str = "tanh"
-    """Hidden activation: ``tanh`` or ``relu``."""
-    head: str = "factorized"
-    """Action head: ``factorized`` (SB3 MultiDiscrete), ``joint``, ``autoregressive``, ``brick``."""
-    eval_episodes: int = 10
-    """Deterministic episodes of the final evaluation."""
-
-    @property
-    def batch_size(self) -> int:
-        """Samples per rollout: ``num_envs * num_steps``."""
-        return self.num_envs * self.num_steps
-
-    @property
-    def num_minibatches(self) -> int:
-        """Gradient steps per epoch."""
-        return self.batch_size // self.minibatch_size
-
-    @property
-    def num_updates(self) -> int:
-        """Rollouts (and updates) in the run."""
-        return max(1, math.ceil(self.total_timesteps / self.batch_size))
-
-    def validate(self) -> None:
-        """Raise ``ValueError`` naming the first field whose value cannot work."""
-        positive = ("total_timesteps", "num_envs", "num_steps", "minibatch_size", "update_epochs",
-                    "eval_episodes")  # fmt: skip
-        for name in positive:
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
-        if self.batch_size % self.minibatch_size:
-            raise ValueError(
-                f"minibatch_size {self.minibatch_size} must divide num_envs * num_steps "
-                f"= {self.batch_size}"
-            )
-        for name in ("learning_rate", "adam_eps", "clip_eps", "max_grad_norm"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
-        for name in ("gamma", "gae_lambda"):
-            if not 0.0 <= getattr(self, name) <= 1.0:
-                raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)}")
-        if self.ent_coef < 0 or self.vf_coef < 0:
-            raise ValueError("ent_coef and vf_coef must be non-negative")
-        if not self.hidden or any(h < 1 for h in self.hidden):
-            raise ValueError(f"hidden must be positive widths, got {self.hidden}")
-        if self.activation not in ("tanh", "relu"):
-            raise ValueError(f"activation must be tanh or relu, got {self.activation!r}")
-        make_head(self.head, 2)
-
 
 # --------------------------------------------------------------------------------------------
 # Pure pieces
@@ -508,32 +418,8 @@ def eval_metrics(stats: EpisodeStats, prefix: str = "eval") -> dict[str, jax.Arr
 # --------------------------------------------------------------------------------------------
 
 
-@dataclasses.dataclass(frozen=True)
-class PolicySpec:
-    """What it takes to rebuild a saved policy: its head and network shape."""
-
-    head: str
-    """Action head kind."""
-    max_bricks: int
-    """``N`` the policy was built for (fixes its input and output sizes)."""
-    hidden: tuple[int, ...]
-    """Hidden widths."""
-    activation: str
-    """Hidden activation."""
-
-    @classmethod
-    def of(cls, config: PPOConfig, env: BrickEnv) -> PolicySpec:
-        """The spec of a learner trained with ``config`` on ``env``."""
-        return cls(config.head, env.max_bricks, tuple(config.hidden), config.activation)
-
-    def build(self) -> tuple[ActorCritic, ActionHead]:
-        """The network and head."""
-        head = make_head(self.head, self.max_bricks)
-        return ActorCritic(head.num_logits, self.hidden, self.activation), head
-
-
 @struct.dataclass
-class Trainer:
+class PPOTrainer:
     """A PPO run on one task, as pure functions of a :class:`Runner`.
 
     ``init`` builds per-seed runners (parameters initialized eagerly, outside
@@ -572,7 +458,7 @@ class Trainer:
         keys = key[None] if key.ndim == 0 else key
         return self.init_many(batch_trainer(self, keys.shape[0]), keys)
 
-    def init_many(self, trainers: Trainer, keys: jax.Array) -> Runner:
+    def init_many(self, trainers: PPOTrainer, keys: jax.Array) -> Runner:
         """Runners for trainers batched ``[B]`` (see :func:`stack_trainers`), one key each."""
         pairs = jax.vmap(jax.random.split)(keys)
         learners = self.init_learners(pairs[:, 0])
@@ -660,7 +546,7 @@ class Trainer:
 
     def policy_specs(self) -> dict[str, PolicySpec]:
         """How to rebuild each policy's network, by direction."""
-        return {self.env.direction: PolicySpec.of(self.config, self.env)}
+        return {self.env.direction: PolicySpec.of(self.config, self.env.max_bricks)}
 
     def __call__(
         self, key: jax.Array
@@ -675,44 +561,14 @@ class Trainer:
         return run_batched(trainers, runner, self.config.num_updates)
 
 
-# --------------------------------------------------------------------------------------------
-# Many runs in one program (shared by every trainer with run/final_evaluations)
-# --------------------------------------------------------------------------------------------
-
-
-def batch_trainer(trainer: Any, size: int) -> Any:
-    """``trainer`` repeated ``size`` times along a new leading axis of its traced part."""
-    return jax.tree.map(lambda x: jnp.broadcast_to(x, (size, *jnp.shape(x))), trainer)
-
-
-def stack_trainers(trainers: Sequence[Any]) -> Any:
-    """Trainers of one static configuration (different structures of one padded size,
-    say) stacked along a new leading axis, for :func:`run_batched`."""
-    return jax.tree.map(lambda *x: jnp.stack(x), *trainers)
-
-
-def _run_and_evaluate(trainer: Any, runner: Any, num_updates: int) -> tuple[Any, Any, Any]:
-    runner, metrics = trainer.run(runner, num_updates)
-    return runner, metrics, trainer.final_evaluations(runner)
-
-
 _start_jitted = jax.jit(
     lambda trainers, learners, keys: jax.vmap(lambda t, lrn, k: t._start(lrn, k))(
         trainers, learners, keys
     )
 )
 
-run_batched = jax.jit(
-    lambda trainers, runners, num_updates: jax.vmap(
-        lambda t, r: _run_and_evaluate(t, r, num_updates)
-    )(trainers, runners),
-    static_argnums=(2,),
-)
-"""``run_batched(trainers [B], runners [B], num_updates)``: every run trained and
-evaluated in one compiled program; metrics ``[B, U]``, evaluations ``[B, episodes]``."""
 
-
-def make_train(config: PPOConfig, env: BrickEnv, env_params: EnvParams) -> Trainer:
+def make_train(config: PPOConfig, env: BrickEnv, env_params: EnvParams) -> PPOTrainer:
     """The training run for ``config`` on ``env``: call the result with a key."""
     config.validate()
-    return Trainer(config, env, env_params)
+    return PPOTrainer(config, env, env_params)

@@ -14,7 +14,6 @@ the two can be compared on the same code.
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 from typing import Any
 
@@ -22,16 +21,14 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from reverse_rl.agents.config import PPOConfig, RRLConfig
 from reverse_rl.agents.distributions import ActionHead
-from reverse_rl.agents.networks import ActorCritic, forward, init_params_batched
+from reverse_rl.agents.networks import ActorCritic, PolicySpec, forward, init_params_batched
 from reverse_rl.agents.ppo import (
     Batch,
     EpisodeWindow,
     Learner,
-    PolicySpec,
-    PPOConfig,
     Transition,
-    batch_trainer,
     collect_rollout,
     compute_gae,
     eval_metrics,
@@ -42,81 +39,17 @@ from reverse_rl.agents.ppo import (
     ppo_loss,
     ppo_update,
     rollout_metrics,
-    run_batched,
     standardize,
     weighted_mean,
 )
+from reverse_rl.agents.trainer import batch_trainer, run_batched
 from reverse_rl.env import rules as R
 from reverse_rl.env.assembly import AssemblyEnv
+from reverse_rl.env.base import BrickEnv
 from reverse_rl.env.disassembly import DisassemblyEnv
 from reverse_rl.env.types import EnvParams, Observation
 from reverse_rl.env.wrappers import AutoReset, AutoResetState
 from reverse_rl.evaluation import EpisodeStats, evaluate, run_episode
-
-ASSEMBLY_UPDATES = ("ppo", "awr", "bc")
-REVERSALS = ("corrected", "reference")
-
-# --------------------------------------------------------------------------------------------
-# Config
-# --------------------------------------------------------------------------------------------
-
-
-@dataclasses.dataclass(frozen=True)
-class RRLConfig:
-    """Reverse RL: one PPO config for both learners, and how the reversal trains assembly."""
-
-    ppo: PPOConfig = dataclasses.field(default_factory=lambda: PPOConfig(total_timesteps=50_000))
-    """Rollouts and optimization of both learners (the paper uses one set for both)."""
-    disassembly_head: str = "factorized"
-    """Disassembly action head: ``factorized`` (the paper's three branches) or ``brick``."""
-    assembly_head: str = "joint"
-    """Assembly action head: ``joint`` (the corrected method's: one categorical over every
-    ``(brick, target, position)``), ``autoregressive`` or ``factorized`` (the paper's three
-    independent branches, which mix the branches of different correct placements)."""
-    assembly_update: str = "awr"
-    """How reversed experience trains assembly: ``awr`` (advantage-weighted regression,
-    the corrected method's), ``ppo`` (the paper's clipped surrogate on GAE advantages) or
-    ``bc`` (cloning)."""
-    reversal: str = "corrected"
-    """``corrected`` (per episode, sanitized, own log-probabilities) or ``reference``
-    (the published update, kept as an ablation)."""
-    awr_beta: float = 1.0
-    """AWR temperature on standardized advantages."""
-    awr_max_weight: float = 20.0
-    """AWR's clip on ``exp(advantage / beta)``."""
-
-    @property
-    def num_updates(self) -> int:
-        """Rollouts (and updates of both learners) in the run."""
-        return self.ppo.num_updates
-
-    @property
-    def eval_episodes(self) -> int:
-        """Deterministic episodes of each final evaluation."""
-        return self.ppo.eval_episodes
-
-    def learner_config(self, direction: str) -> PPOConfig:
-        """The PPO config of one learner: the shared one with its head."""
-        head = self.disassembly_head if direction == "disassembly" else self.assembly_head
-        return dataclasses.replace(self.ppo, head=head)
-
-    def validate(self) -> None:
-        """Raise ``ValueError`` naming the first field whose value cannot work."""
-        self.ppo.validate()
-        if self.disassembly_head not in ("factorized", "brick", "joint", "autoregressive"):
-            raise ValueError(f"unknown disassembly_head {self.disassembly_head!r}")
-        if self.assembly_head not in ("factorized", "joint", "autoregressive"):
-            raise ValueError(
-                f"assembly_head must be factorized, joint or autoregressive (an assembly "
-                f"action needs all three branches), got {self.assembly_head!r}"
-            )
-        if self.assembly_update not in ASSEMBLY_UPDATES:
-            raise ValueError(f"assembly_update must be one of {', '.join(ASSEMBLY_UPDATES)}")
-        if self.reversal not in REVERSALS:
-            raise ValueError(f"reversal must be one of {', '.join(REVERSALS)}")
-        if not self.awr_beta > 0 or not self.awr_max_weight > 0:
-            raise ValueError("awr_beta and awr_max_weight must be positive")
-
 
 # --------------------------------------------------------------------------------------------
 # The reversal (pure, one environment column; vmap over columns)
@@ -350,8 +283,9 @@ class RRLTrainer:
         """How to rebuild each policy's network, by direction."""
         return {
             "disassembly": PolicySpec.of(self.config.learner_config("disassembly"),
-                                         self.disassembly_env),
-            "assembly": PolicySpec.of(self.config.learner_config("assembly"), self.assembly_env),
+                                         self.disassembly_env.max_bricks),
+            "assembly": PolicySpec.of(self.config.learner_config("assembly"),
+                                      self.assembly_env.max_bricks),
         }  # fmt: skip
 
     def init(self, key: jax.Array) -> RRLRunner:
@@ -565,22 +499,11 @@ _start_jitted = jax.jit(
 )
 
 
-def make_rrl_train(
-    config: RRLConfig,
-    structure: Any,
-    rules: str = "reference",
-    mask: str = "none",
-    max_steps: int | None = None,
-    max_bricks: int | None = None,
-    reward_mode: str = "per_step",
-) -> RRLTrainer:
-    """Reverse RL on ``structure`` (preset, path, array or Structure)."""
-    from reverse_rl.env import make
-
+def make_rrl_train(config: RRLConfig, env: BrickEnv, env_params: EnvParams) -> RRLTrainer:
+    """Reverse RL on the disassembly task ``env`` with ``env_params``: call the result with
+    a key. The assembly learner's environment has the same size, rules and mask."""
     config.validate()
-    dis_env, params = make("disassembly", structure, rules=rules, mask=mask,
-                           max_bricks=max_bricks, max_steps=max_steps,
-                           reward_mode=reward_mode)  # fmt: skip
-    assert isinstance(dis_env, DisassemblyEnv)
-    asm_env = AssemblyEnv(max_bricks=dis_env.max_bricks, rules=rules, mask=mask)
-    return RRLTrainer(config, dis_env, asm_env, params)
+    if not isinstance(env, DisassemblyEnv):
+        raise ValueError(f"Reverse RL learns from disassembly; got a {env.direction} environment")
+    asm_env = AssemblyEnv(max_bricks=env.max_bricks, rules=env.rules, mask=env.mask)
+    return RRLTrainer(config, env, asm_env, env_params)

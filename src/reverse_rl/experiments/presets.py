@@ -12,7 +12,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
-from reverse_rl.agents.ppo import PPOConfig
+from reverse_rl.agents.config import PPOConfig, RRLConfig
 
 PRESETS = ("paper", "fast")
 """Preset names, the first the default."""
@@ -91,7 +91,7 @@ def padded_bricks(preset: str, bricks: int) -> int:
 
 def rrl_config(
     preset: str, reversal: str, ppo: PPOConfig, assembly_update: str | None = None
-) -> Any:
+) -> RRLConfig:
     """Reverse RL settings of ``preset`` with ``ppo`` as both learners' PPO config.
 
     The corrected method trains assembly by advantage-weighted regression (every
@@ -101,8 +101,6 @@ def rrl_config(
     be no correct placement at all (the factorized head solved 4 of 8 seeds on 10
     bricks, the joint head 8 of 8, at 50k steps). The published variant
     (``reversal="reference"``) keeps the paper's PPO update and three-branch heads."""
-    from reverse_rl.agents.reverse import RRLConfig
-
     _check(preset)
     if reversal == "reference":
         return RRLConfig(ppo=ppo, reversal="reference", assembly_update=assembly_update or "ppo",

@@ -153,8 +153,9 @@ def update_experiments(
 
 def build_trainer(exp: Experiment) -> Any:
     """The (unbatched) trainer of one experiment."""
-    from reverse_rl.agents.ppo import PPOConfig, make_train
-    from reverse_rl.agents.reverse import RRLConfig, make_rrl_train
+    from reverse_rl.agents.config import PPOConfig, RRLConfig
+    from reverse_rl.agents.ppo import make_train
+    from reverse_rl.agents.reverse import make_rrl_train
     from reverse_rl.env import make
 
     s = exp.settings()
@@ -164,8 +165,9 @@ def build_trainer(exp: Experiment) -> Any:
         return make_train(_from_dict(PPOConfig, s["ppo"]), env, params)
     rrl = dict(s["rrl"])
     rrl["ppo"] = _from_dict(PPOConfig, rrl["ppo"])
-    return make_rrl_train(_from_dict(RRLConfig, rrl), s["structure"], rules=s["rules"],
-                          mask=s["mask"], max_bricks=s["max_bricks"])  # fmt: skip
+    env, params = make("disassembly", s["structure"], rules=s["rules"], mask=s["mask"],
+                       max_bricks=s["max_bricks"])  # fmt: skip
+    return make_rrl_train(_from_dict(RRLConfig, rrl), env, params)
 
 
 def _from_dict(cls: type, data: dict[str, Any]) -> Any:
@@ -214,7 +216,7 @@ def run_group(group: Sequence[Experiment], out: str) -> dict[str, float]:
     Returns wall seconds by experiment name (the group's time, shared)."""
     import jax
 
-    from reverse_rl.agents.ppo import batch_trainer, run_batched, stack_trainers
+    from reverse_rl.agents.trainer import batch_trainer, run_batched, stack_trainers
 
     start = time.perf_counter()
     trainers = [build_trainer(exp) for exp in group]

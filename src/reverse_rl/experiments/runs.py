@@ -20,7 +20,7 @@ the same compiled program (a shorter last chunk skips its extra steps with a
 ``lax.cond``), so where a run is cut into chunks, or interrupted and resumed,
 never changes its result.
 
-The trainer interface (PPO's :class:`~reverse_rl.agents.ppo.Trainer` and RRL's):
+The trainer interface (:class:`~reverse_rl.agents.trainer.Trainer`):
 ``config.num_updates``, ``config.eval_episodes``, ``init(keys [S])``,
 ``update(runner) -> (runner, metrics)`` for one seed, ``final_evaluations``,
 ``policies`` and ``policy_specs``. The ``eval/*`` metrics of an update must
@@ -57,9 +57,8 @@ import numpy as np
 from flax import struct
 
 from reverse_rl import config as C
-from reverse_rl.agents.distributions import HEAD_KINDS
-from reverse_rl.agents.ppo import PolicySpec, PPOConfig
-from reverse_rl.agents.reverse import ASSEMBLY_UPDATES, REVERSALS
+from reverse_rl.agents.config import ASSEMBLY_UPDATES, HEADS, REVERSALS, PPOConfig
+from reverse_rl.agents.networks import PolicySpec
 from reverse_rl.cli import UsageError
 from reverse_rl.env.params import REWARD_MODES
 from reverse_rl.env.rules import MASKS
@@ -110,7 +109,7 @@ class TrainConfig:
     """Rule set of the environment; the preset's when not given."""
     mask: str | None = dataclasses.field(default=None, metadata={"choices": MASKS})
     """Action mask of the environment; the preset's when not given."""
-    head: str | None = dataclasses.field(default=None, metadata={"choices": tuple(HEAD_KINDS)})
+    head: str | None = dataclasses.field(default=None, metadata={"choices": tuple(HEADS)})
     """Action head of the policy (same as --ppo.head); the preset's when not given."""
     total_timesteps: int | None = None
     """Environment steps per seed (same as --ppo.total-timesteps); the preset's when not given."""
@@ -210,10 +209,8 @@ def resolve(cfg: TrainConfig, ppo_overrides: Mapping[str, Any] | None = None) ->
         value = getattr(cfg, name)
         if value is not None and value < 1:
             raise UsageError(f"{C.option_name(name)}: must be at least 1, got {value}")
-    if cfg.head is not None and cfg.head not in HEAD_KINDS:
-        raise UsageError(
-            f"--head: invalid choice {cfg.head!r} (choose from {', '.join(HEAD_KINDS)})"
-        )
+    if cfg.head is not None and cfg.head not in HEADS:
+        raise UsageError(f"--head: invalid choice {cfg.head!r} (choose from {', '.join(HEADS)})")
     if cfg.force and cfg.resume:
         raise UsageError("--force and --resume exclude each other")
 
@@ -272,8 +269,13 @@ def build_trainer(cfg: TrainConfig) -> Any:
             raise UsageError("algo rrl is not available") from None
         try:
             rrl = presets.rrl_config(cfg.preset, cfg.reversal, cfg.ppo, cfg.assembly_update)
-            return make_rrl_train(rrl, structure, cfg.rules, cfg.mask, cfg.max_steps,
-                                  reward_mode=cfg.reward_mode)  # fmt: skip
+            from reverse_rl.env import make
+
+            env, env_params = make(
+                "disassembly", structure, rules=cfg.rules, mask=cfg.mask,
+                max_steps=cfg.max_steps, reward_mode=cfg.reward_mode,
+            )  # fmt: skip
+            return make_rrl_train(rrl, env, env_params)
         except ValueError as exc:
             raise UsageError(str(exc)) from None
 

@@ -1,0 +1,160 @@
+"""The learners' hyper-parameters: plain frozen dataclasses, importable without JAX.
+
+The command line, run folders and presets build and save these; the trainers in
+:mod:`reverse_rl.agents.ppo` and :mod:`reverse_rl.agents.reverse` read them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+HEADS = ("factorized", "joint", "autoregressive", "brick")
+"""Action heads (see :mod:`reverse_rl.agents.distributions`)."""
+ASSEMBLY_UPDATES = ("ppo", "awr", "bc")
+"""How Reverse RL trains assembly on reversed experience."""
+REVERSALS = ("corrected", "reference")
+"""Reverse RL's reversal: the corrected one, or the published one (an ablation)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class PPOConfig:
+    """Hyper-parameters of one PPO learner. Defaults are Stable-Baselines3's."""
+
+    total_timesteps: int = 100_000
+    """Environment steps to train for; rounded up to whole rollouts, as SB3 does."""
+    num_envs: int = 1
+    """Environments stepped in parallel per rollout."""
+    num_steps: int = 2048
+    """Steps per environment per rollout (SB3's ``n_steps``)."""
+    minibatch_size: int = 64
+    """Samples per gradient step (SB3's ``batch_size``); must divide the rollout."""
+    update_epochs: int = 10
+    """Passes over each rollout (SB3's ``n_epochs``)."""
+    learning_rate: float = 3e-4
+    """Adam step size."""
+    anneal_lr: bool = False
+    """Decay the step size linearly to 0 over the run."""
+    adam_eps: float = 1e-5
+    """Adam's epsilon (SB3 sets 1e-5, not Adam's usual 1e-8)."""
+    gamma: float = 0.99
+    """Discount factor."""
+    gae_lambda: float = 0.95
+    """GAE's lambda."""
+    clip_eps: float = 0.2
+    """PPO's ratio clipping range."""
+    ent_coef: float = 0.0
+    """Weight of the entropy bonus."""
+    vf_coef: float = 0.5
+    """Weight of the value loss."""
+    max_grad_norm: float = 0.5
+    """Clip the global gradient norm (actor and critic together) to this."""
+    normalize_advantages: bool = True
+    """Standardize advantages within each minibatch."""
+    hidden: tuple[int, ...] = (64, 64)
+    """Hidden layer widths of the actor and of the critic (separate networks)."""
+    activation: str = "tanh"
+    """Hidden activation: ``tanh`` or ``relu``."""
+    head: str = "factorized"
+    """Action head: ``factorized`` (SB3 MultiDiscrete), ``joint``, ``autoregressive``, ``brick``."""
+    eval_episodes: int = 10
+    """Deterministic episodes of the final evaluation."""
+
+    @property
+    def batch_size(self) -> int:
+        """Samples per rollout: ``num_envs * num_steps``."""
+        return self.num_envs * self.num_steps
+
+    @property
+    def num_minibatches(self) -> int:
+        """Gradient steps per epoch."""
+        return self.batch_size // self.minibatch_size
+
+    @property
+    def num_updates(self) -> int:
+        """Rollouts (and updates) in the run."""
+        return max(1, math.ceil(self.total_timesteps / self.batch_size))
+
+    def validate(self) -> None:
+        """Raise ``ValueError`` naming the first field whose value cannot work."""
+        positive = ("total_timesteps", "num_envs", "num_steps", "minibatch_size", "update_epochs",
+                    "eval_episodes")  # fmt: skip
+        for name in positive:
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
+        if self.batch_size % self.minibatch_size:
+            raise ValueError(
+                f"minibatch_size {self.minibatch_size} must divide num_envs * num_steps "
+                f"= {self.batch_size}"
+            )
+        for name in ("learning_rate", "adam_eps", "clip_eps", "max_grad_norm"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
+        for name in ("gamma", "gae_lambda"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)}")
+        if self.ent_coef < 0 or self.vf_coef < 0:
+            raise ValueError("ent_coef and vf_coef must be non-negative")
+        if not self.hidden or any(h < 1 for h in self.hidden):
+            raise ValueError(f"hidden must be positive widths, got {self.hidden}")
+        if self.activation not in ("tanh", "relu"):
+            raise ValueError(f"activation must be tanh or relu, got {self.activation!r}")
+        if self.head not in HEADS:
+            raise ValueError(f"unknown head kind {self.head!r}; expected one of {sorted(HEADS)}")
+
+
+@dataclasses.dataclass(frozen=True)
+class RRLConfig:
+    """Reverse RL: one PPO config for both learners, and how the reversal trains assembly."""
+
+    ppo: PPOConfig = dataclasses.field(default_factory=lambda: PPOConfig(total_timesteps=50_000))
+    """Rollouts and optimization of both learners (the paper uses one set for both)."""
+    disassembly_head: str = "factorized"
+    """Disassembly action head: ``factorized`` (the paper's three branches) or ``brick``."""
+    assembly_head: str = "joint"
+    """Assembly action head: ``joint`` (the corrected method's: one categorical over every
+    ``(brick, target, position)``), ``autoregressive`` or ``factorized`` (the paper's three
+    independent branches, which mix the branches of different correct placements)."""
+    assembly_update: str = "awr"
+    """How reversed experience trains assembly: ``awr`` (advantage-weighted regression,
+    the corrected method's), ``ppo`` (the paper's clipped surrogate on GAE advantages) or
+    ``bc`` (cloning)."""
+    reversal: str = "corrected"
+    """``corrected`` (per episode, sanitized, own log-probabilities) or ``reference``
+    (the published update, kept as an ablation)."""
+    awr_beta: float = 1.0
+    """AWR temperature on standardized advantages."""
+    awr_max_weight: float = 20.0
+    """AWR's clip on ``exp(advantage / beta)``."""
+
+    @property
+    def num_updates(self) -> int:
+        """Rollouts (and updates of both learners) in the run."""
+        return self.ppo.num_updates
+
+    @property
+    def eval_episodes(self) -> int:
+        """Deterministic episodes of each final evaluation."""
+        return self.ppo.eval_episodes
+
+    def learner_config(self, direction: str) -> PPOConfig:
+        """The PPO config of one learner: the shared one with its head."""
+        head = self.disassembly_head if direction == "disassembly" else self.assembly_head
+        return dataclasses.replace(self.ppo, head=head)
+
+    def validate(self) -> None:
+        """Raise ``ValueError`` naming the first field whose value cannot work."""
+        self.ppo.validate()
+        if self.disassembly_head not in ("factorized", "brick", "joint", "autoregressive"):
+            raise ValueError(f"unknown disassembly_head {self.disassembly_head!r}")
+        if self.assembly_head not in ("factorized", "joint", "autoregressive"):
+            raise ValueError(
+                f"assembly_head must be factorized, joint or autoregressive (an assembly "
+                f"action needs all three branches), got {self.assembly_head!r}"
+            )
+        if self.assembly_update not in ASSEMBLY_UPDATES:
+            raise ValueError(f"assembly_update must be one of {', '.join(ASSEMBLY_UPDATES)}")
+        if self.reversal not in REVERSALS:
+            raise ValueError(f"reversal must be one of {', '.join(REVERSALS)}")
+        if not self.awr_beta > 0 or not self.awr_max_weight > 0:
+            raise ValueError("awr_beta and awr_max_weight must be positive")

@@ -1,61 +1,51 @@
-"""PPO's pure pieces against plain Python, and (slow) that the fast preset learns."""
+"""PPO's learner and trainer: the update on its own rollout, and (slow) that the fast preset
+learns. The pure pieces (GAE, the loss) are tested in test_losses.py."""
 
 from __future__ import annotations
 
 import csv
 from pathlib import Path
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from reverse_rl.agents.ppo import compute_gae
+from reverse_rl.agents.config import PPOConfig
+from reverse_rl.agents.ppo import Learner, make_train
+from reverse_rl.env import make
 from reverse_rl.experiments import runs
 
-
-def gae_loop(rewards, values, next_values, terminated, truncated, gamma, lam):  # type: ignore[no-untyped-def]
-    """GAE one environment and one step at a time, in float64, as the textbook writes it."""
-    steps, envs = rewards.shape
-    advantages = np.zeros((steps, envs))
-    for e in range(envs):
-        following = 0.0
-        for t in reversed(range(steps)):
-            # A terminated step has no future; a truncated one bootstraps from the value of
-            # its true final observation. Neither lets advantage flow in from the next episode.
-            bootstrap = 0.0 if terminated[t, e] else float(next_values[t, e])
-            delta = float(rewards[t, e]) + gamma * bootstrap - float(values[t, e])
-            if terminated[t, e] or truncated[t, e]:
-                following = 0.0
-            following = delta + gamma * lam * following
-            advantages[t, e] = following
-    return advantages, advantages + values
+TINY = PPOConfig(total_timesteps=64, num_envs=2, num_steps=16, minibatch_size=8, update_epochs=2,
+                 hidden=(8,))  # fmt: skip
 
 
-@pytest.mark.parametrize(("seed", "gamma", "lam"), [(0, 0.99, 0.95), (1, 1.0, 1.0), (2, 0.9, 0.0)])
-def test_compute_gae_equals_a_python_loop(seed: int, gamma: float, lam: float) -> None:
-    rng = np.random.default_rng(seed)
-    steps, envs = 37, 5
-    rewards = rng.normal(size=(steps, envs)).astype(np.float32)
-    values = rng.normal(size=(steps, envs)).astype(np.float32)
-    next_values = rng.normal(size=(steps, envs)).astype(np.float32)
-    terminated = rng.random((steps, envs)) < 0.15
-    truncated = ~terminated & (rng.random((steps, envs)) < 0.15)
+def test_trainer_runs_and_reports_every_metric_per_seed() -> None:
+    env, params = make("assembly", "5", max_steps=6)
+    trainer = make_train(TINY, env, params)
+    runner, metrics, finals = trainer(jax.random.split(jax.random.key(0), 2))
+    assert int(runner.update[0]) == TINY.num_updates == 2
+    assert metrics["charts/global_step"].tolist() == [[32, 64], [32, 64]]
+    for name in ("rollout/ep_return_mean", "losses/approx_kl", "losses/explained_variance",
+                 "losses/grad_norm", "eval/return_normalized"):  # fmt: skip
+        assert metrics[name].shape == (2, 2), name
+    assert finals["assembly"].length.shape == (2, TINY.eval_episodes)
+    assert set(trainer.policy_specs()) == {"assembly"}
 
-    adv, ret = compute_gae(
-        jnp.asarray(rewards),
-        jnp.asarray(values),
-        jnp.asarray(next_values),
-        jnp.asarray(terminated),
-        jnp.asarray(truncated),
-        gamma,
-        lam,
-    )
-    want_adv, want_ret = gae_loop(rewards, values, next_values, terminated, truncated, gamma, lam)
-    assert adv.shape == ret.shape == (steps, envs) and adv.dtype == jnp.float32
-    # Equal up to float32 rounding: XLA fuses multiply-adds (one rounding where the loop
-    # has two), so bitwise equality would test the compiler, not GAE.
-    np.testing.assert_allclose(np.asarray(adv), want_adv, rtol=1e-5, atol=1e-5)
-    np.testing.assert_allclose(np.asarray(ret), want_ret, rtol=1e-5, atol=1e-5)
+
+def test_learner_init_is_per_seed_and_its_update_moves_the_parameters() -> None:
+    env, params = make("assembly", "5", max_steps=6)
+    trainer = make_train(TINY, env, params)
+    runner = trainer.init(jax.random.split(jax.random.key(1), 2))
+    leaves = jax.tree.leaves(runner.learner.params)
+    assert all(leaf.shape[0] == 2 for leaf in leaves)
+    assert not np.array_equal(leaves[-1][0], leaves[-1][1])  # seeds differ
+    one = jax.tree.map(lambda x: x[0], runner)
+    new, _ = jax.jit(trainer.update)(one)
+    moved = jax.tree.map(lambda a, b: bool(jnp.any(a != b)), one.learner.params,
+                         new.learner.params)  # fmt: skip
+    assert all(jax.tree.leaves(moved))
+    assert isinstance(trainer.learner, Learner)
 
 
 @pytest.mark.slow

@@ -11,15 +11,14 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from reverse_rl.agents.ppo import make_transition
 from reverse_rl.agents.reverse import (
     reverse_rollout,
     reverse_rollout_reference,
     segment_permutation,
     stale_augmentation,
 )
+from reverse_rl.agents.rollout import make_transition
 from reverse_rl.env import AssemblyEnv, AutoReset, make
-from reverse_rl.env import rules as R
 from reverse_rl.structures import load, random_structure
 
 # Brick 3 sits on 1 and brick 4 on 2 in the 5-brick preset.
@@ -41,11 +40,11 @@ def scripted_rollout(env, params, bricks, skip=0):
     step = jitted_step(wrapped)
     rows = []
     for brick in bricks:
-        obs = ts.observation
+        obs, before = ts.observation, state.env_state
         action = jnp.array([brick, 0, 0], jnp.int32)
         state, ts = step(state, action, params)
         zero = jnp.float32(0.0)
-        rows.append(make_transition(obs, obs.action_mask, action, zero, zero, ts, params))
+        rows.append(make_transition(before, obs, obs.action_mask, action, zero, zero, ts, params))
     return jax.tree.map(lambda *x: jnp.stack(x), *rows[skip:])
 
 
@@ -154,7 +153,7 @@ def test_weighted_reversed_transitions_replay_in_the_assembly_env(n, seed, rules
     np.testing.assert_array_equal(rev.next_features[weighted], traj.features[src[weighted]])
     step = jitted_step(asm_env)
     for i in weighted:
-        start = R.state_from_features(rev.obs.features[i])
+        start = jax.tree.map(lambda x, i=i: x[i], rev.state)
         allowed = rev.obs.action_mask[i][tuple(np.asarray(rev.action[i]))]
         assert bool(allowed), "the assembly's feasible mask forbids the reversed action"
         _, ts = step(start, rev.action[i], params)

@@ -9,7 +9,13 @@ actor-critic learns from it in the same iteration (the paper's Algorithm 1).
 :func:`reverse_rollout` is the corrected reversal; :func:`reverse_rollout_reference`
 reproduces the published update (whole-buffer flip, stale augmentation,
 log-probabilities and values borrowed from the wrong state-action pairs) so that
-the two can be compared on the same code.
+the two can be compared on the same code. Both read the states they swap from
+the rollout's transitions.
+
+The trainer is composed of PPO's parts: the disassembly learner is PPO's
+:meth:`~reverse_rl.agents.ppo.Learner.learn` on its own rollout; the assembly
+learner is the same :func:`~reverse_rl.agents.ppo.update_learner` on the reversed
+batch, with the loss ``assembly_update`` names.
 """
 
 from __future__ import annotations
@@ -21,35 +27,19 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from reverse_rl.agents.config import PPOConfig, RRLConfig
-from reverse_rl.agents.distributions import ActionHead
-from reverse_rl.agents.networks import ActorCritic, PolicySpec, forward, init_params_batched
-from reverse_rl.agents.ppo import (
-    Batch,
-    EpisodeWindow,
-    Learner,
-    Transition,
-    collect_rollout,
-    compute_gae,
-    eval_metrics,
-    explained_variance,
-    greedy_policy,
-    init_opt_state,
-    make_optimizer,
-    ppo_loss,
-    ppo_update,
-    rollout_metrics,
-    standardize,
-    weighted_mean,
-)
-from reverse_rl.agents.trainer import batch_trainer, run_batched
+from reverse_rl.agents.config import RRLConfig
+from reverse_rl.agents.losses import Batch, LossFn, compute_gae, ppo_loss, regression_loss
+from reverse_rl.agents.networks import PolicySpec, forward
+from reverse_rl.agents.ppo import Learner, LearnerState
+from reverse_rl.agents.rollout import EpisodeWindow, Transition, eval_metrics, reset_envs
+from reverse_rl.agents.trainer import LearnerInit, TrainerBase
 from reverse_rl.env import rules as R
 from reverse_rl.env.assembly import AssemblyEnv
 from reverse_rl.env.base import BrickEnv
 from reverse_rl.env.disassembly import DisassemblyEnv
-from reverse_rl.env.types import EnvParams, Observation
+from reverse_rl.env.types import EnvParams, Observation, State
 from reverse_rl.env.wrappers import AutoReset, AutoResetState
-from reverse_rl.evaluation import EpisodeStats, evaluate, run_episode
+from reverse_rl.evaluation import EpisodeStats, run_episode
 
 # --------------------------------------------------------------------------------------------
 # The reversal (pure, one environment column; vmap over columns)
@@ -65,14 +55,18 @@ class ReversedSteps:
     assembly time.
     """
 
+    state: State
+    """[T]: the assembly state before the placement (the disassembly step's next state)."""
     obs: Observation
-    """The assembly observation (and assembly mask) of the state before the placement."""
+    """Its assembly observation (and assembly mask)."""
     action: jax.Array
     """int32 [T, 3]: the augmented action; an allowed placeholder where ``weight`` is 0."""
     reward: jax.Array
     """float32 [T]: the assembly reward of the transition."""
+    next_state: State
+    """[T]: the state the placement leads to (the disassembly step's state)."""
     next_features: jax.Array
-    """float32 [T, F]: the state the placement leads to."""
+    """float32 [T, F]: its features."""
     terminated: jax.Array
     """bool [T]: the placement completes the structure."""
     cut: jax.Array
@@ -118,10 +112,10 @@ def reverse_rollout(
     the segment whose disassembly episode began before the rollout ends open
     (``cut``) and must be bootstrapped. Rewards follow the environment's reward
     mode: per placement, or all of it on completion. The reference rules' extra
-    final disassembly step did nothing and so carries no weight.
+    final disassembly step did nothing and so carries no weight. The states are
+    the transitions' own (``next_state`` before the placement, ``state`` after).
     """
-    before = jax.vmap(R.state_from_features)(traj.next_features)
-    after = jax.vmap(R.state_from_features)(traj.features)
+    before, after = traj.next_state, traj.state
     obs = jax.vmap(assembly_env.observe, in_axes=(0, None))(before, params)
     effective = traj.effective
     completes = effective & jax.vmap(R.is_complete, in_axes=(0, None))(after, params)
@@ -133,9 +127,11 @@ def reverse_rollout(
         placeholder = jax.vmap(first_allowed)(obs.action_mask)
     perm, starts = segment_permutation(traj.terminated | traj.truncated)
     steps = ReversedSteps(
+        state=before,
         obs=obs,
         action=jnp.where(effective[:, None], traj.augmented_action, placeholder),
         reward=jax.vmap(R.step_reward, in_axes=(0, 0, None))(effective, completes, params),
+        next_state=after,
         next_features=traj.features,
         terminated=completes,
         cut=starts & ~completes,
@@ -173,8 +169,7 @@ def reverse_rollout_reference(
     log-probabilities and values are added by the trainer, which owns the
     assembly network.
     """
-    before = jax.vmap(R.state_from_features)(traj.next_features)
-    obs = jax.vmap(assembly_env.observe, in_axes=(0, None))(before, params)
+    obs = jax.vmap(assembly_env.observe, in_axes=(0, None))(traj.next_state, params)
     done = traj.terminated | traj.truncated
     # SB3's GAE cuts where the *next* entry starts an episode; in the flipped buffer
     # the entry after position i is original step T-2-i, which starts an episode
@@ -183,9 +178,11 @@ def reverse_rollout_reference(
     flipped_start = episode_start[::-1]
     next_start = jnp.concatenate([flipped_start[1:], done[-1:]])
     steps = ReversedSteps(
+        state=traj.next_state,
         obs=obs,
         action=stale_augmentation(traj),
         reward=traj.reward,
+        next_state=traj.state,
         next_features=traj.features,
         terminated=jnp.zeros_like(done),
         cut=jnp.zeros_like(done),
@@ -197,62 +194,116 @@ def reverse_rollout_reference(
 
 
 # --------------------------------------------------------------------------------------------
-# Assembly losses
+# The assembly learner's batch
 # --------------------------------------------------------------------------------------------
 
 
-def _value_loss(value: jax.Array, batch: Batch) -> jax.Array:
-    return weighted_mean((batch.target - value) ** 2, batch.weight)
+def corrected_batch(
+    traj: Transition, learner: Learner, params: Any, env: AssemblyEnv, env_params: EnvParams
+) -> tuple[Batch, jax.Array]:
+    """The assembly batch of a disassembly rollout ``[T, E]``, reversed per episode
+    (:func:`reverse_rollout`), with the assembly learner's own log-probabilities and
+    values of the stored ``(s_{t+1}, a^_t)`` pairs and GAE per reversed segment (a
+    segment cut by the rollout boundary bootstraps from its open end).
+
+    Returns the batch ``[T, E]`` (not flattened) and the reversed steps' weights."""
+    cfg = learner.config
+    network, head = learner.network, learner.head
+    rev = jax.vmap(reverse_rollout, in_axes=(1, None, None), out_axes=1)(traj, env, env_params)
+    logits, values = forward(network, params, rev.obs.features)
+    log_prob = jax.vmap(jax.vmap(head.log_prob))(logits, rev.obs.action_mask, rev.action)
+    _, next_values = forward(network, params, rev.next_features)
+    advantages, targets = compute_gae(
+        rev.reward, values, next_values, rev.terminated, rev.cut, cfg.gamma, cfg.gae_lambda
+    )
+    return _batch(rev, learner, log_prob, values, advantages, targets), rev.weight
 
 
-def regression_loss(
+def reference_batch(
+    traj: Transition,
+    learner: Learner,
     params: Any,
-    batch: Batch,
-    network: ActorCritic,
-    head: ActionHead,
-    config: PPOConfig,
-    beta: float | None,
-    max_weight: float,
-) -> tuple[jax.Array, dict[str, jax.Array]]:
-    """Weighted log-likelihood of the reversed actions, plus the value loss.
+    env: AssemblyEnv,
+    env_params: EnvParams,
+    key: jax.Array,
+) -> tuple[Batch, jax.Array]:
+    """The published assembly batch of a disassembly rollout ``[T, E]``: the whole
+    buffer flipped (:func:`reverse_rollout_reference`), with the borrowed numbers.
 
-    With ``beta`` it is advantage-weighted regression: each sample weighs
-    ``min(exp(A / beta), max_weight)`` on standardized advantages, always
-    positive (every weighted reversed action is a correct placement); without it,
-    plain behavioural cloning.
-    """
-    logits, value = forward(network, params, batch.features)
-    log_prob = jax.vmap(head.log_prob)(logits, batch.mask, batch.action)
-    entropy = jax.vmap(head.entropy)(logits, batch.mask)
-    if beta is None:
-        coef = jnp.ones_like(log_prob)
-    else:
-        adv = standardize(batch.advantage, batch.weight)
-        coef = jax.lax.stop_gradient(jnp.minimum(jnp.exp(adv / beta), max_weight))
-    policy_loss = weighted_mean(-coef * log_prob, batch.weight)
-    value_loss = _value_loss(value, batch)
-    entropy_mean = weighted_mean(entropy, batch.weight)
-    loss = policy_loss + config.vf_coef * value_loss - config.ent_coef * entropy_mean
-    return loss, {
-        "losses/policy_loss": policy_loss,
-        "losses/value_loss": value_loss,
-        "losses/entropy": entropy_mean,
-        "losses/approx_kl": weighted_mean(batch.log_prob - log_prob, batch.weight),
-        "losses/clip_fraction": jnp.float32(0.0),
-    }
+    The assembly policy is queried at ``s_t`` (the disassembly observation, under
+    the assembly mask), samples its own action there with ``key`` and keeps that
+    action's log-probability and the value of ``s_t``, stored beside
+    ``(s_{t+1}, a^_t)``; GAE runs over the flipped buffer, bootstrapped at its end
+    with the value of the rollout's last next state. Returns the batch ``[T, E]``
+    and the weights (all 1)."""
+    cfg = learner.config
+    network, head = learner.network, learner.head
+    rev = jax.vmap(reverse_rollout_reference, in_axes=(1, None, None), out_axes=1)(
+        traj, env, env_params
+    )
+    logits_t, values_t = forward(network, params, traj.features)
+    observe = jax.vmap(jax.vmap(env.observe, in_axes=(0, None)), in_axes=(0, None))
+    asm_mask_t = observe(traj.state, env_params).action_mask
+    sample_keys = jax.random.split(key, traj.reward.size)
+    own = jax.vmap(head.sample)(
+        sample_keys, logits_t.reshape(-1, logits_t.shape[-1]),
+        asm_mask_t.reshape(-1, *asm_mask_t.shape[2:]),
+    ).reshape((*traj.reward.shape, 3))  # fmt: skip
+    own_log_prob = jax.vmap(jax.vmap(head.log_prob))(logits_t, asm_mask_t, own)
+    log_prob = own_log_prob[::-1]
+    values = values_t[::-1]
+    _, last_value = forward(network, params, traj.next_features[-1])
+    next_values = jnp.concatenate([values[1:], last_value[None]], axis=0)
+    advantages, targets = compute_gae(
+        rev.reward, values, next_values, rev.terminated, jnp.zeros_like(rev.terminated),
+        cfg.gamma, cfg.gae_lambda,
+    )  # fmt: skip
+    return _batch(rev, learner, log_prob, values, advantages, targets), rev.weight
+
+
+def _batch(
+    rev: ReversedSteps,
+    learner: Learner,
+    log_prob: jax.Array,
+    values: jax.Array,
+    advantages: jax.Array,
+    targets: jax.Array,
+) -> Batch:
+    return Batch(
+        features=rev.obs.features,
+        mask=jax.vmap(jax.vmap(learner.head.compress))(rev.obs.action_mask),
+        action=rev.action,
+        log_prob=log_prob,
+        value=values,
+        advantage=advantages,
+        target=targets,
+        weight=rev.weight,
+    )
+
+
+def assembly_loss(config: RRLConfig) -> LossFn:
+    """The assembly learner's loss: PPO's clipped surrogate, or the regression loss as
+    advantage-weighted regression (``awr``) or cloning (``bc``)."""
+    if config.assembly_update == "ppo":
+        return ppo_loss
+    beta = config.awr_beta if config.assembly_update == "awr" else None
+    return functools.partial(regression_loss, beta=beta, max_weight=config.awr_max_weight)
 
 
 # --------------------------------------------------------------------------------------------
 # Training
 # --------------------------------------------------------------------------------------------
 
+DIRECTIONS = ("disassembly", "assembly")
+"""Reverse RL's two learners, in the order their keys are split."""
+
 
 @struct.dataclass
 class RRLRunner:
     """What an RRL run carries between updates (one seed)."""
 
-    disassembly: Learner
-    assembly: Learner
+    disassembly: LearnerState
+    assembly: LearnerState
     env_state: AutoResetState
     """[E] disassembly environment states."""
     obs: Observation
@@ -265,8 +316,9 @@ class RRLRunner:
 
 
 @struct.dataclass
-class RRLTrainer:
-    """Reverse RL on one structure, with the trainer interface of PPO's ``Trainer``."""
+class RRLTrainer(TrainerBase):
+    """Reverse RL on one structure: two of PPO's learners, one learning disassembly on
+    its own rollouts and one learning assembly from them, reversed."""
 
     config: RRLConfig = struct.field(pytree_node=False)
     disassembly_env: DisassemblyEnv = struct.field(pytree_node=False)
@@ -274,122 +326,49 @@ class RRLTrainer:
     env_params: EnvParams
     """Shared by both directions: the same structure and limits."""
 
-    def parts(self, direction: str) -> tuple[ActorCritic, ActionHead]:
-        """Network and head of the learner for ``direction``."""
-        spec = self.policy_specs()[direction]
-        return spec.build()
+    def learner(self, direction: str) -> Learner:
+        """The learner of ``direction``: the shared PPO config with its head."""
+        return Learner(self.config.learner_config(direction), self.env(direction).max_bricks)
+
+    def env(self, direction: str) -> BrickEnv:
+        """The task of ``direction``."""
+        return self.disassembly_env if direction == "disassembly" else self.assembly_env
+
+    def learners_to_init(self) -> tuple[LearnerInit, ...]:
+        """Disassembly's learner, then assembly's."""
+        return tuple(self.learner(d) for d in DIRECTIONS)
+
+    def start(self, learners: tuple[Any, ...], key: jax.Array) -> RRLRunner:
+        """A seed's runner: both learners and ``num_envs`` fresh disassembly environments."""
+        disassembly, assembly = learners
+        env = AutoReset(self.disassembly_env)
+        key, env_state, obs = reset_envs(env, self.env_params, self.config.ppo.num_envs, key)
+        return RRLRunner(disassembly, assembly, env_state, obs, EpisodeWindow.empty(), key,
+                         jnp.int32(0))  # fmt: skip
 
     def policy_specs(self) -> dict[str, PolicySpec]:
         """How to rebuild each policy's network, by direction."""
-        return {
-            "disassembly": PolicySpec.of(self.config.learner_config("disassembly"),
-                                         self.disassembly_env.max_bricks),
-            "assembly": PolicySpec.of(self.config.learner_config("assembly"),
-                                      self.assembly_env.max_bricks),
-        }  # fmt: skip
+        return {d: self.learner(d).spec for d in DIRECTIONS}
 
-    def init(self, key: jax.Array) -> RRLRunner:
-        """Runners for a batch of seed keys ``[S]``; parameters made eagerly, outside jit."""
-        keys = key[None] if key.ndim == 0 else key
-        return self.init_many(batch_trainer(self, keys.shape[0]), keys)
-
-    def init_many(self, trainers: RRLTrainer, keys: jax.Array) -> RRLRunner:
-        """Runners for trainers batched ``[B]`` (see ``stack_trainers``), one key each."""
-        split = jax.vmap(lambda k: jax.random.split(k, 3))(keys)
-        learners = {}
-        for i, direction in enumerate(("disassembly", "assembly")):
-            network, _ = self.parts(direction)
-            params = init_params_batched(network, split[:, i], self.assembly_env.feature_size)
-            tx = make_optimizer(self.config.learner_config(direction))
-            opt_state = jax.vmap(lambda p, tx=tx: init_opt_state(tx, p))(params)
-            learners[direction] = Learner(params, opt_state)
-        return _start_jitted(trainers, learners["disassembly"], learners["assembly"], split[:, 2])
-
-    def _start(self, disassembly: Learner, assembly: Learner, key: jax.Array) -> RRLRunner:
-        key, reset_key = jax.random.split(key)
-        env = AutoReset(self.disassembly_env)
-        reset_keys = jax.random.split(reset_key, self.config.ppo.num_envs)
-        env_state, ts = jax.vmap(env.reset, in_axes=(0, None))(reset_keys, self.env_params)
-        return RRLRunner(disassembly, assembly, env_state, ts.observation, EpisodeWindow.empty(),
-                         key, jnp.int32(0))  # fmt: skip
-
-    def _evaluate_both(self, runner: RRLRunner, key: jax.Array) -> dict[str, jax.Array]:
-        metrics = {}
-        for direction, env, learner in (
-            ("disassembly", self.disassembly_env, runner.disassembly),
-            ("assembly", self.assembly_env, runner.assembly),
-        ):
-            network, head = self.parts(direction)
-            key, sub = jax.random.split(key)
-            stats = run_episode(env, self.env_params, greedy_policy(network, head, learner.params),
-                                sub)  # fmt: skip
-            metrics.update(eval_metrics(stats, prefix=f"{direction}/eval"))
-        return metrics
+    def policies(self, runner: RRLRunner) -> dict[str, Any]:
+        """Trained parameters by direction (one seed)."""
+        return {"disassembly": runner.disassembly.params, "assembly": runner.assembly.params}
 
     def assembly_batch(
         self, traj: Transition, params: Any, key: jax.Array
     ) -> tuple[Batch, jax.Array]:
-        """The assembly learner's batch from a disassembly rollout ``[T, E]``.
+        """The assembly learner's batch from a disassembly rollout ``[T, E]``, by the
+        configured reversal; ``key`` is only used by the published one.
 
         Returns the flattened batch and the fraction of weighted samples."""
-        cfg = self.config
-        network, head = self.parts("assembly")
-        if cfg.reversal == "corrected":
-            rev = jax.vmap(reverse_rollout, in_axes=(1, None, None), out_axes=1)(
-                traj, self.assembly_env, self.env_params
-            )
-            logits, values = forward(network, params, rev.obs.features)
-            log_prob = jax.vmap(jax.vmap(head.log_prob))(logits, rev.obs.action_mask, rev.action)
-            _, next_values = forward(network, params, rev.next_features)
-            advantages, targets = compute_gae(
-                rev.reward, values, next_values, rev.terminated, rev.cut,
-                cfg.ppo.gamma, cfg.ppo.gae_lambda,
-            )  # fmt: skip
+        learner = self.learner("assembly")
+        if self.config.reversal == "corrected":
+            batch, weight = corrected_batch(traj, learner, params, self.assembly_env,
+                                            self.env_params)  # fmt: skip
         else:
-            rev = jax.vmap(reverse_rollout_reference, in_axes=(1, None, None), out_axes=1)(
-                traj, self.assembly_env, self.env_params
-            )
-            # Borrowed numbers, as published: the assembly policy is queried at s_t (the
-            # disassembly observation), samples its own action there and keeps that
-            # action's log-probability and the value of s_t, stored beside (s_{t+1}, a^_t).
-            logits_t, values_t = forward(network, params, traj.features)
-            asm_mask_t = jax.vmap(jax.vmap(self.assembly_env.observe, in_axes=(0, None)),
-                                  in_axes=(0, None))(
-                jax.vmap(jax.vmap(R.state_from_features))(traj.features), self.env_params
-            ).action_mask  # fmt: skip
-            sample_keys = jax.random.split(key, traj.reward.size)
-            own = jax.vmap(head.sample)(
-                sample_keys, logits_t.reshape(-1, logits_t.shape[-1]),
-                asm_mask_t.reshape(-1, *asm_mask_t.shape[2:]),
-            ).reshape((*traj.reward.shape, 3))  # fmt: skip
-            own_log_prob = jax.vmap(jax.vmap(head.log_prob))(logits_t, asm_mask_t, own)
-            log_prob = own_log_prob[::-1]
-            values = values_t[::-1]
-            _, last_value = forward(network, params, traj.next_features[-1])
-            next_values = jnp.concatenate([values[1:], last_value[None]], axis=0)
-            advantages, targets = compute_gae(
-                rev.reward, values, next_values, rev.terminated, jnp.zeros_like(rev.terminated),
-                cfg.ppo.gamma, cfg.ppo.gae_lambda,
-            )  # fmt: skip
-        batch = Batch(
-            features=rev.obs.features,
-            mask=jax.vmap(jax.vmap(head.compress))(rev.obs.action_mask),
-            action=rev.action,
-            log_prob=log_prob,
-            value=values,
-            advantage=advantages,
-            target=targets,
-            weight=rev.weight,
-        )
-        batch = jax.tree.map(lambda x: x.reshape((-1, *x.shape[2:])), batch)
-        return batch, jnp.mean(rev.weight)
-
-    def _assembly_loss(self) -> Any:
-        cfg = self.config
-        if cfg.assembly_update == "ppo":
-            return ppo_loss
-        beta = cfg.awr_beta if cfg.assembly_update == "awr" else None
-        return functools.partial(regression_loss, beta=beta, max_weight=cfg.awr_max_weight)
+            batch, weight = reference_batch(traj, learner, params, self.assembly_env,
+                                            self.env_params, key)  # fmt: skip
+        return batch.flatten(), jnp.mean(weight)
 
     def update(self, runner: RRLRunner) -> tuple[RRLRunner, dict[str, jax.Array]]:
         """One disassembly rollout; a PPO update of disassembly; the reversal; an
@@ -398,105 +377,45 @@ class RRLTrainer:
         key, rollout_key, dis_key, asm_key, rev_key, eval_key = jax.random.split(runner.key, 6)
         metrics: dict[str, jax.Array] = {
             "charts/global_step": (runner.update + 1) * cfg.ppo.batch_size,
-            **self._evaluate_both(runner, eval_key),
         }
+        # The policies that act in this update, as PPO's curve evaluates them.
+        for direction, state in zip(DIRECTIONS, (runner.disassembly, runner.assembly),
+                                    strict=True):  # fmt: skip
+            eval_key, sub = jax.random.split(eval_key)
+            policy = self.learner(direction).policy(state.params)
+            stats = run_episode(self.env(direction), self.env_params, policy, sub)
+            metrics.update(eval_metrics(stats, prefix=f"{direction}/eval"))
 
         # -- disassembly: PPO on its own rollout --------------------------------------------
-        dis_cfg = cfg.learner_config("disassembly")
-        dis_net, dis_head = self.parts("disassembly")
-        params = runner.disassembly.params
-        env_state, obs, traj = collect_rollout(
-            params, runner.env_state, runner.obs, rollout_key, AutoReset(self.disassembly_env),
-            self.env_params, dis_net, dis_head, cfg.ppo.num_steps,
-        )  # fmt: skip
-        _, next_values = forward(dis_net, params, traj.next_features)
-        advantages, targets = compute_gae(
-            traj.reward, traj.value, next_values, traj.terminated, traj.truncated,
-            cfg.ppo.gamma, cfg.ppo.gae_lambda,
-        )  # fmt: skip
-        actions = traj.action
+        # The published code wrote the augmentation into the action array that the
+        # disassembly buffer stores too.
+        relabel = None
         if cfg.reversal == "reference":
-            # The published code wrote the augmentation into the action array that the
-            # disassembly buffer stores too.
-            actions = jax.vmap(stale_augmentation, in_axes=1, out_axes=1)(traj)
-        dis_batch = Batch(traj.features, traj.mask, actions, traj.log_prob,
-                          traj.value, advantages, targets, jnp.ones_like(traj.reward))  # fmt: skip
-        dis_batch = jax.tree.map(lambda x: x.reshape((-1, *x.shape[2:])), dis_batch)
-        dis_params, dis_opt, dis_losses = ppo_update(
-            params, runner.disassembly.opt_state, dis_batch, dis_key, dis_net, dis_head,
-            make_optimizer(dis_cfg), dis_cfg,
+            relabel = jax.vmap(stale_augmentation, in_axes=1, out_axes=1)
+        disassembly, env_state, obs, window, traj, dis_metrics = self.learner("disassembly").learn(
+            runner.disassembly, runner.env_state, runner.obs, runner.window,
+            AutoReset(self.disassembly_env), self.env_params, rollout_key, dis_key, relabel,
         )  # fmt: skip
-        window = runner.window.add(
-            (traj.terminated | traj.truncated).reshape(-1),
-            traj.episode_return.reshape(-1),
-            traj.episode_length.reshape(-1),
-        )
-        metrics.update({f"disassembly/{k}": v for k, v in rollout_metrics(traj, window).items()})
-        metrics.update({f"disassembly/{k}": v for k, v in dis_losses.items()})
-        metrics["disassembly/losses/explained_variance"] = explained_variance(
-            dis_batch.value, dis_batch.target, dis_batch.weight
-        )
+        metrics.update({f"disassembly/{k}": v for k, v in dis_metrics.items()})
 
-        # -- assembly: the same experience, reversed ----------------------------------------
-        asm_cfg = cfg.learner_config("assembly")
-        asm_net, asm_head = self.parts("assembly")
+        # -- assembly: the same update on the same experience, reversed ---------------------
         asm_batch, used = self.assembly_batch(traj, runner.assembly.params, rev_key)
-        asm_params, asm_opt, asm_losses = ppo_update(
-            runner.assembly.params, runner.assembly.opt_state, asm_batch, asm_key, asm_net,
-            asm_head, make_optimizer(asm_cfg), asm_cfg, self._assembly_loss(),
-        )  # fmt: skip
-        metrics.update({f"assembly/{k}": v for k, v in asm_losses.items()})
-        metrics["assembly/losses/explained_variance"] = explained_variance(
-            asm_batch.value, asm_batch.target, asm_batch.weight
+        assembly, asm_losses = self.learner("assembly").update(
+            runner.assembly, asm_batch, asm_key, assembly_loss(cfg)
         )
+        metrics.update({f"assembly/{k}": v for k, v in asm_losses.items()})
         metrics["assembly/rollout/weighted_fraction"] = used
 
-        runner = RRLRunner(
-            disassembly=Learner(dis_params, dis_opt),
-            assembly=Learner(asm_params, asm_opt),
-            env_state=env_state,
-            obs=obs,
-            window=window,
-            key=key,
-            update=runner.update + 1,
-        )
+        runner = RRLRunner(disassembly, assembly, env_state, obs, window, key, runner.update + 1)
         return runner, metrics
-
-    def run(self, runner: RRLRunner, num_updates: int) -> tuple[RRLRunner, dict[str, jax.Array]]:
-        """``num_updates`` updates by ``lax.scan`` (one seed)."""
-        return jax.lax.scan(lambda r, _: self.update(r), runner, None, length=num_updates)
 
     def final_evaluations(self, runner: RRLRunner) -> dict[str, EpisodeStats]:
         """Deterministic final evaluation of both policies on their own tasks (one seed)."""
-        out = {}
-        for direction, env, learner in (
-            ("disassembly", self.disassembly_env, runner.disassembly),
-            ("assembly", self.assembly_env, runner.assembly),
-        ):
-            network, head = self.parts(direction)
-            policy = greedy_policy(network, head, learner.params)
-            out[direction] = evaluate(env, self.env_params, policy, runner.key,
-                                      self.config.eval_episodes)  # fmt: skip
-        return out
-
-    def policies(self, runner: RRLRunner) -> dict[str, Any]:
-        """Trained parameters by direction (one seed)."""
-        return {"disassembly": runner.disassembly.params, "assembly": runner.assembly.params}
-
-    def __call__(
-        self, key: jax.Array
-    ) -> tuple[RRLRunner, dict[str, jax.Array], dict[str, EpisodeStats]]:
-        """Train from scratch: seeds ``[S]`` (or one key), everything in one jitted call."""
-        runner = self.init(key)
-        trainers = batch_trainer(self, runner.key.shape[0])
-        return run_batched(trainers, runner, self.config.num_updates)
-
-
-_start_jitted = jax.jit(
-    lambda trainers, dis, asm, keys: jax.vmap(lambda t, d, a, k: t._start(d, a, k))(
-        trainers, dis, asm, keys
-    )
-)
+        return {
+            d: self.learner(d).evaluate(state.params, self.env(d), self.env_params, runner.key,
+                                        self.config.eval_episodes)
+            for d, state in zip(DIRECTIONS, (runner.disassembly, runner.assembly), strict=True)
+        }  # fmt: skip
 
 
 def make_rrl_train(config: RRLConfig, env: BrickEnv, env_params: EnvParams) -> RRLTrainer:

@@ -1,14 +1,18 @@
-"""What every trainer offers, and running many trainers in one compiled program.
+"""What every trainer offers, the running machinery they share, and running many
+trainers in one compiled program.
 
 PPO's :class:`~reverse_rl.agents.ppo.PPOTrainer` and Reverse RL's
 :class:`~reverse_rl.agents.reverse.RRLTrainer` both satisfy :class:`Trainer`;
-the experiment layer drives them only through it.
+the experiment layer drives them only through it. Both get ``init``,
+``init_many``, ``run`` and ``__call__`` from :class:`TrainerBase`, so how a run
+is initialized, scanned and batched over seeds is written once.
 """
 
 from __future__ import annotations
 
+import abc
 from collections.abc import Sequence
-from typing import Any, Protocol
+from typing import Any, Protocol, TypeVar
 
 import jax
 import jax.numpy as jnp
@@ -52,6 +56,11 @@ class Trainer(Protocol):
         are initialized eagerly, outside any vmapped jit."""
         ...
 
+    def init_many(self, trainers: Any, keys: jax.Array) -> Any:
+        """Runners for this trainer's kind batched ``[B]`` (:func:`stack_trainers`),
+        one seed key each."""
+        ...
+
     def update(self, runner: Any) -> tuple[Any, dict[str, jax.Array]]:
         """One rollout and one update of one seed."""
         ...
@@ -73,18 +82,111 @@ class Trainer(Protocol):
         ...
 
 
-def batch_trainer(trainer: Any, size: int) -> Any:
+class LearnerInit(Protocol):
+    """The part of a learner that :meth:`TrainerBase.init_many` needs."""
+
+    def init(self, keys: jax.Array) -> Any:
+        """Initial parameters and optimizer states for keys ``[S]``, made eagerly."""
+        ...
+
+
+TrainerT = TypeVar("TrainerT", bound=Trainer)
+
+
+class TrainerBase(abc.ABC):
+    """The running machinery of a :class:`Trainer`, written once.
+
+    A trainer (a ``flax.struct`` dataclass whose traced fields are its
+    environment parameters) supplies its ``config``, the learners whose
+    parameters a run starts from (:meth:`learners_to_init`), how one seed's
+    runner starts from them (:meth:`start`), and the per-seed ``update``,
+    ``final_evaluations``, ``policies`` and ``policy_specs``.
+    """
+
+    config: TrainerConfig
+
+    @abc.abstractmethod
+    def learners_to_init(self) -> tuple[LearnerInit, ...]:
+        """The learners whose initial states :meth:`start` receives, in the order
+        their keys are split from each seed key."""
+
+    @abc.abstractmethod
+    def start(self, learners: tuple[Any, ...], key: jax.Array) -> Any:
+        """One seed's runner from its initial learner states (traced and vmapped by
+        :meth:`init_many`); ``key`` is the seed's key left after the learners'."""
+
+    @abc.abstractmethod
+    def update(self, runner: Any) -> tuple[Any, dict[str, jax.Array]]:
+        """One rollout and one update of one seed."""
+
+    @abc.abstractmethod
+    def final_evaluations(self, runner: Any) -> dict[str, EpisodeStats]:
+        """The final deterministic evaluation of each policy, by direction (one seed)."""
+
+    @abc.abstractmethod
+    def policies(self, runner: Any) -> dict[str, Any]:
+        """The trained parameters by direction (one seed)."""
+
+    @abc.abstractmethod
+    def policy_specs(self) -> dict[str, PolicySpec]:
+        """How to rebuild each policy's network, by direction."""
+
+    def init(self, key: jax.Array) -> Any:
+        """Runners for a batch of seed keys ``[S]`` (a single key gives ``S = 1``);
+        parameters are initialized eagerly, outside any vmapped jit."""
+        keys = key[None] if key.ndim == 0 else key
+        return self.init_many(batch_trainer(self, keys.shape[0]), keys)
+
+    def init_many(self, trainers: Any, keys: jax.Array) -> Any:
+        """Runners for trainers of this kind batched ``[B]`` (see :func:`stack_trainers`),
+        one seed key each.
+
+        Each seed key is split into one key per learner (in the order of
+        :meth:`learners_to_init`) and one for the runner. Parameters are made
+        here, eagerly: a batched QR inside a vmapped jit deadlocked XLA's CPU
+        pool on 2 cores. Only the environments start inside the jitted vmap.
+        """
+        parts = self.learners_to_init()
+        split = jax.vmap(lambda k: jax.random.split(k, len(parts) + 1))(keys)
+        learners = tuple(part.init(split[:, i]) for i, part in enumerate(parts))
+        return _start_jitted(trainers, learners, split[:, len(parts)])
+
+    def run(self, runner: Any, num_updates: int) -> tuple[Any, dict[str, jax.Array]]:
+        """``num_updates`` updates by ``lax.scan`` (one seed); metrics stacked ``[U]``."""
+        return jax.lax.scan(lambda r, _: self.update(r), runner, None, length=num_updates)
+
+    def __call__(self, key: jax.Array) -> tuple[Any, dict[str, jax.Array], dict[str, EpisodeStats]]:
+        """Train from scratch: seeds ``[S]`` (or one key), all updates in one jitted call.
+
+        Returns the final runners, the metrics ``[S, U]`` and the final
+        evaluations by direction ``[S, eval_episodes]``.
+        """
+        runner = self.init(key)
+        trainers = batch_trainer(self, runner.key.shape[0])
+        return run_batched(trainers, runner, self.config.num_updates)
+
+
+_start_jitted = jax.jit(
+    lambda trainers, learners, keys: jax.vmap(lambda t, lrn, k: t.start(lrn, k))(
+        trainers, learners, keys
+    )
+)
+
+
+def batch_trainer(trainer: TrainerT, size: int) -> TrainerT:
     """``trainer`` repeated ``size`` times along a new leading axis of its traced part."""
     return jax.tree.map(lambda x: jnp.broadcast_to(x, (size, *jnp.shape(x))), trainer)
 
 
-def stack_trainers(trainers: Sequence[Any]) -> Any:
+def stack_trainers(trainers: Sequence[TrainerT]) -> TrainerT:
     """Trainers of one static configuration (different structures of one padded size,
     say) stacked along a new leading axis, for :func:`run_batched`."""
     return jax.tree.map(lambda *x: jnp.stack(x), *trainers)
 
 
-def _run_and_evaluate(trainer: Any, runner: Any, num_updates: int) -> tuple[Any, Any, Any]:
+def _run_and_evaluate(
+    trainer: Trainer, runner: Any, num_updates: int
+) -> tuple[Any, dict[str, jax.Array], dict[str, EpisodeStats]]:
     runner, metrics = trainer.run(runner, num_updates)
     return runner, metrics, trainer.final_evaluations(runner)
 

@@ -4,6 +4,7 @@ learns. The pure pieces (GAE, the loss) are tested in test_losses.py."""
 from __future__ import annotations
 
 import csv
+import dataclasses
 from pathlib import Path
 
 import jax
@@ -11,9 +12,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from reverse_rl.agents.config import PPOConfig
+from reverse_rl.agents.config import PPOConfig, RRLConfig
+from reverse_rl.agents.networks import forward
 from reverse_rl.agents.ppo import Learner, make_train
-from reverse_rl.env import make
+from reverse_rl.agents.reverse import make_rrl_train
+from reverse_rl.env import AutoReset, make
 from reverse_rl.experiments import runs
 
 TINY = PPOConfig(total_timesteps=64, num_envs=2, num_steps=16, minibatch_size=8, update_epochs=2,
@@ -46,6 +49,43 @@ def test_learner_init_is_per_seed_and_its_update_moves_the_parameters() -> None:
                          new.learner.params)  # fmt: skip
     assert all(jax.tree.leaves(moved))
     assert isinstance(trainer.learner, Learner)
+
+
+@pytest.mark.parametrize("direction", ["assembly", "disassembly"])
+def test_terminal_timeouts_drop_only_the_bootstrap_of_truncated_steps(direction: str) -> None:
+    env, params = make(direction, "5", max_steps=3)  # no mask: most episodes time out
+    learner = Learner(TINY, env.max_bricks)
+    trainer = make_train(TINY, env, params)
+    runner = jax.tree.map(lambda x: x[0], trainer.init(jax.random.key(2)))
+    _, _, _, _, traj, _ = learner.learn(
+        runner.learner, runner.env_state, runner.obs, runner.window, AutoReset(env), params,
+        jax.random.key(3), jax.random.key(4),
+    )  # fmt: skip
+    p = runner.learner.params
+    boot = learner.own_batch(p, traj)
+    term = Learner(dataclasses.replace(TINY, timeouts="terminal"), env.max_bricks).own_batch(
+        p, traj
+    )
+    truncated = np.asarray(traj.truncated).reshape(-1)
+    assert truncated.any()
+    _, next_values = forward(learner.network, p, traj.next_features)
+    # At a truncated step the two differ by exactly the discounted bootstrap ...
+    np.testing.assert_allclose(
+        (boot.advantage - term.advantage)[truncated],
+        TINY.gamma * np.asarray(next_values).reshape(-1)[truncated], rtol=1e-5, atol=1e-6,
+    )  # fmt: skip
+    # ... and where no episode in the column is truncated, they agree exactly.
+    untouched = ~np.asarray(traj.truncated).any(axis=0)
+    same = np.broadcast_to(untouched, traj.truncated.shape).reshape(-1)
+    np.testing.assert_array_equal(boot.advantage[same], term.advantage[same])
+
+
+def test_timeouts_is_validated_and_reaches_both_rrl_learners() -> None:
+    with pytest.raises(ValueError, match="timeouts must be one of bootstrap, terminal"):
+        dataclasses.replace(TINY, timeouts="ignore").validate()
+    rrl = make_rrl_train(RRLConfig(ppo=dataclasses.replace(TINY, timeouts="terminal")),
+                         *make("disassembly", "5"))  # fmt: skip
+    assert {rrl.learner(d).config.timeouts for d in ("disassembly", "assembly")} == {"terminal"}
 
 
 @pytest.mark.slow

@@ -15,6 +15,8 @@ ASSEMBLY_UPDATES = ("ppo", "awr", "bc")
 """How Reverse RL trains assembly on reversed experience."""
 REVERSALS = ("corrected", "reference")
 """Reverse RL's reversal: the corrected one, or the published one (an ablation)."""
+TIMEOUTS = ("bootstrap", "terminal")
+"""What a learner makes of an episode cut by the step limit (:attr:`PPOConfig.timeouts`)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -51,6 +53,12 @@ class PPOConfig:
     """Clip the global gradient norm (actor and critic together) to this."""
     normalize_advantages: bool = True
     """Standardize advantages within each minibatch."""
+    timeouts: str = dataclasses.field(default="bootstrap", metadata={"choices": TIMEOUTS})
+    """An episode cut by the step limit: ``bootstrap`` (its last step is bootstrapped
+    with the value of its true final observation) or ``terminal`` (the limit is treated
+    as a termination, as the published runs did: SB3 1.6.2 never saw a time limit
+    through gym_unity). Only a learner's own rollouts have time limits; Reverse RL's
+    reversed assembly segments never end at one, so its assembly learner is unaffected."""
     hidden: tuple[int, ...] = (64, 64)
     """Hidden layer widths of the actor and of the critic (separate networks)."""
     activation: str = "tanh"
@@ -101,6 +109,10 @@ class PPOConfig:
             raise ValueError(f"activation must be tanh or relu, got {self.activation!r}")
         if self.head not in HEADS:
             raise ValueError(f"unknown head kind {self.head!r}; expected one of {sorted(HEADS)}")
+        if self.timeouts not in TIMEOUTS:
+            raise ValueError(
+                f"timeouts must be one of {', '.join(TIMEOUTS)}, got {self.timeouts!r}"
+            )
 
 
 @dataclasses.dataclass(frozen=True)

@@ -4,7 +4,8 @@ The learner behaves like Stable-Baselines3's PPO when configured like it (the
 ``paper`` preset): the same networks and initialization, Adam with eps 1e-5,
 global gradient-norm clipping, per-minibatch advantage normalization, shuffled
 minibatches over every epoch, and truncated episodes bootstrapped with the
-value of their true final observation.
+value of their true final observation (with ``timeouts="terminal"``, the
+published runs' behaviour, a time limit is a termination instead).
 
 Layout, top to bottom: the update (:func:`update_learner`, the one update of
 every learner, PPO's and both of Reverse RL's); a :class:`Learner` (network,
@@ -199,11 +200,17 @@ class Learner:
     def own_batch(self, params: Any, traj: Transition, action: jax.Array | None = None) -> Batch:
         """The flat PPO batch of a rollout ``[T, E]`` this learner collected with
         ``params``: GAE with the value of each step's true next state, every sample of
-        weight 1, and ``action`` (default the rollout's) as the actions taken."""
+        weight 1, and ``action`` (default the rollout's) as the actions taken.
+
+        A step cut by the time limit bootstraps (``timeouts="bootstrap"``) or ends its
+        episode like a termination (``"terminal"``)."""
         cfg = self.config
         _, next_values = forward(self.network, params, traj.next_features)
+        terminated = traj.terminated
+        if cfg.timeouts == "terminal":
+            terminated = terminated | traj.truncated
         advantages, targets = compute_gae(
-            traj.reward, traj.value, next_values, traj.terminated, traj.truncated,
+            traj.reward, traj.value, next_values, terminated, traj.truncated,
             cfg.gamma, cfg.gae_lambda,
         )  # fmt: skip
         batch = Batch(

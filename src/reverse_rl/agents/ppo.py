@@ -41,7 +41,7 @@ from reverse_rl.agents.rollout import (
     reset_envs,
     rollout_metrics,
 )
-from reverse_rl.agents.trainer import LearnerInit, TrainerBase
+from reverse_rl.agents.trainer import LearnerInit, RunnerBase, TrainerBase
 from reverse_rl.env.base import BrickEnv
 from reverse_rl.env.types import EnvParams, Observation
 from reverse_rl.env.wrappers import AutoReset, AutoResetState
@@ -269,18 +269,11 @@ class Learner:
 
 
 @struct.dataclass
-class Runner:
-    """Everything a PPO run carries from one update to the next (one seed)."""
+class Runner(RunnerBase):
+    """Everything a PPO run carries from one update to the next (one seed): its
+    learner, and the environments it collects rollouts in."""
 
     learner: LearnerState
-    env_state: AutoResetState
-    """[E] batched environment states."""
-    obs: Observation
-    """[E] the observations the next rollout starts from."""
-    window: EpisodeWindow
-    key: jax.Array
-    update: jax.Array
-    """int32 []: updates done."""
 
 
 @struct.dataclass
@@ -311,7 +304,7 @@ class PPOTrainer(TrainerBase):
         (learner,) = learners
         env = AutoReset(self.env)
         key, env_state, obs = reset_envs(env, self.env_params, self.config.num_envs, key)
-        return Runner(learner, env_state, obs, EpisodeWindow.empty(), key, jnp.int32(0))
+        return Runner(env_state, obs, EpisodeWindow.empty(), key, jnp.int32(0), learner)
 
     def update(self, runner: Runner) -> tuple[Runner, dict[str, jax.Array]]:
         """One rollout with the current policy, then one PPO update (one seed)."""
@@ -331,7 +324,7 @@ class PPOTrainer(TrainerBase):
             **metrics,
             **eval_metrics(stats),
         }
-        return Runner(state, env_state, obs, window, key, runner.update + 1), metrics
+        return Runner(env_state, obs, window, key, runner.update + 1, state), metrics
 
     def final_evaluations(self, runner: Runner) -> dict[str, EpisodeStats]:
         """``eval_episodes`` deterministic episodes of the final policy on its own task

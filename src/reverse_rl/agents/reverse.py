@@ -32,13 +32,13 @@ from reverse_rl.agents.losses import Batch, LossFn, compute_gae, ppo_loss, regre
 from reverse_rl.agents.networks import PolicySpec, forward
 from reverse_rl.agents.ppo import Learner, LearnerState
 from reverse_rl.agents.rollout import EpisodeWindow, Transition, eval_metrics, reset_envs
-from reverse_rl.agents.trainer import LearnerInit, TrainerBase
+from reverse_rl.agents.trainer import LearnerInit, RunnerBase, TrainerBase
 from reverse_rl.env import rules as R
 from reverse_rl.env.assembly import AssemblyEnv
 from reverse_rl.env.base import BrickEnv
 from reverse_rl.env.disassembly import DisassemblyEnv
 from reverse_rl.env.types import EnvParams, Observation, State
-from reverse_rl.env.wrappers import AutoReset, AutoResetState
+from reverse_rl.env.wrappers import AutoReset
 from reverse_rl.evaluation import EpisodeStats, run_episode
 
 # --------------------------------------------------------------------------------------------
@@ -269,15 +269,16 @@ def _batch(
     advantages: jax.Array,
     targets: jax.Array,
 ) -> Batch:
+    # What the reversal gives, then what the assembly networks made of it.
     return Batch(
         features=rev.obs.features,
         mask=jax.vmap(jax.vmap(learner.head.compress))(rev.obs.action_mask),
         action=rev.action,
+        weight=rev.weight,
         log_prob=log_prob,
         value=values,
         advantage=advantages,
         target=targets,
-        weight=rev.weight,
     )
 
 
@@ -299,20 +300,12 @@ DIRECTIONS = ("disassembly", "assembly")
 
 
 @struct.dataclass
-class RRLRunner:
-    """What an RRL run carries between updates (one seed)."""
+class RRLRunner(RunnerBase):
+    """What an RRL run carries between updates (one seed): both learners, and the
+    disassembly environments (the disassembly learner acts, the assembly one only learns)."""
 
     disassembly: LearnerState
     assembly: LearnerState
-    env_state: AutoResetState
-    """[E] disassembly environment states."""
-    obs: Observation
-    """[E] the observations the next rollout starts from."""
-    window: EpisodeWindow
-    """Finished disassembly training episodes."""
-    key: jax.Array
-    update: jax.Array
-    """int32 []: updates done."""
 
 
 @struct.dataclass
@@ -343,8 +336,8 @@ class RRLTrainer(TrainerBase):
         disassembly, assembly = learners
         env = AutoReset(self.disassembly_env)
         key, env_state, obs = reset_envs(env, self.env_params, self.config.ppo.num_envs, key)
-        return RRLRunner(disassembly, assembly, env_state, obs, EpisodeWindow.empty(), key,
-                         jnp.int32(0))  # fmt: skip
+        return RRLRunner(env_state, obs, EpisodeWindow.empty(), key, jnp.int32(0), disassembly,
+                         assembly)  # fmt: skip
 
     def policy_specs(self) -> dict[str, PolicySpec]:
         """How to rebuild each policy's network, by direction."""
@@ -406,7 +399,7 @@ class RRLTrainer(TrainerBase):
         metrics.update({f"assembly/{k}": v for k, v in asm_losses.items()})
         metrics["assembly/rollout/weighted_fraction"] = used
 
-        runner = RRLRunner(disassembly, assembly, env_state, obs, window, key, runner.update + 1)
+        runner = RRLRunner(env_state, obs, window, key, runner.update + 1, disassembly, assembly)
         return runner, metrics
 
     def final_evaluations(self, runner: RRLRunner) -> dict[str, EpisodeStats]:

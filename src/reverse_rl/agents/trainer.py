@@ -16,8 +16,12 @@ from typing import Any, Protocol, TypeVar
 
 import jax
 import jax.numpy as jnp
+from flax import struct
 
 from reverse_rl.agents.networks import PolicySpec
+from reverse_rl.agents.rollout import EpisodeWindow
+from reverse_rl.env.types import Observation
+from reverse_rl.env.wrappers import AutoResetState
 from reverse_rl.evaluation import EpisodeStats
 
 
@@ -91,6 +95,23 @@ class LearnerInit(Protocol):
 
 
 TrainerT = TypeVar("TrainerT", bound=Trainer)
+
+
+@struct.dataclass
+class RunnerBase:
+    """What every runner carries between updates (one seed), besides its learners:
+    the environments its acting learner collects rollouts in, and the run's counters."""
+
+    env_state: AutoResetState
+    """[E] batched environment states."""
+    obs: Observation
+    """[E] the observations the next rollout starts from."""
+    window: EpisodeWindow
+    """The acting learner's finished training episodes."""
+    key: jax.Array
+    """The seed's key, split anew by every update."""
+    update: jax.Array
+    """int32 []: updates done."""
 
 
 class TrainerBase(abc.ABC):

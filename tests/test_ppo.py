@@ -57,10 +57,11 @@ def test_terminal_timeouts_drop_only_the_bootstrap_of_truncated_steps(direction:
     learner = Learner(TINY, env.max_bricks)
     trainer = make_train(TINY, env, params)
     runner = jax.tree.map(lambda x: x[0], trainer.init(jax.random.key(2)))
-    _, _, _, _, traj, _ = learner.learn(
-        runner.learner, runner.env_state, runner.obs, runner.window, AutoReset(env), params,
-        jax.random.key(3), jax.random.key(4),
-    )  # fmt: skip
+    _, after, traj, _ = learner.learn(
+        runner.learner, runner, AutoReset(env), params, jax.random.key(3), jax.random.key(4)
+    )
+    assert int(after.window.count) == int(np.sum(traj.terminated | traj.truncated))
+    assert after.learner is runner.learner and after.key is runner.key  # left to the trainer
     p = runner.learner.params
     boot = learner.own_batch(p, traj)
     term = Learner(dataclasses.replace(TINY, timeouts="terminal"), env.max_bricks).own_batch(

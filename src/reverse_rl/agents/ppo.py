@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable
-from typing import Any
+from typing import Any, TypeVar
 
 import jax
 import jax.numpy as jnp
@@ -43,8 +43,8 @@ from reverse_rl.agents.rollout import (
 )
 from reverse_rl.agents.trainer import LearnerInit, RunnerBase, TrainerBase
 from reverse_rl.env.base import BrickEnv
-from reverse_rl.env.types import EnvParams, Observation
-from reverse_rl.env.wrappers import AutoReset, AutoResetState
+from reverse_rl.env.types import EnvParams
+from reverse_rl.env.wrappers import AutoReset
 from reverse_rl.evaluation import EpisodeStats, Policy, evaluate, run_episode
 
 __all__ = [
@@ -144,11 +144,7 @@ def update_learner(
 # A learner
 # --------------------------------------------------------------------------------------------
 
-Learned = tuple[
-    LearnerState, AutoResetState, Observation, EpisodeWindow, Transition, dict[str, jax.Array]
-]
-"""What :meth:`Learner.learn` returns: the learner's new state, the environments and
-their observations after the rollout, the episode window, the rollout and the metrics."""
+RunnerT = TypeVar("RunnerT", bound=RunnerBase)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -235,32 +231,32 @@ class Learner:
     def learn(
         self,
         state: LearnerState,
-        env_state: AutoResetState,
-        obs: Observation,
-        window: EpisodeWindow,
+        runner: RunnerT,
         env: AutoReset,
         env_params: EnvParams,
         rollout_key: jax.Array,
         update_key: jax.Array,
         relabel: Callable[[Transition], jax.Array] | None = None,
-    ) -> Learned:
-        """PPO's step on its own rollout: ``num_steps`` steps of every environment from
-        ``env_state`` and ``obs`` with the sampling policy, then one PPO update on them.
+    ) -> tuple[LearnerState, RunnerT, Transition, dict[str, jax.Array]]:
+        """PPO's step on its own rollout: ``num_steps`` steps of every environment of
+        ``runner`` with the sampling policy of ``state``, then one PPO update on them.
 
         ``relabel(traj)``, if given, replaces the actions the update sees (Reverse
-        RL's published variant). Returns the new state, the environments after the
-        rollout, the window with its episodes, the rollout ``[T, E]`` and the
-        ``rollout/*`` and ``losses/*`` metrics.
+        RL's published variant). Returns the new state; ``runner`` with its
+        environments after the rollout and its window holding the rollout's
+        episodes (its learners, key and counter untouched); the rollout ``[T, E]``;
+        and the ``rollout/*`` and ``losses/*`` metrics.
         """
         env_state, obs, traj = collect_rollout(
-            state.params, env_state, obs, rollout_key, env, env_params, self.network,
-            self.head, self.config.num_steps,
+            state.params, runner.env_state, runner.obs, rollout_key, env, env_params,
+            self.network, self.head, self.config.num_steps,
         )  # fmt: skip
         action = None if relabel is None else relabel(traj)
         batch = self.own_batch(state.params, traj, action)
         state, losses = self.update(state, batch, update_key)
-        window = window.add_rollout(traj)
-        return state, env_state, obs, window, traj, {**rollout_metrics(traj, window), **losses}
+        window = runner.window.add_rollout(traj)
+        runner = dataclasses.replace(runner, env_state=env_state, obs=obs, window=window)
+        return state, runner, traj, {**rollout_metrics(traj, window), **losses}
 
 
 # --------------------------------------------------------------------------------------------
@@ -315,16 +311,17 @@ class PPOTrainer(TrainerBase):
         # SB3's every-K-steps grid exactly.
         policy = learner.policy(runner.learner.params)
         stats = run_episode(self.env, self.env_params, policy, eval_key)
-        state, env_state, obs, window, _, metrics = learner.learn(
-            runner.learner, runner.env_state, runner.obs, runner.window, AutoReset(self.env),
-            self.env_params, rollout_key, update_key,
-        )  # fmt: skip
+        state, runner, _, metrics = learner.learn(
+            runner.learner, runner, AutoReset(self.env), self.env_params, rollout_key, update_key
+        )
         metrics = {
             "charts/global_step": (runner.update + 1) * self.config.batch_size,
             **metrics,
             **eval_metrics(stats),
         }
-        return Runner(env_state, obs, window, key, runner.update + 1, state), metrics
+        return dataclasses.replace(
+            runner, learner=state, key=key, update=runner.update + 1
+        ), metrics
 
     def final_evaluations(self, runner: Runner) -> dict[str, EpisodeStats]:
         """``eval_episodes`` deterministic episodes of the final policy on its own task

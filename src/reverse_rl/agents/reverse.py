@@ -20,6 +20,7 @@ batch, with the loss ``assembly_update`` names.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from typing import Any
 
@@ -385,9 +386,9 @@ class RRLTrainer(TrainerBase):
         relabel = None
         if cfg.reversal == "reference":
             relabel = jax.vmap(stale_augmentation, in_axes=1, out_axes=1)
-        disassembly, env_state, obs, window, traj, dis_metrics = self.learner("disassembly").learn(
-            runner.disassembly, runner.env_state, runner.obs, runner.window,
-            AutoReset(self.disassembly_env), self.env_params, rollout_key, dis_key, relabel,
+        disassembly, runner, traj, dis_metrics = self.learner("disassembly").learn(
+            runner.disassembly, runner, AutoReset(self.disassembly_env), self.env_params,
+            rollout_key, dis_key, relabel,
         )  # fmt: skip
         metrics.update({f"disassembly/{k}": v for k, v in dis_metrics.items()})
 
@@ -399,7 +400,8 @@ class RRLTrainer(TrainerBase):
         metrics.update({f"assembly/{k}": v for k, v in asm_losses.items()})
         metrics["assembly/rollout/weighted_fraction"] = used
 
-        runner = RRLRunner(env_state, obs, window, key, runner.update + 1, disassembly, assembly)
+        runner = dataclasses.replace(runner, disassembly=disassembly, assembly=assembly,
+                                     key=key, update=runner.update + 1)  # fmt: skip
         return runner, metrics
 
     def final_evaluations(self, runner: RRLRunner) -> dict[str, EpisodeStats]:

@@ -19,6 +19,7 @@ from reverse_rl.agents.reverse import (
 )
 from reverse_rl.agents.rollout import make_transition
 from reverse_rl.env import AssemblyEnv, AutoReset, make
+from reverse_rl.env import rules as R
 from reverse_rl.structures import load, random_structure
 
 # Brick 3 sits on 1 and brick 4 on 2 in the 5-brick preset.
@@ -149,6 +150,10 @@ def test_weighted_reversed_transitions_replay_in_the_assembly_env(n, seed, rules
     # Exactly the effective disassembly steps, with their two states swapped.
     assert sorted(np.asarray(rev.source)[weighted].tolist()) == effective.tolist()
     src = np.asarray(rev.source)
+    # The reversal's states are the rollout's own, swapped, and its features theirs.
+    np.testing.assert_array_equal(rev.state.parent, traj.next_state.parent[src])
+    np.testing.assert_array_equal(rev.next_state.parent, traj.state.parent[src])
+    np.testing.assert_array_equal(jax.vmap(R.features)(rev.state), rev.obs.features)
     np.testing.assert_array_equal(rev.obs.features[weighted], traj.next_features[src[weighted]])
     np.testing.assert_array_equal(rev.next_features[weighted], traj.features[src[weighted]])
     step = jitted_step(asm_env)

@@ -67,3 +67,13 @@ def evaluate(
     """``episodes`` episodes in parallel; fields have shape ``[episodes]``."""
     keys = jax.random.split(key, episodes)
     return jax.vmap(lambda k: run_episode(env, params, policy, k))(keys)
+
+
+def eval_metrics(stats: EpisodeStats, prefix: str = "eval") -> dict[str, jax.Array]:
+    """The metrics of evaluation episodes, under ``prefix``: mean normalized return,
+    mean length and the fraction of successes."""
+    return {
+        f"{prefix}/return_normalized": jnp.mean(stats.return_normalized),
+        f"{prefix}/episode_length": jnp.mean(stats.length.astype(jnp.float32)),
+        f"{prefix}/success_rate": jnp.mean(stats.success.astype(jnp.float32)),
+    }

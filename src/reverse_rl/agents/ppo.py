@@ -36,7 +36,6 @@ from reverse_rl.agents.rollout import (
     EpisodeWindow,
     Transition,
     collect_rollout,
-    eval_metrics,
     greedy_policy,
     reset_envs,
     rollout_metrics,
@@ -45,7 +44,7 @@ from reverse_rl.agents.trainer import LearnerInit, RunnerBase, TrainerBase
 from reverse_rl.env.base import BrickEnv
 from reverse_rl.env.types import EnvParams
 from reverse_rl.env.wrappers import AutoReset
-from reverse_rl.evaluation import EpisodeStats, Policy, evaluate, run_episode
+from reverse_rl.evaluation import EpisodeStats, Policy, eval_metrics, evaluate, run_episode
 
 __all__ = [
     "Learner",

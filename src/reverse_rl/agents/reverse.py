@@ -32,7 +32,7 @@ from reverse_rl.agents.config import RRLConfig
 from reverse_rl.agents.losses import Batch, LossFn, compute_gae, ppo_loss, regression_loss
 from reverse_rl.agents.networks import PolicySpec, forward
 from reverse_rl.agents.ppo import Learner, LearnerState
-from reverse_rl.agents.rollout import EpisodeWindow, Transition, eval_metrics, reset_envs
+from reverse_rl.agents.rollout import EpisodeWindow, Transition, reset_envs
 from reverse_rl.agents.trainer import LearnerInit, RunnerBase, TrainerBase
 from reverse_rl.env import rules as R
 from reverse_rl.env.assembly import AssemblyEnv
@@ -40,7 +40,7 @@ from reverse_rl.env.base import BrickEnv
 from reverse_rl.env.disassembly import DisassemblyEnv
 from reverse_rl.env.types import EnvParams, Observation, State
 from reverse_rl.env.wrappers import AutoReset
-from reverse_rl.evaluation import EpisodeStats, run_episode
+from reverse_rl.evaluation import EpisodeStats, eval_metrics, run_episode
 
 # --------------------------------------------------------------------------------------------
 # The reversal (pure, one environment column; vmap over columns)
@@ -344,9 +344,13 @@ class RRLTrainer(TrainerBase):
         """How to rebuild each policy's network, by direction."""
         return {d: self.learner(d).spec for d in DIRECTIONS}
 
+    def states(self, runner: RRLRunner) -> dict[str, LearnerState]:
+        """Both learners' states by direction (one seed)."""
+        return {"disassembly": runner.disassembly, "assembly": runner.assembly}
+
     def policies(self, runner: RRLRunner) -> dict[str, Any]:
         """Trained parameters by direction (one seed)."""
-        return {"disassembly": runner.disassembly.params, "assembly": runner.assembly.params}
+        return {d: state.params for d, state in self.states(runner).items()}
 
     def assembly_batch(
         self, traj: Transition, params: Any, key: jax.Array
@@ -372,9 +376,8 @@ class RRLTrainer(TrainerBase):
         metrics: dict[str, jax.Array] = {
             "charts/global_step": (runner.update + 1) * cfg.ppo.batch_size,
         }
-        # The policies that act in this update, as PPO's curve evaluates them.
-        for direction, state in zip(DIRECTIONS, (runner.disassembly, runner.assembly),
-                                    strict=True):  # fmt: skip
+        # Both policies as this update finds them, as PPOTrainer.update evaluates its own.
+        for direction, state in self.states(runner).items():
             eval_key, sub = jax.random.split(eval_key)
             policy = self.learner(direction).policy(state.params)
             stats = run_episode(self.env(direction), self.env_params, policy, sub)
@@ -409,7 +412,7 @@ class RRLTrainer(TrainerBase):
         return {
             d: self.learner(d).evaluate(state.params, self.env(d), self.env_params, runner.key,
                                         self.config.eval_episodes)
-            for d, state in zip(DIRECTIONS, (runner.disassembly, runner.assembly), strict=True)
+            for d, state in self.states(runner).items()
         }  # fmt: skip
 
 

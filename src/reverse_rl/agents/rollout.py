@@ -21,7 +21,7 @@ from reverse_rl.agents.losses import weighted_mean
 from reverse_rl.agents.networks import ActorCritic, forward
 from reverse_rl.env.types import EnvParams, Observation, State, TimeStep
 from reverse_rl.env.wrappers import AutoReset, AutoResetState
-from reverse_rl.evaluation import EpisodeStats, normalized
+from reverse_rl.evaluation import normalized
 
 # --------------------------------------------------------------------------------------------
 # One step
@@ -229,13 +229,4 @@ def rollout_metrics(traj: Transition, window: EpisodeWindow) -> dict[str, jax.Ar
         "rollout/success_rate": weighted_mean(
             traj.terminated.astype(jnp.float32), done.astype(jnp.float32)
         ),
-    }
-
-
-def eval_metrics(stats: EpisodeStats, prefix: str = "eval") -> dict[str, jax.Array]:
-    """The metrics of an evaluation, under ``prefix``."""
-    return {
-        f"{prefix}/return_normalized": jnp.mean(stats.return_normalized),
-        f"{prefix}/episode_length": jnp.mean(stats.length.astype(jnp.float32)),
-        f"{prefix}/success_rate": jnp.mean(stats.success.astype(jnp.float32)),
     }

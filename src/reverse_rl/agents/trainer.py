@@ -212,11 +212,20 @@ def _run_and_evaluate(
     return runner, metrics, trainer.final_evaluations(runner)
 
 
-run_batched = jax.jit(
+_run_batched = jax.jit(
     lambda trainers, runners, num_updates: jax.vmap(
         lambda t, r: _run_and_evaluate(t, r, num_updates)
     )(trainers, runners),
     static_argnums=(2,),
 )
-"""``run_batched(trainers [B], runners [B], num_updates)``: every run trained and
-evaluated in one compiled program; metrics ``[B, U]``, evaluations ``[B, episodes]``."""
+
+
+def run_batched(
+    trainers: Trainer, runners: Any, num_updates: int
+) -> tuple[Any, dict[str, jax.Array], dict[str, EpisodeStats]]:
+    """Every run trained and evaluated in one compiled program: ``trainers`` and
+    ``runners`` batched ``[B]`` alike (:func:`batch_trainer`, :func:`stack_trainers`,
+    :meth:`Trainer.init_many`). Returns the final runners ``[B]``, the metrics
+    ``[B, U]`` and the final evaluations by direction ``[B, episodes]``; one program is
+    compiled per static configuration and ``num_updates``."""
+    return _run_batched(trainers, runners, num_updates)

@@ -11,13 +11,13 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from reverse_rl.agents.ppo import make_transition
 from reverse_rl.agents.reverse import (
     reverse_rollout,
     reverse_rollout_reference,
     segment_permutation,
     stale_augmentation,
 )
+from reverse_rl.agents.rollout import make_transition
 from reverse_rl.env import AssemblyEnv, AutoReset, make
 from reverse_rl.env import rules as R
 from reverse_rl.structures import load, random_structure
@@ -41,11 +41,11 @@ def scripted_rollout(env, params, bricks, skip=0):
     step = jitted_step(wrapped)
     rows = []
     for brick in bricks:
-        obs = ts.observation
+        obs, before = ts.observation, state.env_state
         action = jnp.array([brick, 0, 0], jnp.int32)
         state, ts = step(state, action, params)
         zero = jnp.float32(0.0)
-        rows.append(make_transition(obs, obs.action_mask, action, zero, zero, ts, params))
+        rows.append(make_transition(before, obs, obs.action_mask, action, zero, zero, ts, params))
     return jax.tree.map(lambda *x: jnp.stack(x), *rows[skip:])
 
 
@@ -150,11 +150,15 @@ def test_weighted_reversed_transitions_replay_in_the_assembly_env(n, seed, rules
     # Exactly the effective disassembly steps, with their two states swapped.
     assert sorted(np.asarray(rev.source)[weighted].tolist()) == effective.tolist()
     src = np.asarray(rev.source)
+    # The reversal's states are the rollout's own, swapped, and its features theirs.
+    np.testing.assert_array_equal(rev.state.parent, traj.next_state.parent[src])
+    np.testing.assert_array_equal(rev.next_state.parent, traj.state.parent[src])
+    np.testing.assert_array_equal(jax.vmap(R.features)(rev.state), rev.obs.features)
     np.testing.assert_array_equal(rev.obs.features[weighted], traj.next_features[src[weighted]])
     np.testing.assert_array_equal(rev.next_features[weighted], traj.features[src[weighted]])
     step = jitted_step(asm_env)
     for i in weighted:
-        start = R.state_from_features(rev.obs.features[i])
+        start = jax.tree.map(lambda x, i=i: x[i], rev.state)
         allowed = rev.obs.action_mask[i][tuple(np.asarray(rev.action[i]))]
         assert bool(allowed), "the assembly's feasible mask forbids the reversed action"
         _, ts = step(start, rev.action[i], params)

@@ -18,8 +18,9 @@ sb3 = pytest.importorskip("stable_baselines3")
 
 from reverse_rl.agents.config import PPOConfig  # noqa: E402
 from reverse_rl.agents.distributions import make_head  # noqa: E402
+from reverse_rl.agents.losses import Batch, ppo_loss  # noqa: E402
 from reverse_rl.agents.networks import ActorCritic  # noqa: E402
-from reverse_rl.agents.ppo import Batch, init_opt_state, make_optimizer, ppo_loss, ppo_update  # noqa: E402
+from reverse_rl.agents.ppo import LearnerState, init_opt_state, make_optimizer, update_learner  # noqa: E402
 
 BRICKS = 5
 SAMPLES = 64
@@ -168,8 +169,10 @@ def test_updated_weights_equal_sb3(both) -> None:
     model, initial, data, _ = both
     network, head = parts()
     tx = make_optimizer(CONFIG)
-    params, _, _ = ppo_update(initial, init_opt_state(tx, initial), our_batch(data),
-                              jax.random.key(0), network, head, tx, CONFIG)  # fmt: skip
+    start = LearnerState(initial, init_opt_state(tx, initial))
+    state, _ = update_learner(start, our_batch(data), jax.random.key(0), network, head, tx,
+                              CONFIG)  # fmt: skip
+    params = state.params
     assert_trees_close(params, our_params(model.policy))
     assert not np.allclose(params["params"]["actor"]["out"]["kernel"],
                            initial["params"]["actor"]["out"]["kernel"])  # fmt: skip

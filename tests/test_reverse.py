@@ -45,7 +45,8 @@ def scripted_rollout(env, params, bricks, skip=0):
         action = jnp.array([brick, 0, 0], jnp.int32)
         state, ts = step(state, action, params)
         zero = jnp.float32(0.0)
-        rows.append(make_transition(before, obs, obs.action_mask, action, zero, zero, ts, params))
+        rows.append(make_transition(before, obs, obs.action_mask, action, zero, zero, ts, params,
+                                    jnp.bool_(False)))  # fmt: skip
     return jax.tree.map(lambda *x: jnp.stack(x), *rows[skip:])
 
 
@@ -114,13 +115,34 @@ def test_completion_reward_stays_at_the_completion_of_the_assembly():
 def test_reference_reversal_flips_the_whole_buffer_with_stale_actions():
     env, params = make("disassembly", FIVE, rules="reference")
     traj = scripted_rollout(env, params, [3, 1, 4, 0, 1, 2, 0, 4])
-    stale = stale_augmentation(traj)
-    # Failed removals of 4? no: 1 after 3 succeeds; 0 (the base) fails and keeps (1's) values.
+    none = jnp.full((3,), -1, jnp.int32)
+    stale, channel = stale_augmentation(traj, jnp.zeros(2, jnp.int32), none)
+    # 1 after 3 succeeds; 0 (the base) fails and keeps 4's values.
     np.testing.assert_array_equal(stale[:4], [[3, 1, 3], [1, 0, 2], [4, 2, 5], [0, 2, 5]])
-    rev = reverse_rollout_reference(traj, assembly_env_for(env), params)
+    np.testing.assert_array_equal(channel, stale[-1, 1:])
+    rev = reverse_rollout_reference(traj, stale, assembly_env_for(env), params)
     np.testing.assert_array_equal(rev.source, np.arange(8)[::-1])
     np.testing.assert_array_equal(rev.weight, np.ones(8))
     np.testing.assert_array_equal(rev.action, np.asarray(stale)[::-1])
+    # GAE cuts flipped position i at original step T-1-i's done (the rollout's last done
+    # at the last position), as the published second buffer's episode starts make it.
+    done = np.asarray(traj.terminated | traj.truncated)
+    np.testing.assert_array_equal(rev.terminated, np.r_[done[::-1][:-1], done[-1:]])
+
+
+def test_stale_augmentation_starts_from_the_channel_and_follows_evaluations():
+    env, params = make("disassembly", FIVE, rules="reference")
+    traj = scripted_rollout(env, params, [0, 3, 0, 0])  # fail, remove 3, fail, fail
+    traj = traj.replace(restarted=jnp.array([False, True, False, False]))
+    evaluation = jnp.array([4, 2, 5], jnp.int32)
+    stale, channel = stale_augmentation(traj, jnp.array([6, 6], jnp.int32), evaluation)
+    # Before any removal the channel's first value; 3's removal; then what the
+    # evaluation after step 1 left.
+    np.testing.assert_array_equal(stale[:, 1:], [[6, 6], [1, 3], [2, 5], [2, 5]])
+    np.testing.assert_array_equal(channel, [2, 5])
+    # An evaluation that removed nothing leaves the channel alone.
+    stale, _ = stale_augmentation(traj, jnp.array([6, 6], jnp.int32), jnp.full((3,), -1))
+    np.testing.assert_array_equal(stale[:, 1:], [[6, 6], [1, 3], [1, 3], [1, 3]])
 
 
 PADDED = 7

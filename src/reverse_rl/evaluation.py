@@ -32,6 +32,9 @@ class EpisodeStats:
     """int32: decisions in the episode."""
     success: jax.Array
     """bool: the task was completed (terminated, not truncated)."""
+    last_effect: jax.Array
+    """int32 [..., 3]: the augmented action of the episode's last effective step, -1 where
+    no step had an effect (what the reference's side channel holds after the episode)."""
 
 
 def normalized(total_reward: jax.Array, params: EnvParams) -> jax.Array:
@@ -48,16 +51,19 @@ def run_episode(env: BrickEnv, params: EnvParams, policy: Policy, key: jax.Array
         return ~carry[1].done
 
     def body(carry: tuple[Any, ...]) -> tuple[Any, ...]:
-        state, ts, total, key = carry
+        state, ts, total, last, key = carry
         key, act_key = jax.random.split(key)
         state, ts = env.step(state, policy(act_key, ts.observation), params)
-        return state, ts, total + ts.reward, key
+        last = jnp.where(ts.extras["effective"], ts.extras["augmented_action"], last)
+        return state, ts, total + ts.reward, last, key
 
-    state, ts, total, _ = jax.lax.while_loop(cond, body, (state, ts, jnp.float32(0.0), key))
+    start = (state, ts, jnp.float32(0.0), ts.extras["augmented_action"], key)
+    state, ts, total, last, _ = jax.lax.while_loop(cond, body, start)
     return EpisodeStats(
         return_normalized=normalized(total, params),
         length=state.step_count,
         success=ts.terminated,
+        last_effect=last,
     )
 
 

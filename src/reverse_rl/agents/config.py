@@ -59,6 +59,13 @@ class PPOConfig:
     as a termination, as the published runs did: SB3 1.6.2 never saw a time limit
     through gym_unity). Only a learner's own rollouts have time limits; Reverse RL's
     reversed assembly segments never end at one, so its assembly learner is unaffected."""
+    eval_on_train_env: int = 0
+    """Every this many steps of each training environment, reset it as an evaluation on it
+    would (0: never). The published runs evaluated on their training environment
+    (``EvalCallback(env)``, every 1000 steps; reference README, detail 2): each evaluation
+    left it at a fresh episode while the learner acted next on the observation from
+    before, and under the published reversal it also moved the side channel's last
+    removal (see :func:`reverse_rl.agents.reverse.stale_augmentation`)."""
     hidden: tuple[int, ...] = (64, 64)
     """Hidden layer widths of the actor and of the critic (separate networks)."""
     activation: str = "tanh"
@@ -109,6 +116,10 @@ class PPOConfig:
             raise ValueError(f"activation must be tanh or relu, got {self.activation!r}")
         if self.head not in HEADS:
             raise ValueError(f"unknown head kind {self.head!r}; expected one of {sorted(HEADS)}")
+        if self.eval_on_train_env < 0:
+            raise ValueError(
+                f"eval_on_train_env must be 0 (never) or positive, got {self.eval_on_train_env}"
+            )
         if self.timeouts not in TIMEOUTS:
             raise ValueError(
                 f"timeouts must be one of {', '.join(TIMEOUTS)}, got {self.timeouts!r}"

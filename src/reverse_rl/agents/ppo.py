@@ -246,9 +246,11 @@ class Learner:
         episodes (its learners, key and counter untouched); the rollout ``[T, E]``;
         and the ``rollout/*`` and ``losses/*`` metrics.
         """
+        cfg = self.config
         env_state, obs, traj = collect_rollout(
             state.params, runner.env_state, runner.obs, rollout_key, env, env_params,
-            self.network, self.head, self.config.num_steps,
+            self.network, self.head, cfg.num_steps, cfg.eval_on_train_env,
+            runner.update * cfg.num_steps,
         )  # fmt: skip
         action = None if relabel is None else relabel(traj)
         batch = self.own_batch(state.params, traj, action)

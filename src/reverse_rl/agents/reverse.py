@@ -142,28 +142,38 @@ def reverse_rollout(
     return jax.tree.map(lambda x: x[perm], steps)
 
 
-def stale_augmentation(traj: Transition) -> jax.Array:
-    """int32 [T, 3]: the published augmentation of one column.
+def stale_augmentation(
+    traj: Transition, channel: jax.Array, evaluation: jax.Array
+) -> tuple[jax.Array, jax.Array]:
+    """The published augmentation of one column: ``(actions int32 [T, 3], channel [2])``.
 
-    Branches 1 and 2 are overwritten with the removed brick's connection on a
-    successful removal and otherwise keep the last removal's values."""
+    The reference's side channel holds the ``(parent, position)`` of the last removal
+    it saw; after every step, branches 1 and 2 of the stored action are overwritten
+    with it. A successful removal updates it first; a failed one leaves the previous
+    values. ``channel`` [2] is its value before the column's first step (zeros at the
+    start of training). An evaluation on the training environment after a step
+    (``traj.restarted``) leaves the last removal of its episodes, ``evaluation``
+    ``(brick, parent, position)`` (-1s where it removed nothing, which leaves the
+    channel as it was). Returns the stored actions and the channel after the column."""
+    moved = evaluation[0] >= 0
 
     def step(last: jax.Array, xs: tuple[jax.Array, ...]) -> tuple[jax.Array, jax.Array]:
-        action, augmented, effective = xs
+        action, augmented, effective, restarted = xs
         last = jnp.where(effective, augmented[1:], last)
-        return last, jnp.concatenate([action[:1], last])
+        stored = jnp.concatenate([action[:1], last])
+        return jnp.where(restarted & moved, evaluation[1:], last), stored
 
-    _, actions = jax.lax.scan(
-        step, traj.action[0, 1:], (traj.action, traj.augmented_action, traj.effective)
-    )
-    return actions
+    xs = (traj.action, traj.augmented_action, traj.effective, traj.restarted)
+    channel, actions = jax.lax.scan(step, channel, xs)
+    return actions, channel
 
 
 def reverse_rollout_reference(
-    traj: Transition, assembly_env: AssemblyEnv, params: EnvParams
+    traj: Transition, actions: jax.Array, assembly_env: AssemblyEnv, params: EnvParams
 ) -> ReversedSteps:
     """The published reversal of one column: the whole buffer flipped at once.
 
+    ``actions`` [T, 3] are the stored, augmented actions (:func:`stale_augmentation`).
     Episode boundaries are ignored (a ``done`` only stops GAE, at a flipped
     position), failed removals keep weight 1 and a stale augmented action,
     and the extra final disassembly step enters the data. The borrowed
@@ -172,16 +182,16 @@ def reverse_rollout_reference(
     """
     obs = jax.vmap(assembly_env.observe, in_axes=(0, None))(traj.next_state, params)
     done = traj.terminated | traj.truncated
-    # SB3's GAE cuts where the *next* entry starts an episode; in the flipped buffer
-    # the entry after position i is original step T-2-i, which starts an episode
-    # when original step T-3-i was done.
-    episode_start = jnp.concatenate([jnp.zeros((1,), bool), done[:-1]])
-    flipped_start = episode_start[::-1]
-    next_start = jnp.concatenate([flipped_start[1:], done[-1:]])
+    # The second buffer stores each step's own ``done`` as the episode start of the
+    # entry before it (and of the last entry), so after the flip SB3's GAE, which
+    # cuts where the next entry starts an episode, cuts flipped position i at the
+    # done of original step T-1-i; at the last position it reads the rollout's
+    # last ``done`` (reference README, detail 5).
+    next_start = jnp.concatenate([done[::-1][:-1], done[-1:]])
     steps = ReversedSteps(
         state=traj.next_state,
         obs=obs,
-        action=stale_augmentation(traj),
+        action=actions,
         reward=traj.reward,
         next_state=traj.state,
         next_features=traj.features,
@@ -222,25 +232,29 @@ def corrected_batch(
 
 def reference_batch(
     traj: Transition,
+    actions: jax.Array,
     learner: Learner,
     params: Any,
     env: AssemblyEnv,
     env_params: EnvParams,
     key: jax.Array,
+    last_value: jax.Array,
 ) -> tuple[Batch, jax.Array]:
-    """The published assembly batch of a disassembly rollout ``[T, E]``: the whole
-    buffer flipped (:func:`reverse_rollout_reference`), with the borrowed numbers.
+    """The published assembly batch of a disassembly rollout ``[T, E]`` with its stored
+    actions ``[T, E, 3]``: the whole buffer flipped (:func:`reverse_rollout_reference`),
+    with the borrowed numbers.
 
     The assembly policy is queried at ``s_t`` (the disassembly observation, under
     the assembly mask), samples its own action there with ``key`` and keeps that
     action's log-probability and the value of ``s_t``, stored beside
     ``(s_{t+1}, a^_t)``; GAE runs over the flipped buffer, bootstrapped at its end
-    with the value of the rollout's last next state. Returns the batch ``[T, E]``
-    and the weights (all 1)."""
+    with ``last_value`` [E], the *disassembly* critic's value of the rollout's last
+    next state, as the published code passed it. Returns the batch ``[T, E]`` and the
+    weights (all 1)."""
     cfg = learner.config
     network, head = learner.network, learner.head
-    rev = jax.vmap(reverse_rollout_reference, in_axes=(1, None, None), out_axes=1)(
-        traj, env, env_params
+    rev = jax.vmap(reverse_rollout_reference, in_axes=(1, 1, None, None), out_axes=1)(
+        traj, actions, env, env_params
     )
     logits_t, values_t = forward(network, params, traj.features)
     observe = jax.vmap(jax.vmap(env.observe, in_axes=(0, None)), in_axes=(0, None))
@@ -253,7 +267,6 @@ def reference_batch(
     own_log_prob = jax.vmap(jax.vmap(head.log_prob))(logits_t, asm_mask_t, own)
     log_prob = own_log_prob[::-1]
     values = values_t[::-1]
-    _, last_value = forward(network, params, traj.next_features[-1])
     next_values = jnp.concatenate([values[1:], last_value[None]], axis=0)
     advantages, targets = compute_gae(
         rev.reward, values, next_values, rev.terminated, jnp.zeros_like(rev.terminated),
@@ -307,6 +320,10 @@ class RRLRunner(RunnerBase):
 
     disassembly: LearnerState
     assembly: LearnerState
+    channel: jax.Array
+    """int32 [E, 2]: the published side channel's last ``(parent, position)`` per
+    environment, which the ``reference`` reversal writes into the stored actions
+    (zeros at the start, as the reference's; unused by the corrected reversal)."""
 
 
 @struct.dataclass
@@ -337,8 +354,9 @@ class RRLTrainer(TrainerBase):
         disassembly, assembly = learners
         env = AutoReset(self.disassembly_env)
         key, env_state, obs = reset_envs(env, self.env_params, self.config.ppo.num_envs, key)
+        channel = jnp.zeros((self.config.ppo.num_envs, 2), jnp.int32)
         return RRLRunner(env_state, obs, EpisodeWindow.empty(), key, jnp.int32(0), disassembly,
-                         assembly)  # fmt: skip
+                         assembly, channel)  # fmt: skip
 
     def policy_specs(self) -> dict[str, PolicySpec]:
         """How to rebuild each policy's network, by direction."""
@@ -353,20 +371,37 @@ class RRLTrainer(TrainerBase):
         return {d: state.params for d, state in self.states(runner).items()}
 
     def assembly_batch(
-        self, traj: Transition, params: Any, key: jax.Array
+        self, traj: Transition, runner: RRLRunner, key: jax.Array, evaluation: jax.Array
     ) -> tuple[Batch, jax.Array]:
-        """The assembly learner's batch from a disassembly rollout ``[T, E]``, by the
-        configured reversal; ``key`` is only used by the published one.
+        """The assembly learner's batch from a disassembly rollout ``[T, E]`` collected
+        by ``runner`` (as it was before the rollout), by the configured reversal; ``key``
+        and ``evaluation`` (the last removal of the disassembly policy's evaluation, see
+        :func:`stale_augmentation`) are only used by the published one.
 
         Returns the flattened batch and the fraction of weighted samples."""
         learner = self.learner("assembly")
+        params = runner.assembly.params
         if self.config.reversal == "corrected":
             batch, weight = corrected_batch(traj, learner, params, self.assembly_env,
                                             self.env_params)  # fmt: skip
         else:
-            batch, weight = reference_batch(traj, learner, params, self.assembly_env,
-                                            self.env_params, key)  # fmt: skip
+            actions, _ = self.stored_actions(traj, runner.channel, evaluation)
+            dis = self.learner("disassembly")
+            _, last_value = forward(dis.network, runner.disassembly.params,
+                                    traj.next_features[-1])  # fmt: skip
+            batch, weight = reference_batch(traj, actions, learner, params, self.assembly_env,
+                                            self.env_params, key, last_value)  # fmt: skip
         return batch.flatten(), jnp.mean(weight)
+
+    @staticmethod
+    def stored_actions(
+        traj: Transition, channel: jax.Array, evaluation: jax.Array
+    ) -> tuple[jax.Array, jax.Array]:
+        """The published code's stored actions of a rollout ``[T, E]`` and the side
+        channel after it ``[E, 2]`` (:func:`stale_augmentation`, per column)."""
+        per_column = jax.vmap(stale_augmentation, in_axes=(1, 0, None), out_axes=(1, 0))
+        actions, channel = per_column(traj, channel, evaluation)
+        return actions, channel
 
     def update(self, runner: RRLRunner) -> tuple[RRLRunner, dict[str, jax.Array]]:
         """One disassembly rollout; a PPO update of disassembly; the reversal; an
@@ -377,26 +412,37 @@ class RRLTrainer(TrainerBase):
             "charts/global_step": (runner.update + 1) * cfg.ppo.batch_size,
         }
         # Both policies as this update finds them, as PPOTrainer.update evaluates its own.
+        evaluation = {}
         for direction, state in self.states(runner).items():
             eval_key, sub = jax.random.split(eval_key)
             policy = self.learner(direction).policy(state.params)
             stats = run_episode(self.env(direction), self.env_params, policy, sub)
             metrics.update(eval_metrics(stats, prefix=f"{direction}/eval"))
+            evaluation[direction] = stats.last_effect
+        removal = evaluation["disassembly"]
 
         # -- disassembly: PPO on its own rollout --------------------------------------------
         # The published code wrote the augmentation into the action array that the
         # disassembly buffer stores too.
         relabel = None
         if cfg.reversal == "reference":
-            relabel = jax.vmap(stale_augmentation, in_axes=1, out_axes=1)
+            channel = runner.channel
+
+            def relabel(traj: Transition) -> jax.Array:
+                return self.stored_actions(traj, channel, removal)[0]
+
+        before = runner
         disassembly, runner, traj, dis_metrics = self.learner("disassembly").learn(
             runner.disassembly, runner, AutoReset(self.disassembly_env), self.env_params,
             rollout_key, dis_key, relabel,
         )  # fmt: skip
         metrics.update({f"disassembly/{k}": v for k, v in dis_metrics.items()})
+        if cfg.reversal == "reference":
+            channel = self.stored_actions(traj, before.channel, removal)[1]
+            runner = dataclasses.replace(runner, channel=channel)
 
         # -- assembly: the same update on the same experience, reversed ---------------------
-        asm_batch, used = self.assembly_batch(traj, runner.assembly.params, rev_key)
+        asm_batch, used = self.assembly_batch(traj, before, rev_key, removal)
         assembly, asm_losses = self.learner("assembly").update(
             runner.assembly, asm_batch, asm_key, assembly_loss(cfg)
         )

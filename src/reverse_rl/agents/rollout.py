@@ -9,6 +9,7 @@ and reports :func:`rollout_metrics` over an :class:`EpisodeWindow`.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from typing import Any
 
@@ -64,6 +65,9 @@ class Transition:
     """float32 [E]: a finished episode's normalized return on its last step, else 0."""
     episode_length: jax.Array
     """int32 [E]: a finished episode's length on its last step, else 0."""
+    restarted: jax.Array
+    """bool [E]: an evaluation on the training environment reset it after this step
+    (``PPOConfig.eval_on_train_env``); the next step acts on this step's observation."""
 
 
 def make_transition(
@@ -75,6 +79,7 @@ def make_transition(
     value: jax.Array,
     ts: TimeStep,
     env_params: EnvParams,
+    restarted: jax.Array,
 ) -> Transition:
     """The stored step: the state acted in and its observation ``obs``, with ``mask``
     (as the head reads it), and what the auto-reset environment's timestep ``ts``
@@ -95,6 +100,7 @@ def make_transition(
         augmented_action=ts.extras["augmented_action"],
         episode_return=jnp.where(ts.done, normalized(ts.extras["episode_return"], env_params), 0.0),
         episode_length=ts.extras["episode_length"],
+        restarted=restarted,
     )
 
 
@@ -114,6 +120,22 @@ def reset_envs(
     return key, env_state, ts.observation
 
 
+def restart(
+    env: AutoReset, env_params: EnvParams, state: AutoResetState, where: jax.Array
+) -> AutoResetState:
+    """The environments ``[E]`` with a fresh episode where ``where`` [E] holds, as an
+    evaluation run on them leaves them; the cut episodes are not counted as finished."""
+
+    def one(state: AutoResetState, hit: jax.Array) -> AutoResetState:
+        fresh = dataclasses.replace(
+            state, env_state=env.initial_state(env_params),
+            episode_return=jnp.float32(0.0), episode_length=jnp.int32(0),
+        )  # fmt: skip
+        return jax.tree.map(lambda a, b: jnp.where(hit, a, b), fresh, state)
+
+    return jax.vmap(one)(state, where)
+
+
 def collect_rollout(
     params: Any,
     env_state: AutoResetState,
@@ -124,27 +146,39 @@ def collect_rollout(
     network: ActorCritic,
     head: ActionHead,
     num_steps: int,
+    restart_every: int = 0,
+    first_step: jax.Array | int = 0,
 ) -> tuple[AutoResetState, Observation, Transition]:
     """``num_steps`` steps of every environment with the sampling policy.
 
-    Returns the environments' states and observations after the last step and the
-    transitions ``[num_steps, E]``."""
+    With ``restart_every``, the environments are reset after every step whose count
+    (``first_step`` steps came before this rollout) is a multiple of it, while the
+    observation acted on next stays the step's own: what the reference's evaluations
+    on its training environment did. Returns the environments' states and
+    observations after the last step and the transitions ``[num_steps, E]``."""
     step_env = jax.vmap(env.step, in_axes=(0, 0, None))
 
-    def one_step(carry: tuple[Any, ...], step_key: jax.Array) -> tuple[tuple[Any, ...], Transition]:
+    def one_step(carry: tuple[Any, ...], xs: tuple[jax.Array, ...]) -> tuple[tuple[Any, ...], Any]:
         env_state, obs = carry
+        step_key, step = xs
         logits, value = forward(network, params, obs.features)
         keys = jax.random.split(step_key, obs.features.shape[0])
         action = jax.vmap(head.sample)(keys, logits, obs.action_mask)
         log_prob = jax.vmap(head.log_prob)(logits, obs.action_mask, action)
         before = env_state.env_state
         env_state, ts = step_env(env_state, action, env_params)
+        restarted = jnp.zeros(action.shape[0], bool)
+        if restart_every:
+            restarted = jnp.full(action.shape[0], (step + 1) % restart_every == 0)
+            env_state = restart(env, env_params, env_state, restarted)
         mask = jax.vmap(head.compress)(obs.action_mask)
-        transition = make_transition(before, obs, mask, action, log_prob, value, ts, env_params)
+        transition = make_transition(before, obs, mask, action, log_prob, value, ts, env_params,
+                                     restarted)  # fmt: skip
         return (env_state, ts.observation), transition
 
+    steps = first_step + jnp.arange(num_steps)
     (env_state, obs), traj = jax.lax.scan(
-        one_step, (env_state, obs), jax.random.split(key, num_steps)
+        one_step, (env_state, obs), (jax.random.split(key, num_steps), steps)
     )
     return env_state, obs, traj
 

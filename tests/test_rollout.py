@@ -21,7 +21,7 @@ from reverse_rl.env import rules as R
 ENVS, STEPS = 3, 40
 
 
-def rollout(direction: str, rules: str = "reference"):  # type: ignore[no-untyped-def]
+def rollout(direction: str, rules: str = "reference", restart_every: int = 0, first_step: int = 0):  # type: ignore[no-untyped-def]
     env, params = make(direction, "5", rules=rules, mask="feasible", max_steps=7)
     head = make_head("joint", env.max_bricks)
     network = ActorCritic(head.num_logits, (16,))
@@ -32,7 +32,7 @@ def rollout(direction: str, rules: str = "reference"):  # type: ignore[no-untype
     def run(key):  # type: ignore[no-untyped-def]
         key, env_state, obs = reset_envs(wrapped, params, ENVS, key)
         return collect_rollout(net_params, env_state, obs, key, wrapped, params, network, head,
-                               STEPS)  # fmt: skip
+                               STEPS, restart_every, first_step)  # fmt: skip
 
     return env, params, run(jax.random.key(1))
 
@@ -88,3 +88,24 @@ def test_episode_window_keeps_the_newest_episodes() -> None:
     ret, length = window.means()
     np.testing.assert_allclose(ret, newest.mean(), rtol=1e-6)
     np.testing.assert_allclose(length, newest.mean(), rtol=1e-6)
+
+
+def test_evaluations_on_the_training_env_restart_it_under_the_learner() -> None:
+    """Every 9th step of each environment (counted from 5 steps before the rollout) is
+    followed by a fresh episode, while the next step's stored observation is still
+    the one the step led to, as the reference's evaluations left things."""
+    env, params, (_, _, traj) = rollout("disassembly", restart_every=9, first_step=5)
+    hits = np.flatnonzero((5 + np.arange(STEPS) + 1) % 9 == 0)
+    np.testing.assert_array_equal(np.flatnonzero(np.asarray(traj.restarted[:, 0])), hits)
+    assert np.asarray(traj.restarted).all(axis=1)[hits].all()
+    initial = env.initial_state(params)
+    for t in hits[hits < STEPS - 1]:
+        for e in range(ENVS):
+            # The learner acted on what step t led to, in the restarted environment.
+            np.testing.assert_array_equal(traj.features[t + 1, e], traj.next_features[t, e])
+            np.testing.assert_array_equal(traj.state.parent[t + 1, e], initial.parent)
+    # The cut episodes are not reported as finished.
+    done = np.asarray(traj.terminated | traj.truncated)
+    assert not done[hits].all()
+    _, _, (_, _, plain) = rollout("disassembly")
+    assert not np.asarray(plain.restarted).any()

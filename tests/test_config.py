@@ -1,118 +1,147 @@
-"""Config dataclasses as command lines and JSON; the presets; the ``rrl train`` refusals."""
+"""The configs and their command lines: tyro's options, one-line refusals, presets, JSON."""
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import subprocess
 import sys
+import typing
 from pathlib import Path
-from typing import Literal
 
 import pytest
 
-from reverse_rl import cli
-from reverse_rl import config as C
-from reverse_rl.agents.config import PPOConfig
-from reverse_rl.cli import UsageError
-from reverse_rl.experiments import presets, runs
+from reverse_rl import __version__, cli
+from reverse_rl.agents.config import ASSEMBLY_UPDATES, HEADS, REVERSALS, PPOConfig
+from reverse_rl.errors import UsageError
+from reverse_rl.experiments import config as C
+from reverse_rl.experiments import presets
 
 
-@dataclasses.dataclass(frozen=True)
-class Inner:
-    """A nested config."""
-
-    rate: float = 0.5
-    """Step size."""
-    widths: tuple[int, ...] = (4, 4)
-    """Layer widths."""
+def flat(text: str) -> str:
+    """Help text without tyro's box and line wrapping."""
+    return " ".join(text.translate(str.maketrans("│╭╮╰╯─", "      ")).split())
 
 
-@dataclasses.dataclass(frozen=True)
-class Outer:
-    """A config with every supported kind of field."""
-
-    name: str = "x"
-    """A name with 50% of the letters."""
-    count: int = 3
-    """How many."""
-    flag: bool = False
-    """A switch."""
-    mode: Literal["a", "b"] = "a"
-    """One of two modes."""
-    size: str | None = dataclasses.field(default=None, metadata={"choices": ("s", "m")})
-    """A size, or the default's."""
-    pair: tuple[int, int] = (1, 2)
-    """Exactly two numbers."""
-    inner: Inner = Inner()
-    """Inner options."""
+def run(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str, list[str]]:
+    code = cli.main(list(argv))
+    out, err = capsys.readouterr()
+    return code, out, err.strip().splitlines()
 
 
-def parser_for(cls: type) -> argparse.ArgumentParser:
-    parser = cli.Parser(prog="test")
-    C.add_arguments(parser, cls)
-    return parser
+def test_choices_are_what_the_library_accepts() -> None:
+    from reverse_rl.env import DIRECTIONS
+    from reverse_rl.env.params import REWARD_MODES
+    from reverse_rl.env.rules import MASKS
+    from reverse_rl.structures import RULES
+
+    for annotation, names in (
+        (C.Rules, RULES), (C.Mask, MASKS), (C.RewardMode, REWARD_MODES),
+        (C.Direction, DIRECTIONS), (C.Head, HEADS), (C.Reversal, REVERSALS),
+        (C.AssemblyUpdate, ASSEMBLY_UPDATES), (C.Preset, presets.PRESETS),
+    ):  # fmt: skip
+        assert set(typing.get_args(annotation)) == set(names), annotation
 
 
-def test_field_docs_are_the_strings_under_the_fields() -> None:
-    docs = C.field_docs(PPOConfig)
-    assert docs["learning_rate"] == "Adam step size."
-    assert set(docs) == {f.name for f in dataclasses.fields(PPOConfig)}
-    assert C.field_docs(Outer)["name"] == "A name with 50% of the letters."
+def test_help_comes_from_the_field_docstrings(capsys: pytest.CaptureFixture[str]) -> None:
+    code, out, _ = run(capsys, "train", "--help")
+    text = flat(out)
+    assert code == 0
+    assert "Train PPO (on one direction) or Reverse RL" in text  # the class docstring
+    assert "--structure STRUCTURE Target structure: a preset name (5, 10, 25)" in text
+    assert "--preset {paper,fast}" in text and "(default: paper)" in text
+    assert "--tensorboard, --no-tensorboard" in text and "--progress, --no-progress" in text
+    # Nested: PPOConfig's fields as --ppo.* options, with its docstrings and defaults.
+    assert "--ppo.learning-rate FLOAT Adam step size. (default: 0.0003)" in text
+    assert "--ppo.hidden [INT [INT ...]]" in text and "(default: 64 64)" in text
+    code, out, _ = run(capsys, "render", "--help")
+    assert code == 0 and "-o OUT, --output OUT Output file: .png" in flat(out)
+    code, out, _ = run(capsys, "--help")
+    assert code == 0
+    for name, command in cli.COMMANDS.items():
+        assert f"{name} {command.summary}" in flat(out)
+    assert run(capsys, "--version")[:2] == (0, f"reverse-rl {__version__}\n")
 
 
-def test_only_given_options_override_the_base() -> None:
-    parser = parser_for(Outer)
-    args = parser.parse_args(
-        ["--count", "1e3", "--flag", "--mode", "b", "--inner.widths", "8", "16", "--pair", "5", "6"]
+def test_nested_options_lay_over_the_preset() -> None:
+    name, cfg = cli.parse(
+        ["train", "--preset", "fast", "--ppo.learning-rate", "3e-4", "--ppo.hidden", "32",
+         "--head", "joint", "--seeds", "3", "--total-timesteps", "1e5"]
+    )  # fmt: skip
+    assert name == "train"
+    assert C.resolve(cfg).ppo == dataclasses.replace(
+        presets.ppo_config("fast", 5), learning_rate=3e-4, hidden=(32,), total_timesteps=100_000
     )
-    given = C.overrides(args, Outer)
-    assert given == {
-        "count": 1000,
-        "flag": True,
-        "mode": "b",
-        "pair": [5, 6],
-        "inner": {"widths": [8, 16]},
-    }
-    base = Outer(name="preset", inner=Inner(rate=0.1))
-    merged = C.from_dict(Outer, given, base=base)
-    assert merged == Outer("preset", 1000, True, "b", None, (5, 6), Inner(0.1, (8, 16)))
-    assert C.overrides(parser.parse_args(["--no-flag"]), Outer) == {"flag": False}
+    assert (cfg.seeds, cfg.preset, cfg.ppo.head) == (3, "fast", "joint")
+    # Without options: the preset's config, for this structure and algo.
+    _, cfg = cli.parse(["train", "--structure", "10", "--algo", "rrl"])
+    assert cfg.ppo == presets.ppo_config("paper", 10, "rrl")
+    _, cfg = cli.parse(["train", "--ppo.total-timesteps", "1_000"])
+    assert C.resolve(cfg).total_timesteps == 1000
 
 
-def test_help_shows_docstrings_defaults_and_choices() -> None:
-    text = parser_for(Outer).format_help()
-    assert "A name with 50% of the letters. (default: x)" in text
-    assert "--inner.rate X" in text and "(default: 4 4)" in text
-    assert "{a,b}" in text and "{s,m}" in text and "--flag, --no-flag" in text
+def test_resume_lays_the_command_line_over_the_saved_run(tmp_path: Path) -> None:
+    saved = C.resolve(C.TrainConfig(structure="10", preset="fast", seeds=3, out=str(tmp_path)))
+    (tmp_path / "config.json").write_text(json.dumps({"config": C.to_dict(saved)}))
+    _, cfg = cli.parse(["train", "--resume", "--out", str(tmp_path), "--checkpoint-every", "3"])
+    assert C.resolve(cfg) == dataclasses.replace(saved, resume=True, checkpoint_every=3)
+    _, cfg = cli.parse(["train", "--resume", "--out", str(tmp_path), "--ppo.gamma", "0.9"])
+    assert C.resolve(cfg).ppo == dataclasses.replace(saved.ppo, gamma=0.9)
 
 
-def test_bad_command_lines_are_one_line_exit_2(capsys: pytest.CaptureFixture[str]) -> None:
-    parser = parser_for(Outer)
-    for argv in (["--count", "1.5"], ["--mode", "c"], ["--pair", "1"], ["--unknown", "1"]):
-        with pytest.raises(SystemExit) as exc:
-            parser.parse_args(argv)
-        assert exc.value.code == 2
-        err = capsys.readouterr().err.strip().splitlines()
-        assert len(err) == 1 and err[0].startswith("test: error:")
+BAD_COMMAND_LINES = [
+    (["train", "--preset", "nope"],
+     "rrl train: error: --preset: invalid choice 'nope' (choose from paper, fast)"),
+    (["train", "--ppo.num-envs", "two"],
+     "rrl train: error: --ppo.num-envs: invalid int value: 'two'"),
+    (["train", "--total-timesteps", "1.5"], "rrl train: error: --total-timesteps: invalid value"),
+    (["train", "--seeds"], "rrl train: error: --seeds: expected a value"),
+    (["train", "--bogus", "1"], "rrl train: error: unrecognized arguments: --bogus 1"),
+    (["train", "--head", "joint", "--ppo.head", "brick"],
+     "rrl train: error: --head joint and --ppo.head brick disagree"),
+    (["train", "--ppo.minibatch-size", "7"], "rrl train: error: --ppo.minibatch-size: "),
+    (["reproduce", "tabel1"], "rrl reproduce: error: what: invalid choice 'tabel1'"),
+    (["render"], "rrl render: error: the following arguments are required: STRUCTURE"),
+    (["evaluate"], "rrl evaluate: error: the following arguments are required: --checkpoint"),
+    (["play", "5", "--rules", "loose"], "rrl play: error: --rules: invalid choice 'loose'"),
+    (["nope"], "rrl: error: invalid command 'nope' (choose from train, evaluate, "),
+    ([], "rrl: error: choose a command: train, evaluate, "),
+]  # fmt: skip
+
+
+@pytest.mark.parametrize(("argv", "message"), BAD_COMMAND_LINES)
+def test_bad_command_lines_are_one_line_exit_2(
+    capsys: pytest.CaptureFixture[str], argv: list[str], message: str
+) -> None:
+    code, out, err = run(capsys, *argv)
+    assert (code, out) == (2, "")
+    assert len(err) == 1 and err[0].startswith(message), err
+
+
+def test_errors_tyro_reports_in_its_own_words_are_one_line_too(
+    capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(cli, "_event_line", lambda event: None)  # as for an unknown event
+    code, _, err = run(capsys, "train", "--preset", "nope")
+    assert code == 2 and len(err) == 1 and err[0].startswith("rrl train: error: ")
+    assert "nope" in err[0] and "╭" not in err[0]
 
 
 def test_json_round_trip_and_bad_values() -> None:
-    value = Outer("y", 7, True, "b", "m", (3, 4), Inner(float("inf"), (1,)))
-    data = json.loads(json.dumps(C.to_dict(value)))
-    assert C.from_dict(Outer, data) == value
-    resolved = runs.resolve(runs.TrainConfig(structure="10", preset="fast", seeds=2))
-    assert C.from_dict(runs.TrainConfig, json.loads(json.dumps(C.to_dict(resolved)))) == resolved
+    resolved = C.resolve(C.TrainConfig(structure="10", preset="fast", seeds=2))
+    assert C.from_dict(C.TrainConfig, json.loads(json.dumps(C.to_dict(resolved)))) == resolved
+    odd = PPOConfig(max_grad_norm=float("inf"), hidden=(3,))
+    assert C.from_dict(PPOConfig, json.loads(json.dumps(C.to_dict(odd)))) == odd
     for data, message in (
-        ({"count": "3"}, "--count: expected an integer"),
-        ({"flag": 1}, "--flag: expected true or false"),
-        ({"inner": {"widths": [1.5]}}, "--inner.widths: expected a list of integers"),
-        ({"mode": "c"}, "--mode: invalid choice 'c'"),
-        ({"inner": {"speed": 1}}, "unknown option --inner.speed"),
+        ({"seeds": "3"}, "--seeds: expected an integer"),
+        ({"tensorboard": 1}, "--tensorboard: expected true or false"),
+        ({"ppo": {"hidden": [1.5]}}, "--ppo.hidden: expected a list of integers"),
+        ({"preset": "c"}, "--preset: invalid choice 'c'"),
+        ({"ppo": {"speed": 1}}, "unknown option --ppo.speed"),
+        ({"structure": None}, "--structure: a value is required"),
     ):
         with pytest.raises(UsageError, match=message):
-            C.from_dict(Outer, data)
+            C.from_dict(C.TrainConfig, data)
 
 
 def test_presets() -> None:
@@ -129,8 +158,8 @@ def test_presets() -> None:
 
 
 def test_train_config_resolves_over_the_preset() -> None:
-    cfg = runs.resolve(
-        runs.TrainConfig(preset="fast", head="joint", seeds=3),
+    cfg = C.resolve(
+        C.TrainConfig(preset="fast", head="joint", seeds=3),
         {"learning_rate": 3e-4, "hidden": [32]},
     )
     assert cfg.ppo == dataclasses.replace(
@@ -139,11 +168,13 @@ def test_train_config_resolves_over_the_preset() -> None:
     assert (cfg.mask, cfg.rules, cfg.max_steps, cfg.head) == ("feasible", "reference", 50, "joint")
     assert cfg.seed_values == (100, 200, 300)
     assert cfg.out == str(Path("runs/ppo-assembly-5-fast"))
-    assert runs.resolve(cfg) == cfg
+    assert C.resolve(cfg) == cfg
     with pytest.raises(UsageError, match=r"^--ppo\.minibatch-size: "):
-        runs.resolve(runs.TrainConfig(), {"minibatch_size": 7})
+        C.resolve(C.TrainConfig(), {"minibatch_size": 7})
     with pytest.raises(UsageError, match=r"^--seeds: must be at least 1"):
-        runs.resolve(runs.TrainConfig(seeds=0))
+        C.resolve(C.TrainConfig(seeds=0))
+    with pytest.raises(UsageError, match=r"^--mask: invalid choice 'all'"):
+        C.resolve(C.TrainConfig(mask="all"))  # type: ignore[arg-type]
 
 
 def rrl(*argv: str, cwd: Path) -> subprocess.CompletedProcess[str]:
@@ -162,6 +193,7 @@ def test_rrl_train_refuses_bad_input_in_one_line(tmp_path: Path) -> None:
     for argv, message in (
         (["--ppo.learning-rate", "-1"], "--ppo.learning-rate: learning_rate must be positive"),
         (["--out", "taken"], "run folder taken exists and is not empty; use --force"),
+        (["--preset", "nope"], "--preset: invalid choice 'nope' (choose from paper, fast)"),
     ):
         done = rrl("train", *argv, cwd=tmp_path)
         assert done.returncode == 2, done.stderr
@@ -171,9 +203,18 @@ def test_rrl_train_refuses_bad_input_in_one_line(tmp_path: Path) -> None:
     assert not (tmp_path / "runs").exists()
 
 
-def test_rrl_commands_do_not_import_jax() -> None:
-    code = "import sys, reverse_rl.cli as c; c.build_parser(); sys.exit('jax' in sys.modules)"
-    assert subprocess.run([sys.executable, "-c", code], timeout=60).returncode == 0
+def test_parsing_imports_no_jax(tmp_path: Path) -> None:
+    code = (
+        "import sys, reverse_rl.cli as c\n"
+        "for argv in (['train', '--preset', 'fast', '--ppo.gamma', '0.9'], ['render', '5'],\n"
+        "             ['evaluate', '--checkpoint', 'x'], ['reproduce', 'table1'],\n"
+        "             ['play', '10'], ['structure', '--random', '4']):\n"
+        "    c.parse(argv)\n"
+        "assert c.main(['train', '--preset', 'nope']) == 2\n"
+        "sys.exit('jax' in sys.modules)"
+    )
+    done = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, timeout=60)
+    assert done.returncode == 0
 
 
 def test_main_refuses_bad_values_in_process(capsys: pytest.CaptureFixture[str]) -> None:
@@ -186,9 +227,3 @@ def test_main_refuses_bad_values_in_process(capsys: pytest.CaptureFixture[str]) 
         "rrl train: error: --seeds: must be at least 1, got 0",
         "rrl evaluate: error: --checkpoint: no such file or folder: missing-folder",
     ]
-    with pytest.raises(SystemExit) as exc:
-        cli.main(["train", "--ppo.num-envs", "two"])
-    assert exc.value.code == 2
-    assert capsys.readouterr().err.strip() == (
-        "rrl train: error: argument --ppo.num-envs: invalid int value: 'two'"
-    )

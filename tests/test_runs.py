@@ -22,8 +22,12 @@ import numpy as np
 import pytest
 
 from reverse_rl import cli
-from reverse_rl.cli import UsageError
-from reverse_rl.experiments import runs
+from reverse_rl.errors import UsageError
+from reverse_rl.experiments import checkpoint, driver, runs
+from reverse_rl.experiments import config as C
+from reverse_rl.experiments import logging as run_logging
+from reverse_rl.experiments.evaluate import EVALUATION_COLUMNS
+from reverse_rl.experiments.factory import build_trainer
 
 TINY_PPO = {"num_steps": 32, "minibatch_size": 16, "update_epochs": 1}
 TINY_ARGS = [
@@ -51,12 +55,12 @@ OUTPUTS = (
 )
 
 
-def tiny(out: Path, **changes: object) -> runs.TrainConfig:
+def tiny(out: Path, **changes: object) -> C.TrainConfig:
     """The shared tiny run (5-brick assembly, paper preset shrunk) into ``out``."""
-    cfg = runs.TrainConfig(
+    cfg = C.TrainConfig(
         seeds=2, total_timesteps=128, checkpoint_every=2, progress=False, out=str(out)
     )
-    return runs.resolve(dataclasses.replace(cfg, **changes), TINY_PPO)
+    return C.resolve(dataclasses.replace(cfg, **changes), TINY_PPO)
 
 
 def same_outputs(a: Path, b: Path) -> bool:
@@ -83,6 +87,11 @@ def test_run_folder_layout(reference: Path) -> None:
     assert {"python", "jax", "jaxlib", "numpy", "flax", "optax", "reverse_rl"} <= set(
         saved["versions"]
     )
+    # Files are made as open() would make them: 0o666 less the umask, not mkstemp's 0o600.
+    umask = os.umask(0o022)
+    os.umask(umask)
+    modes = {p.stat().st_mode & 0o777 for p in reference.rglob("*") if p.is_file()}
+    assert modes == {0o666 & ~umask}
     rows = read_csv(reference / "metrics.csv")
     assert [(r["seed"], r["update"]) for r in rows] == [
         (s, u) for u in "1234" for s in ("100", "200")
@@ -121,16 +130,16 @@ def test_interrupt_then_resume_equals_uninterrupted(
     monkeypatch: pytest.MonkeyPatch,
     capsys: pytest.CaptureFixture[str],
 ) -> None:
-    save = runs.Checkpoint.save
+    save = checkpoint.Checkpoint.save
 
-    def save_then_interrupt(self: runs.Checkpoint, runner, best, updates, seeds) -> None:  # type: ignore[no-untyped-def]
+    def save_then_interrupt(self: checkpoint.Checkpoint, runner, best, updates, seeds) -> None:  # type: ignore[no-untyped-def]
         save(self, runner, best, updates, seeds)
         if updates == 2:
             signal.raise_signal(signal.SIGINT)
 
     out = tmp_path / "cut"
     with monkeypatch.context() as m:
-        m.setattr(runs.Checkpoint, "save", save_then_interrupt)
+        m.setattr(checkpoint.Checkpoint, "save", save_then_interrupt)
         assert runs.train(tiny(out)) == runs.EXIT_INTERRUPTED
     assert "--resume" in capsys.readouterr().err
     assert json.loads((out / "checkpoints/latest.json").read_text())["update"] == 2
@@ -144,21 +153,16 @@ def test_interrupt_then_resume_equals_uninterrupted(
 
 def test_checkpoint_round_trip_and_refusals(reference: Path, tmp_path: Path) -> None:
     cfg = tiny(reference)
-    trainer = runs.build_trainer(cfg)
+    trainer = build_trainer(cfg)
     runner, best, updates = runs.load_checkpoint(cfg, trainer)
     assert updates == 4
-    structure = runs.load_structure(cfg)
-    copy = runs.Checkpoint(
-        tmp_path / "latest.msgpack",
-        runs.config_hash(cfg, structure),
-        runs._hashed_json(cfg, structure),
-    )
+    copy = checkpoint.Checkpoint.of(tmp_path / "latest.msgpack", cfg, runs.load_structure(cfg))
     copy.save(runner, best, updates, cfg.seed_values)
     assert copy.path.read_bytes() == (reference / "checkpoints/latest.msgpack").read_bytes()
 
     with pytest.raises(UsageError, match=r"another config: --ppo\.gamma 0\.99 \(now 0\.9\)"):
         other = tiny(reference, ppo=dataclasses.replace(cfg.ppo, gamma=0.9))
-        runs.load_checkpoint(other, runs.build_trainer(other))
+        runs.load_checkpoint(other, build_trainer(other))
     (tmp_path / "damaged.msgpack").write_bytes(copy.path.read_bytes()[:100])
     with pytest.raises(UsageError, match="cannot read checkpoint"):
         runs.load_checkpoint(cfg, trainer, tmp_path / "damaged.msgpack")
@@ -177,7 +181,7 @@ def test_nonfinite_loss_stops_with_exit_3(
     monkeypatch: pytest.MonkeyPatch,
     capsys: pytest.CaptureFixture[str],
 ) -> None:
-    chunk = runs._chunk_jitted
+    chunk = driver._chunk_jitted
     calls = []
 
     def poisoned(*args, **kwargs):  # type: ignore[no-untyped-def]
@@ -188,7 +192,7 @@ def test_nonfinite_loss_stops_with_exit_3(
             metrics["losses/value_loss"] = metrics["losses/value_loss"].at[1, 0].set(np.nan)
         return carry, metrics
 
-    monkeypatch.setattr(runs, "_chunk_jitted", poisoned)
+    monkeypatch.setattr(driver, "_chunk_jitted", poisoned)
     out = tmp_path / "diverged"
     assert runs.train(tiny(out)) == runs.EXIT_NONFINITE
     err = capsys.readouterr().err.strip().splitlines()
@@ -196,7 +200,7 @@ def test_nonfinite_loss_stops_with_exit_3(
     # The good checkpoint stays, and it is the reference run's state after 2 updates.
     assert json.loads((out / "checkpoints/latest.json").read_text())["update"] == 2
     cfg = tiny(out)
-    _, _, updates = runs.load_checkpoint(cfg, runs.build_trainer(cfg))
+    _, _, updates = runs.load_checkpoint(cfg, build_trainer(cfg))
     assert updates == 2
 
 
@@ -256,7 +260,7 @@ def test_cli_sigint_resume_evaluate(
     )
     table = capsys.readouterr().out
     rows = read_csv(tmp_path / "ev.csv")
-    assert list(rows[0]) == list(runs.EVALUATION_COLUMNS)
+    assert list(rows[0]) == list(EVALUATION_COLUMNS)
     assert [(r["seed"], r["evaluated_on"], r["episodes"]) for r in rows] == [
         ("100", "assembly", "3"),
         ("200", "assembly", "3"),
@@ -293,7 +297,7 @@ def test_tensorboard_events_per_seed(
         def close(self) -> None:
             pass
 
-    monkeypatch.setattr(runs, "tensorboard_writer_class", lambda: Writer)
+    monkeypatch.setattr(run_logging, "tensorboard_writer_class", lambda: Writer)
     assert runs.train(tiny(tmp_path / "board", tensorboard=True)) == 0
     assert sorted(written) == ["seed_100", "seed_200"]
     steps = sorted({step for name, _, step in written["seed_200"] if name == "losses/entropy"})

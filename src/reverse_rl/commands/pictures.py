@@ -1,21 +1,23 @@
 """``rrl render``, ``rrl play`` and ``rrl structure``: look at, play and convert structures.
 
-Every argument, the structure and the output file name are checked before the
-pictures module (and with it JAX, which ``reverse_rl.env`` imports) is
-loaded, so bad input is refused in a fraction of a second.
+The options are :class:`~reverse_rl.experiments.config.RenderConfig`,
+``PlayConfig`` and ``StructureConfig``. Every argument, the structure and the
+output file name are checked before the pictures module (and with it JAX,
+which ``reverse_rl.env`` imports) is loaded, so bad input is refused in a
+fraction of a second.
 """
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import sys
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
-from reverse_rl.cli import UsageError
-from reverse_rl.structures import RULES, Structure, load, random_structure, validate
+from reverse_rl.errors import UsageError
+from reverse_rl.experiments.config import PlayConfig, RenderConfig, StructureConfig
+from reverse_rl.structures import Structure, load, random_structure, validate
 
 RENDER_SUFFIXES = (".png", ".pdf", ".svg", ".ldr", ".txt")
 """Files ``rrl render`` writes."""
@@ -23,74 +25,7 @@ PLAY_SUFFIXES = (".gif", ".png", ".txt", ".ldr")
 """Files ``rrl play`` writes."""
 STRUCTURE_SUFFIXES = (".json", ".toml")
 """Files ``rrl structure`` writes."""
-DIRECTIONS = ("assembly", "disassembly")
 MIN_WIDTH = 64
-
-
-def register(subparsers: Any) -> None:
-    """Add the ``render``, ``play`` and ``structure`` subcommands."""
-    render = subparsers.add_parser(
-        "render", help="draw a structure (image, LDraw model or text)",
-        description="Draw a structure. Without -o, print its text picture.",
-    )  # fmt: skip
-    _structure_argument(render)
-    render.add_argument(
-        "-o", "--output", metavar="OUT", help="output file: " + ", ".join(RENDER_SUFFIXES)
-    )
-    _rules_argument(render)
-    _picture_arguments(render, default_width=640)
-    render.set_defaults(handler=render_command)
-
-    play = subparsers.add_parser(
-        "play", help="play the optimal sequence of a structure in the environment",
-        description="Play the optimal assembly or disassembly of a structure in the core "
-        "environment and draw every step. Without -o, print the steps as text.",
-    )  # fmt: skip
-    _structure_argument(play)
-    play.add_argument(
-        "-o", "--output", metavar="OUT", help="output file: " + ", ".join(PLAY_SUFFIXES)
-    )
-    play.add_argument("--direction", choices=DIRECTIONS, default="assembly",
-                      help="which task to play (default: assembly)")  # fmt: skip
-    _rules_argument(play)
-    _picture_arguments(play, default_width=None)
-    play.set_defaults(handler=play_command)
-
-    structure = subparsers.add_parser(
-        "structure", help="validate, convert or generate a structure",
-        description="Validate a structure and print a one-line summary; write it as JSON or "
-        "TOML with --to. With --random N, generate a random structure of N bricks instead "
-        "(printed as JSON without --to).",
-    )  # fmt: skip
-    structure.add_argument("structure", nargs="?", metavar="STRUCTURE",
-                           help="preset name (5, 10, 25) or a .json/.toml file")  # fmt: skip
-    structure.add_argument("--to", metavar="OUT", help="write to this .json or .toml file")
-    structure.add_argument("--random", type=int, metavar="N",
-                           help="generate a random structure of N bricks")  # fmt: skip
-    structure.add_argument("--seed", type=int, metavar="S",
-                           help="seed of --random (default: 0)")  # fmt: skip
-    _rules_argument(structure)
-    structure.set_defaults(handler=structure_command)
-
-
-def _structure_argument(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("structure", metavar="STRUCTURE",
-                        help="preset name (5, 10, 25) or a .json/.toml file")  # fmt: skip
-
-
-def _rules_argument(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--rules", choices=RULES, default="reference",
-                        help="rules to validate (and play) under (default: reference)")  # fmt: skip
-
-
-def _picture_arguments(parser: argparse.ArgumentParser, default_width: int | None) -> None:
-    parser.add_argument(
-        "--width", type=int, default=default_width, metavar="PX",
-        help="image width in pixels" + (f" (default: {default_width})" if default_width else
-                                         " of one frame (default: 480 for .gif, 320 for .png)"),
-    )  # fmt: skip
-    parser.add_argument("--no-names", dest="names", action="store_false",
-                        help="leave the bricks unlabelled")  # fmt: skip
 
 
 # -- checks, all before anything heavy is imported -------------------------------------------
@@ -136,7 +71,7 @@ def _writing(path: Path) -> Iterator[None]:
 # -- render ----------------------------------------------------------------------------------
 
 
-def render_command(args: argparse.Namespace) -> int:
+def render_command(args: RenderConfig, argv: Sequence[str] = ()) -> int:
     """``rrl render``: draw a structure to a file, or as text on stdout."""
     out = check_output(args.output, RENDER_SUFFIXES, "a picture")
     _check_width(args.width)
@@ -204,7 +139,7 @@ def play_actions(
         )
 
 
-def play_command(args: argparse.Namespace) -> int:
+def play_command(args: PlayConfig, argv: Sequence[str] = ()) -> int:
     """``rrl play``: play the optimal sequence and draw the episode."""
     out = check_output(args.output, PLAY_SUFFIXES, "an episode")
     _check_width(args.width)
@@ -227,18 +162,18 @@ def summary(structure: Structure, label: str, rules: str = "reference") -> str:
     return f"{label}: {structure.n_bricks} bricks, {layers} layers, {width} studs wide, {overlaps}"
 
 
-def structure_command(args: argparse.Namespace) -> int:
+def structure_command(args: StructureConfig, argv: Sequence[str] = ()) -> int:
     """``rrl structure``: validate, convert, or generate a structure."""
     out = check_output(args.to, STRUCTURE_SUFFIXES, "a structure")
-    if args.structure is not None and args.random is not None:
-        raise UsageError("give a STRUCTURE or --random N, not both")
-    if args.structure is None and args.random is None:
-        raise UsageError("give a STRUCTURE (preset or file) or --random N")
-    if args.random is None:
+    if args.structure is not None:
+        if args.random is not None:
+            raise UsageError("give a STRUCTURE or --random N, not both")
         if args.seed is not None:
             raise UsageError("--seed only applies to --random")
         structure = _load(args.structure, args.rules)
         label = args.structure
+    elif args.random is None:
+        raise UsageError("give a STRUCTURE (preset or file) or --random N")
     else:
         seed = 0 if args.seed is None else args.seed
         if seed < 0:
@@ -262,5 +197,5 @@ def structure_command(args: argparse.Namespace) -> int:
 
 __all__ = [
     "PLAY_SUFFIXES", "RENDER_SUFFIXES", "STRUCTURE_SUFFIXES", "check_output", "optimal_actions",
-    "play_actions", "register", "summary",
+    "play_actions", "play_command", "render_command", "structure_command", "summary",
 ]  # fmt: skip

@@ -15,7 +15,9 @@ from typing import Any
 
 import numpy as np
 
-from reverse_rl.experiments.reproduce import Experiment, reference_csv
+from reverse_rl.experiments.experiment import Experiment
+from reverse_rl.experiments.logging import csv_text
+from reverse_rl.experiments.reference import reference_curves
 from reverse_rl.io import atomic_write_bytes, atomic_write_text
 
 EVAL_EVERY = 1000
@@ -28,7 +30,8 @@ VARIANT = {"ppo": "#2ca02c", "corrected": "#1f77b4", "reference": "#d62728"}
 
 def read_metrics(exp: Experiment, out: Path) -> dict[str, np.ndarray]:
     """``metrics.csv`` of one experiment as arrays ``[seeds, updates]`` by name."""
-    rows = list(csv.DictReader((out / "runs" / exp.name / "metrics.csv").open()))
+    with (out / "runs" / exp.name / "metrics.csv").open(newline="") as f:
+        rows = list(csv.DictReader(f))
     seeds = sorted({int(r["seed"]) for r in rows})
     updates = 1 + max(int(r["update"]) for r in rows)
     names = [k for k in rows[0] if k not in ("seed", "update")]
@@ -39,27 +42,6 @@ def read_metrics(exp: Experiment, out: Path) -> dict[str, np.ndarray]:
         for k in names:
             arrays[k][i, u] = float(r[k]) if r[k] not in ("", "nan") else np.nan
     return arrays
-
-
-def reference_curves(kind: str) -> dict[tuple[str, str, str], tuple[np.ndarray, np.ndarray]]:
-    """The reference's curves by (method, task, bricks): timesteps and ``[seeds, points]``.
-
-    ``kind`` is ``train`` (rollout return per PPO iteration, the paper's Figure 3)
-    or ``eval`` (the deterministic evaluation every 1000 steps)."""
-    name, column = (("train_curves.csv", "rollout_return_normalized") if kind == "train"
-                    else ("eval_curves.csv", "eval_return_normalized"))  # fmt: skip
-    table: dict[tuple[str, str, str], dict[int, dict[int, float]]] = {}
-    for r in csv.DictReader(io.StringIO(reference_csv(name))):
-        key = (r["method"], r["task"], r["bricks"])
-        table.setdefault(key, {}).setdefault(int(r["seed"]), {})[int(r["timesteps"])] = float(
-            r[column]
-        )
-    out = {}
-    for key, by_seed in table.items():
-        steps = sorted(set.intersection(*(set(v) for v in by_seed.values())))
-        values = np.array([[by_seed[s][t] for t in steps] for s in sorted(by_seed)])
-        out[key] = (np.array(steps), values)
-    return out
 
 
 def _band(ax: Any, x: np.ndarray, y: np.ndarray, color: str, label: str, dashed: bool) -> None:
@@ -96,7 +78,9 @@ def figure3(experiments: Sequence[Experiment], out: Path) -> list[Path]:
     the reference's curves overlaid."""
     fig, axes = _figure(2, 2)
     refs = reference_curves("train")
-    by = {(e.method, e.reversal, e.bricks): e for e in experiments}
+    by: dict[tuple[str, str, str], Experiment] = {
+        (e.method, e.reversal, e.bricks): e for e in experiments
+    }
     panels = [
         (0, 0, "assembly", "5", [("ppo", "")]),
         (0, 1, "assembly", "10", [("ppo", "")]),
@@ -179,9 +163,6 @@ def assembly_curves(experiments: Sequence[Experiment], out: Path) -> tuple[list[
         ax.set_ylim(-0.12, 1.05)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7, loc="center right")
-    buf = io.StringIO()
-    writer = csv.writer(buf, lineterminator="\n")
-    writer.writerow(["method", "reversal", "bricks", "seed", "first_success_step"])
-    writer.writerows(rows)
-    atomic_write_text(out / "first_assembly.csv", buf.getvalue())
-    return _save(fig, out / "assembly_curves"), buf.getvalue()
+    text = csv_text(["method", "reversal", "bricks", "seed", "first_success_step"], rows)
+    atomic_write_text(out / "first_assembly.csv", text)
+    return _save(fig, out / "assembly_curves"), text

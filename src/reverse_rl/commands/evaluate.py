@@ -1,0 +1,161 @@
+"""``rrl evaluate``: evaluate a saved policy.
+
+The options are :class:`~reverse_rl.experiments.config.EvaluateConfig`. The
+arguments, the saved policy's description and the structure are checked before
+JAX is loaded.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from reverse_rl.errors import UsageError
+from reverse_rl.experiments.config import EvaluateConfig, saved_config
+from reverse_rl.structures import Structure, load
+
+
+@dataclasses.dataclass(frozen=True)
+class _Source:
+    """What ``--checkpoint`` points at."""
+
+    kind: str
+    """``policy`` (a model file with its JSON description) or ``checkpoint``."""
+    path: Path
+    """The ``.msgpack`` file."""
+
+
+def _locate(text: str, direction: str | None) -> _Source:
+    path = Path(text)
+    if path.is_dir():
+        models = sorted((path / "models" / "last").glob("*.msgpack"))
+        if direction is not None and (path / "models" / "last" / f"{direction}.msgpack").is_file():
+            return _Source("policy", path / "models" / "last" / f"{direction}.msgpack")
+        if len(models) == 1:
+            return _Source("policy", models[0])
+        if len(models) > 1:
+            names = ", ".join(m.stem for m in models)
+            raise UsageError(f"{path} has policies for {names}; choose one with --direction")
+        if (path / "checkpoints" / "latest.msgpack").is_file():
+            return _Source("checkpoint", path / "checkpoints" / "latest.msgpack")
+        raise UsageError(f"--checkpoint: no saved policy or checkpoint in {path}")
+    if not path.is_file():
+        raise UsageError(f"--checkpoint: no such file or folder: {path}")
+    if path.suffix != ".msgpack":
+        raise UsageError(f"--checkpoint: {path} is not a .msgpack file nor a run folder")
+    try:
+        info = json.loads(path.with_suffix(".json").read_text())
+    except (OSError, ValueError):
+        raise UsageError(
+            f"--checkpoint: {path} has no readable {path.stem}.json beside it"
+        ) from None
+    if isinstance(info, dict) and "spec" in info:
+        return _Source("policy", path)
+    if isinstance(info, dict) and "config_hash" in info:
+        return _Source("checkpoint", path)
+    raise UsageError(f"--checkpoint: {path.with_suffix('.json')} describes no policy")
+
+
+def _structure(spec: str | None, saved: Any, rules: str) -> Structure:
+    if spec is not None:
+        return load(spec, rules=rules)
+    if not isinstance(saved, dict) or "goal" not in saved:
+        raise UsageError("the saved policy names no structure; give --structure")
+    return dataclasses.replace(load(saved["goal"], rules=rules), name=str(saved.get("name", "")))
+
+
+def evaluate_command(cfg: EvaluateConfig, argv: Sequence[str] = ()) -> int:
+    """``rrl evaluate``: evaluate saved policies, print a table, optionally write a CSV."""
+    if cfg.episodes < 1:
+        raise UsageError(f"--episodes must be at least 1, got {cfg.episodes}")
+    out = Path(cfg.out) if cfg.out else None
+    if out is not None and out.is_dir():
+        raise UsageError(f"--out: {out} is a folder")
+    source = _locate(cfg.checkpoint, cfg.direction)
+    if source.kind == "policy":
+        # A model's description is plain JSON: check the task fits before loading JAX.
+        info = json.loads(source.path.with_suffix(".json").read_text())
+        rules = cfg.rules or str(info.get("rules", "reference"))
+        structure = _structure(cfg.structure, info.get("structure"), rules)
+        max_bricks = int(info.get("spec", {}).get("max_bricks", structure.n_bricks))
+        if structure.n_bricks > max_bricks:
+            raise UsageError(
+                f"the policy was trained for {max_bricks} bricks; the structure "
+                f"has {structure.n_bricks}"
+            )
+
+    from reverse_rl.experiments import evaluate
+    from reverse_rl.experiments.checkpoint import load_policy
+
+    if source.kind == "policy":
+        spec, params, info = load_policy(source.path)
+        trained_on, seeds = str(info["direction"]), [int(s) for s in info["seeds"]]
+    else:
+        spec, params, trained_on, seeds, info = _from_checkpoint(source.path, cfg.direction)
+        rules = cfg.rules or str(info["rules"])
+        structure = _structure(cfg.structure, info["structure"], rules)
+    if cfg.seed is not None:
+        if cfg.seed not in seeds:
+            raise UsageError(
+                f"--seed {cfg.seed}: the policy has seeds {', '.join(map(str, seeds))}"
+            )
+        params = _take(params, seeds.index(cfg.seed))
+        seeds = [cfg.seed]
+    direction = cfg.direction or trained_on
+    mask = cfg.mask or str(info["mask"])
+    # The saved episode limit belongs to the saved structure; another one gets its own.
+    max_steps = info.get("max_steps") if cfg.structure is None else None
+    stats = evaluate.evaluate_policies(
+        spec, params, seeds, direction, structure, rules, mask, max_steps, cfg.episodes
+    )
+    rows = evaluate.evaluation_rows(seeds, {direction: stats})
+    print(
+        f"{source.path} ({trained_on} policy) on {direction} of "
+        f"{structure.name or 'the structure'}, rules {rules}, mask {mask}:"
+    )
+    print(evaluate.evaluation_table(rows))
+    if out is not None:
+        try:
+            evaluate.write_evaluation_csv(out, rows)
+        except OSError as exc:
+            raise UsageError(f"cannot write {out}: {exc.strerror or exc}") from None
+        print(f"wrote {out}")
+    return 0
+
+
+def _take(params: Any, index: int) -> Any:
+    import jax
+
+    return jax.tree.map(lambda x: x[index : index + 1], params)
+
+
+def _from_checkpoint(path: Path, direction: str | None) -> tuple[Any, ...]:
+    """Spec, parameters [S], trained direction, seeds and task (as a model's description
+    has it) of the policy in a run's checkpoint."""
+    from reverse_rl.experiments import driver, runs
+
+    run = path.parent.parent
+    cfg = saved_config(run)
+    if cfg is None:
+        raise UsageError(f"--checkpoint: {run} has no config.json to rebuild the run from")
+    trainer = runs.build_trainer(cfg)
+    runner, _, _ = runs.load_checkpoint(cfg, trainer, path)
+    policies, specs = driver.policies_of(trainer, runner), trainer.policy_specs()
+    if direction in policies:
+        chosen = direction
+    elif len(policies) == 1:
+        chosen = next(iter(policies))
+    else:
+        raise UsageError(
+            f"the checkpoint has policies for {', '.join(policies)}; choose one with --direction"
+        )
+    task = {
+        "structure": runs.load_structure(cfg).to_dict(),
+        "rules": cfg.rules,
+        "mask": cfg.mask,
+        "max_steps": cfg.max_steps,
+    }
+    return specs[chosen], policies[chosen], chosen, list(cfg.seed_values), task

@@ -1,0 +1,45 @@
+"""The one place where a config becomes a trainer: ``rrl train`` and ``rrl reproduce`` both
+build theirs here, so a run and an experiment of the same config train the same program."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from reverse_rl.errors import UsageError
+from reverse_rl.experiments import presets
+from reverse_rl.experiments.config import TrainConfig, resolve
+from reverse_rl.structures import load
+
+
+def build_trainer(cfg: TrainConfig, max_bricks: int | None = None) -> Any:
+    """The trainer of ``cfg`` (resolved here if it is not yet), before anything compiles.
+
+    ``max_bricks`` pads the environment to that many bricks (the structure's own
+    size when None), so structures of different sizes can share one program.
+    Direct PPO learns ``cfg.direction``; Reverse RL learns disassembly and, from
+    its reversed experience, assembly. Raises :class:`UsageError` in one line
+    for a config the learners refuse.
+    """
+    cfg = resolve(cfg)
+    assert cfg.ppo is not None and cfg.rules is not None and cfg.mask is not None  # resolved
+    structure = load(cfg.structure, rules=cfg.rules)
+    from reverse_rl.env import make
+
+    direction = "disassembly" if cfg.algo == "rrl" else cfg.direction
+    try:
+        env, env_params = make(
+            direction, structure, rules=cfg.rules, mask=cfg.mask, max_bricks=max_bricks,
+            max_steps=cfg.max_steps, reward_mode=cfg.reward_mode,
+        )  # fmt: skip
+        if cfg.algo == "rrl":
+            from reverse_rl.agents.reverse import make_rrl_train
+
+            rrl = presets.rrl_config(cfg.preset, cfg.reversal, cfg.ppo, cfg.assembly_update)
+            return make_rrl_train(rrl, env, env_params)
+        from reverse_rl.agents.ppo import make_train
+
+        return make_train(cfg.ppo, env, env_params)
+    except ValueError as exc:  # the learners' and the environment's checks, one line each
+        if isinstance(exc, UsageError):
+            raise
+        raise UsageError(str(exc)) from None

@@ -8,9 +8,11 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import datetime
 import importlib.util
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -21,7 +23,7 @@ import flax.serialization
 import numpy as np
 import pytest
 
-from reverse_rl import cli
+from reverse_rl import __version__, cli
 from reverse_rl.errors import UsageError
 from reverse_rl.experiments import checkpoint, driver, runs
 from reverse_rl.experiments import config as C
@@ -87,6 +89,12 @@ def test_run_folder_layout(reference: Path) -> None:
     assert {"python", "jax", "jaxlib", "numpy", "flax", "optax", "reverse_rl"} <= set(
         saved["versions"]
     )
+    # What made it: the command line (here pytest's), when (UTC), which version and commit.
+    assert saved["command"] == sys.argv and saved["version"] == __version__
+    created = datetime.datetime.fromisoformat(saved["created"])
+    assert created.utcoffset() == datetime.timedelta(0)
+    assert abs(datetime.datetime.now(datetime.UTC) - created) < datetime.timedelta(hours=1)
+    assert "git_commit" not in saved or re.fullmatch(r"[0-9a-f]{40}", saved["git_commit"])
     # Files are made as open() would make them: 0o666 less the umask, not mkstemp's 0o600.
     umask = os.umask(0o022)
     os.umask(umask)
@@ -237,6 +245,8 @@ def test_cli_sigint_resume_evaluate(
     _, err = proc.communicate(timeout=300)
     assert proc.returncode == runs.EXIT_INTERRUPTED, err
     assert "rrl train --resume --out" in err
+    command = json.loads((out / "config.json").read_text())["command"]
+    assert command == ["rrl", "train", *TINY_ARGS, "--out", str(out)]
     assert json.loads((out / "checkpoints/latest.json").read_text())["update"] == 2
 
     # Resumed in this process, from another process's checkpoint: still bitwise the same.

@@ -13,7 +13,7 @@ from reverse_rl.experiments.config import TrainConfig
 
 
 def train_command(cfg: TrainConfig, argv: Sequence[str]) -> int:
-    """Train (or resume) the run of ``cfg``."""
+    """Train (or resume) the run of ``cfg``; ``argv`` is recorded in its ``config.json``."""
     from reverse_rl.experiments import runs
 
-    return runs.train(cfg)
+    return runs.train(cfg, command=["rrl", *argv])

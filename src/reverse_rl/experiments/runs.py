@@ -8,7 +8,7 @@ chunks of ``checkpoint_every`` updates through the training driver
 every chunk::
 
     runs/ppo-assembly-5-paper/
-      config.json                 resolved config, versions, machine (written first)
+      config.json                 resolved config, command line, versions, machine (written first)
       metrics.csv                 one row per update and seed
       evaluation.csv              final deterministic evaluation, per seed and direction
       checkpoints/latest.msgpack  everything needed to continue (+ latest.json)
@@ -28,7 +28,7 @@ import signal
 import sys
 import threading
 import time
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -42,7 +42,7 @@ from reverse_rl.experiments.checkpoint import Checkpoint, save_models, write_jso
 from reverse_rl.experiments.config import TrainConfig, resolve, to_dict
 from reverse_rl.experiments.evaluate import evaluation_rows, write_evaluation_csv
 from reverse_rl.experiments.factory import build_trainer
-from reverse_rl.experiments.provenance import machine, versions
+from reverse_rl.experiments.provenance import invocation, machine, versions
 from reverse_rl.structures import Structure, load, validate
 
 __all__ = [
@@ -177,13 +177,14 @@ def _first_nonfinite(metrics: Mapping[str, np.ndarray], count: int) -> tuple[int
 # --------------------------------------------------------------------------------------------
 
 
-def train(cfg: TrainConfig) -> int:
+def train(cfg: TrainConfig, command: Sequence[str] | None = None) -> int:
     """Run (or resume) the training of ``cfg`` into its run folder; returns the exit code.
 
     0 when done; :data:`EXIT_INTERRUPTED` after SIGINT or SIGTERM (the current
     chunk finished and checkpointed); :data:`EXIT_NONFINITE` when a loss turns
     non-finite (nothing of that chunk checkpointed). Bad input raises
-    :class:`UsageError` before anything is written or compiled.
+    :class:`UsageError` before anything is written or compiled. ``command`` is
+    the command line recorded in ``config.json`` (``sys.argv`` when None).
     """
     started = time.perf_counter()
     cfg = resolve(cfg)
@@ -210,6 +211,7 @@ def train(cfg: TrainConfig) -> int:
                     "config": to_dict(cfg),
                     "config_hash": checkpoint.config_hash,
                     "structure": structure.to_dict(),
+                    **invocation(command),
                     "versions": versions(),
                     "machine": machine(),
                 },

@@ -211,6 +211,8 @@ def test_parsing_imports_no_jax(tmp_path: Path) -> None:
         "             ['play', '10'], ['structure', '--random', '4']):\n"
         "    c.parse(argv)\n"
         "assert c.main(['train', '--preset', 'nope']) == 2\n"
+        "assert c.main(['train', '--ppo.learning-rate', '-1']) == 2\n"
+        "assert c.main(['train', '--structure', 'missing.json']) == 2\n"
         "sys.exit('jax' in sys.modules)"
     )
     done = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, timeout=60)

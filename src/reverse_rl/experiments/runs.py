@@ -40,19 +40,23 @@ from reverse_rl.experiments import driver
 from reverse_rl.experiments import logging as run_logging
 from reverse_rl.experiments.checkpoint import Checkpoint, save_models, write_json
 from reverse_rl.experiments.config import TrainConfig, resolve, to_dict
+from reverse_rl.experiments.driver import policies_of
 from reverse_rl.experiments.evaluate import evaluation_rows, write_evaluation_csv
 from reverse_rl.experiments.factory import build_trainer
 from reverse_rl.experiments.provenance import invocation, machine, versions
 from reverse_rl.structures import Structure, load, validate
 
-__all__ = [
+__all__ = [  # a run from Python: its config, its trainer, its checkpoint and policies
     "EXIT_INTERRUPTED",
     "EXIT_NONFINITE",
     "RUN_OUTPUTS",
+    "TrainConfig",
     "build_trainer",
     "load_checkpoint",
     "load_structure",
     "machine",
+    "policies_of",
+    "resolve",
     "train",
     "versions",
 ]

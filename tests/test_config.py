@@ -145,7 +145,8 @@ def test_json_round_trip_and_bad_values() -> None:
 
 
 def test_presets() -> None:
-    assert presets.ppo_config("paper", 5, "ppo", "assembly") == PPOConfig(total_timesteps=100_000)
+    paper = PPOConfig(total_timesteps=100_000, timeouts="terminal", eval_on_train_env=1000)
+    assert presets.ppo_config("paper", 5, "ppo", "assembly") == paper
     assert presets.ppo_config("paper", 10, "ppo", "disassembly").total_timesteps == 250_000
     assert presets.ppo_config("paper", 10, "rrl").total_timesteps == 50_000
     assert presets.env_settings("paper") == {"mask": "none", "rules": "reference"}

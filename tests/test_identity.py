@@ -22,12 +22,16 @@ from reverse_rl import cli
 DATA = Path(__file__).parent / "data" / "identity"
 
 COMMON = ["--seeds", "2", "--checkpoint-every", "1", "--total-timesteps", "4096", "--no-progress"]
+PAPER_BEFORE = ["--ppo.timeouts", "bootstrap", "--ppo.eval-on-train-env", "0"]
+"""The paper preset as it was when the runs were recorded (bootstrapped time limits, no
+evaluations on the training environment)."""
 RUNS = {
-    "ppo-paper": ["--algo", "ppo", "--structure", "5", "--preset", "paper"],
+    "ppo-paper": ["--algo", "ppo", "--structure", "5", "--preset", "paper", *PAPER_BEFORE],
     "ppo-fast": ["--algo", "ppo", "--structure", "5", "--preset", "fast"],
-    "rrl-paper": ["--algo", "rrl", "--structure", "5", "--preset", "paper"],
+    "rrl-paper": ["--algo", "rrl", "--structure", "5", "--preset", "paper", *PAPER_BEFORE],
     "rrl-reference": [
-        *("--algo", "rrl", "--structure", "5", "--preset", "paper", "--reversal", "reference")
+        *("--algo", "rrl", "--structure", "5", "--preset", "paper", "--reversal", "reference"),
+        *("--side-channel", "removals", *PAPER_BEFORE),
     ],
     "rrl-fast": ["--algo", "rrl", "--structure", "10", "--preset", "fast"],
 }

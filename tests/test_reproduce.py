@@ -44,6 +44,12 @@ def test_smoke_writes_table1(smoke):
         *{("rrl", rev, d, b) for rev in ("corrected", "reference")
           for d in ("disassembly", "assembly") for b in ("5", "10")},
     }  # fmt: skip
+    learners = {(r["reversal"], r["assembly_update"], r["assembly_head"]) for r in rows
+                if r["method"] == "rrl"}  # fmt: skip
+    # The preset's corrected learner, Algorithm 1 with correct data, the published one.
+    assert learners == {("corrected", "awr", "joint"), ("corrected", "ppo", "factorized"),
+                        ("reference", "ppo", "factorized")}  # fmt: skip
+    assert {r["timeouts"] for r in rows} == {"terminal"}
     for r in rows:
         assert r["seeds"] == "2"
         assert r["paper_return_mean"] != "" and r["paper_length_std"] != ""
@@ -51,7 +57,7 @@ def test_smoke_writes_table1(smoke):
     ppo5 = next(r for r in rows if r["method"] == "ppo" and r["bricks"] == "5")
     assert float(ppo5["paper_return_mean"]) == pytest.approx(0.906, abs=0.001)
     meta = json.loads((smoke / "table1.json").read_text())
-    assert meta["wall_seconds"] > 0 and len(meta["rows"]) == 10
+    assert meta["wall_seconds"] > 0 and len(meta["rows"]) == 14
     assert "| paper return |" in (smoke / "table1.md").read_text()
 
 
@@ -63,17 +69,17 @@ def test_smoke_writes_figures_that_open(smoke):
         pdf = (smoke / f"{name}.pdf").read_bytes()
         assert pdf.startswith(b"%PDF") and len(pdf) > 1000
     first = list(csv.DictReader((smoke / "first_assembly.csv").open()))
-    assert len(first) == 2 * 6  # two seeds of every experiment
+    assert len(first) == 2 * 8  # two seeds of every experiment
 
 
 def test_rerun_recomputes_nothing(smoke, capsys):
     marks = {p: p.stat().st_mtime_ns for p in smoke.glob("runs/*/summary.json")}
-    assert len(marks) == 6
+    assert len(marks) == 8
     code = main(["reproduce", "--smoke", "--seeds", "2", "--out", str(smoke), "--no-cache",
                  "--no-progress"])  # fmt: skip
     assert code == 0
     printed = capsys.readouterr().out
-    assert "reusing 6 finished experiment(s)" in printed
+    assert "reusing 8 finished experiment(s)" in printed
     assert "training" not in printed
     assert {p: p.stat().st_mtime_ns for p in marks} == marks
 

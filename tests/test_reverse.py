@@ -143,6 +143,11 @@ def test_stale_augmentation_starts_from_the_channel_and_follows_evaluations():
     # An evaluation that removed nothing leaves the channel alone.
     stale, _ = stale_augmentation(traj, jnp.array([6, 6], jnp.int32), jnp.full((3,), -1))
     np.testing.assert_array_equal(stale[:, 1:], [[6, 6], [1, 3], [1, 3], [1, 3]])
+    # A channel that hears every step: failed removals keep their own sampled branches.
+    sent, _ = stale_augmentation(traj, jnp.array([6, 6], jnp.int32), evaluation, every_step=True)
+    want = np.asarray(traj.action).copy()
+    want[1] = [3, 1, 3]
+    np.testing.assert_array_equal(sent, want)
 
 
 PADDED = 7

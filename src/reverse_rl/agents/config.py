@@ -15,6 +15,8 @@ ASSEMBLY_UPDATES = ("ppo", "awr", "bc")
 """How Reverse RL trains assembly on reversed experience."""
 REVERSALS = ("corrected", "reference")
 """Reverse RL's reversal: the corrected one, or the published one (an ablation)."""
+SIDE_CHANNELS = ("every_step", "removals")
+"""What the published reversal's side channel reported (:attr:`RRLConfig.side_channel`)."""
 TIMEOUTS = ("bootstrap", "terminal")
 """What a learner makes of an episode cut by the step limit (:attr:`PPOConfig.timeouts`)."""
 
@@ -145,6 +147,13 @@ class RRLConfig:
     reversal: str = "corrected"
     """``corrected`` (per episode, sanitized, own log-probabilities) or ``reference``
     (the published update, kept as an ablation)."""
+    side_channel: str = "every_step"
+    """Under the ``reference`` reversal, what the simulator's side channel reported, whose
+    last values the published code wrote into branches 1 and 2 of every stored action:
+    ``every_step`` (each action's own target and position, then a removal's connection,
+    so a failed removal keeps its sampled branches: what the published runs' saved
+    buffers show) or ``removals`` (only removals, so a failed removal gets the last
+    removal's values: what the committed ``RLAgent.cs`` does)."""
     awr_beta: float = 1.0
     """AWR temperature on standardized advantages."""
     awr_max_weight: float = 20.0
@@ -179,5 +188,7 @@ class RRLConfig:
             raise ValueError(f"assembly_update must be one of {', '.join(ASSEMBLY_UPDATES)}")
         if self.reversal not in REVERSALS:
             raise ValueError(f"reversal must be one of {', '.join(REVERSALS)}")
+        if self.side_channel not in SIDE_CHANNELS:
+            raise ValueError(f"side_channel must be one of {', '.join(SIDE_CHANNELS)}")
         if not self.awr_beta > 0 or not self.awr_max_weight > 0:
             raise ValueError("awr_beta and awr_max_weight must be positive")

@@ -143,22 +143,27 @@ def reverse_rollout(
 
 
 def stale_augmentation(
-    traj: Transition, channel: jax.Array, evaluation: jax.Array
+    traj: Transition, channel: jax.Array, evaluation: jax.Array, every_step: bool = False
 ) -> tuple[jax.Array, jax.Array]:
     """The published augmentation of one column: ``(actions int32 [T, 3], channel [2])``.
 
-    The reference's side channel holds the ``(parent, position)`` of the last removal
-    it saw; after every step, branches 1 and 2 of the stored action are overwritten
-    with it. A successful removal updates it first; a failed one leaves the previous
-    values. ``channel`` [2] is its value before the column's first step (zeros at the
-    start of training). An evaluation on the training environment after a step
-    (``traj.restarted``) leaves the last removal of its episodes, ``evaluation``
-    ``(brick, parent, position)`` (-1s where it removed nothing, which leaves the
-    channel as it was). Returns the stored actions and the channel after the column."""
+    The reference's side channel holds the last ``(parent, position)`` it was sent;
+    after every step, branches 1 and 2 of the stored action are overwritten with it.
+    A successful removal sends its connection. With ``every_step`` every step first
+    sends the action's own target and position (so a failed removal keeps its
+    sampled branches); without it a failed removal sends nothing and leaves the
+    previous values. ``channel`` [2] is its value before the column's first step
+    (zeros at the start of training). An evaluation on the training environment
+    after a step (``traj.restarted``) leaves the last removal of its episodes,
+    ``evaluation`` ``(brick, parent, position)`` (-1s where it removed nothing, which
+    leaves the channel as it was). Returns the stored actions and the channel after
+    the column."""
     moved = evaluation[0] >= 0
 
     def step(last: jax.Array, xs: tuple[jax.Array, ...]) -> tuple[jax.Array, jax.Array]:
         action, augmented, effective, restarted = xs
+        if every_step:
+            last = action[1:]
         last = jnp.where(effective, augmented[1:], last)
         stored = jnp.concatenate([action[:1], last])
         return jnp.where(restarted & moved, evaluation[1:], last), stored
@@ -393,13 +398,16 @@ class RRLTrainer(TrainerBase):
                                             self.env_params, key, last_value)  # fmt: skip
         return batch.flatten(), jnp.mean(weight)
 
-    @staticmethod
     def stored_actions(
-        traj: Transition, channel: jax.Array, evaluation: jax.Array
+        self, traj: Transition, channel: jax.Array, evaluation: jax.Array
     ) -> tuple[jax.Array, jax.Array]:
         """The published code's stored actions of a rollout ``[T, E]`` and the side
         channel after it ``[E, 2]`` (:func:`stale_augmentation`, per column)."""
-        per_column = jax.vmap(stale_augmentation, in_axes=(1, 0, None), out_axes=(1, 0))
+        every_step = self.config.side_channel == "every_step"
+        per_column = jax.vmap(
+            functools.partial(stale_augmentation, every_step=every_step),
+            in_axes=(1, 0, None), out_axes=(1, 0),
+        )  # fmt: skip
         actions, channel = per_column(traj, channel, evaluation)
         return actions, channel
 

@@ -35,6 +35,8 @@ Mask = Literal["none", "brick", "feasible"]
 Head = Literal["factorized", "joint", "autoregressive", "brick"]
 Reversal = Literal["corrected", "reference"]
 AssemblyUpdate = Literal["ppo", "awr", "bc"]
+AssemblyHead = Literal["joint", "autoregressive", "factorized"]
+SideChannel = Literal["every_step", "removals"]
 RewardMode = Literal["per_step", "completion"]
 Target = Literal["all", "table1", "figure3", "updates"]
 # The names above are the options' choices; tests/test_config.py checks that they are
@@ -73,6 +75,12 @@ class TrainConfig:
     """Reverse RL's reversal: corrected, or reference (the published one, an ablation)."""
     assembly_update: AssemblyUpdate | None = None
     """How Reverse RL trains assembly: ppo (the paper's), awr or bc; the preset's if not given."""
+    assembly_head: AssemblyHead | None = None
+    """Reverse RL's assembly head: joint, autoregressive or factorized (the paper's three
+    branches); the preset's if not given."""
+    side_channel: SideChannel = "every_step"
+    """Reference reversal only: what the side channel sent, every_step (the published runs)
+    or removals (the committed simulator source)."""
     reward_mode: RewardMode = "per_step"
     """per_step: 0.1 per successful step (the reference's); completion: all on the last step."""
     seeds: int = 8
@@ -268,7 +276,8 @@ def _check_fields(cfg: TrainConfig) -> None:
     for name, annotation in (
         ("direction", Direction), ("algo", Algo), ("preset", Preset), ("rules", Rules),
         ("mask", Mask), ("head", Head), ("reversal", Reversal),
-        ("assembly_update", AssemblyUpdate), ("reward_mode", RewardMode),
+        ("assembly_update", AssemblyUpdate), ("assembly_head", AssemblyHead),
+        ("side_channel", SideChannel), ("reward_mode", RewardMode),
     ):  # fmt: skip
         _check_choice(name, getattr(cfg, name), _choices(annotation))
     for name in ("seeds", "seed0", "checkpoint_every", "max_steps", "total_timesteps"):

@@ -14,6 +14,7 @@ from reverse_rl.agents.config import PPOConfig
 from reverse_rl.experiments import presets
 from reverse_rl.experiments.config import (
     Algo,
+    AssemblyHead,
     AssemblyUpdate,
     Direction,
     Preset,
@@ -49,11 +50,14 @@ class Experiment:
     """Tiny budgets that only exercise the pipeline."""
     update: str = ""
     """For ``rrl``: the assembly update (``ppo``, ``awr``, ``bc``); empty for the preset's."""
+    head: str = ""
+    """For ``rrl``: the assembly head (``joint``, ``factorized``, ...); empty for the preset's."""
 
     @property
     def name(self) -> str:
-        """Folder name, e.g. ``ppo-5``, ``rrl-reference-10`` or ``rrl-corrected-bc-5``."""
-        parts = [self.method, self.reversal, self.update, self.bricks]
+        """Folder name, e.g. ``ppo-5``, ``rrl-reference-10``, ``rrl-corrected-bc-5`` or
+        ``rrl-corrected-ppo-factorized-5``."""
+        parts = [self.method, self.reversal, self.update, self.head, self.bricks]
         return "-".join(p for p in parts if p)
 
     @property
@@ -96,6 +100,7 @@ class Experiment:
                 preset=self.preset,
                 reversal=typing.cast(Reversal, self.reversal or "corrected"),
                 assembly_update=typing.cast(AssemblyUpdate | None, self.update or None),
+                assembly_head=typing.cast(AssemblyHead | None, self.head or None),
                 seeds=len(self.seeds),
                 seed0=self.seeds[0],
                 ppo=self.ppo_config(),
@@ -115,7 +120,8 @@ class Experiment:
         if self.method == "ppo":
             out["ppo"] = dataclasses.asdict(ppo)
         else:
-            rrl = presets.rrl_config(self.preset, self.reversal, ppo, self.update or None)
+            rrl = presets.rrl_config(self.preset, self.reversal, ppo, self.update or None,
+                                     self.head or None)  # fmt: skip
             out["rrl"] = dataclasses.asdict(rrl)
         return out
 
@@ -131,20 +137,33 @@ def table1_experiments(
     preset: Preset, seeds: Sequence[int] = SEED_VALUES, smoke: bool = False
 ) -> list[Experiment]:
     """Table 1's runs: direct PPO on 5 and 10 bricks, and RRL on both with the
-    corrected and the published (``reference``) reversal."""
+    corrected reversal (the preset's assembly learner, then the paper's Algorithm 1 with
+    correct data: PPO update, three-branch head) and the published (``reference``) one."""
     out = [Experiment("ppo", "", b, preset, tuple(seeds), smoke) for b in ("5", "10")]
-    for reversal in ("corrected", "reference"):
-        out += [Experiment("rrl", reversal, b, preset, tuple(seeds), smoke) for b in ("5", "10")]
+    out += [Experiment("rrl", "corrected", b, preset, tuple(seeds), smoke) for b in ("5", "10")]
+    out += [algorithm1(b, preset, seeds, smoke) for b in ("5", "10")]
+    out += [Experiment("rrl", "reference", b, preset, tuple(seeds), smoke) for b in ("5", "10")]
     return out
+
+
+def algorithm1(
+    bricks: str, preset: Preset, seeds: Sequence[int] = SEED_VALUES, smoke: bool = False
+) -> Experiment:
+    """The paper's Algorithm 1 taken literally with correct data: the corrected reversal,
+    PPO's clipped update and the three-branch (factorized) assembly head."""
+    return Experiment("rrl", "corrected", bricks, preset, tuple(seeds), smoke, update="ppo",
+                      head="factorized")  # fmt: skip
 
 
 def update_experiments(
     preset: Preset, seeds: Sequence[int] = SEED_VALUES, smoke: bool = False
 ) -> list[Experiment]:
-    """The assembly-update comparison: corrected RRL with ``ppo`` (the paper's update),
-    ``awr`` and ``bc`` on 5 and 10 bricks."""
+    """The assembly learner's comparison: corrected RRL with each update, ``ppo`` (the
+    paper's), ``awr`` and ``bc``, and each head, ``joint`` and ``factorized`` (the
+    paper's), on 5 and 10 bricks."""
     default = presets.rrl_config(preset, "corrected", presets.ppo_config(preset, 5, "rrl"))
-    # The preset's own update is Table 1's experiment: same name, so it is reused.
+    # The preset's own update and head make Table 1's experiment, and the paper's make
+    # Algorithm 1's: same names, so they are reused.
     return [
         Experiment(
             "rrl",
@@ -153,8 +172,10 @@ def update_experiments(
             preset,
             tuple(seeds),
             smoke,
-            update="" if u == default.assembly_update else u,
+            update="" if (u, h) == (default.assembly_update, default.assembly_head) else u,
+            head="" if h == default.assembly_head else h,
         )
+        for h in ("joint", "factorized")
         for u in ("ppo", "awr", "bc")
         for b in ("5", "10")
     ]

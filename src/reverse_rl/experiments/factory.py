@@ -34,7 +34,8 @@ def build_trainer(cfg: TrainConfig, max_bricks: int | None = None) -> Any:
         if cfg.algo == "rrl":
             from reverse_rl.agents.reverse import make_rrl_train
 
-            rrl = presets.rrl_config(cfg.preset, cfg.reversal, cfg.ppo, cfg.assembly_update)
+            rrl = presets.rrl_config(cfg.preset, cfg.reversal, cfg.ppo, cfg.assembly_update,
+                                     cfg.assembly_head, cfg.side_channel)  # fmt: skip
             return make_rrl_train(rrl, env, env_params)
         from reverse_rl.agents.ppo import make_train
 

@@ -25,7 +25,26 @@ EVAL_EVERY = 1000
 
 OURS = "#1f77b4"
 REFERENCE = "#7f7f7f"
-VARIANT = {"ppo": "#2ca02c", "corrected": "#1f77b4", "reference": "#d62728"}
+VARIANT = {"ppo": "#2ca02c", "corrected": "#1f77b4", "algorithm1": "#9467bd",
+           "reference": "#d62728"}  # fmt: skip
+LABEL = {
+    "ppo": "PPO on assembly",
+    "corrected": "RRL (corrected)",
+    "algorithm1": "RRL (Algorithm 1: ppo + factorized)",
+    "reference": "RRL (reference)",
+}
+"""Colour and legend of each kind of experiment (see :func:`variant`)."""
+
+
+def variant(exp: Experiment) -> str:
+    """``ppo``, ``corrected`` (the preset's corrected RRL), ``algorithm1`` (corrected
+    with the paper's update and head), ``reference``, or the experiment's name for any
+    other assembly learner."""
+    if exp.method == "ppo":
+        return "ppo"
+    if not exp.update and not exp.head:
+        return exp.reversal
+    return "algorithm1" if (exp.update, exp.head) == ("ppo", "factorized") else exp.name
 
 
 def read_metrics(exp: Experiment, out: Path) -> dict[str, np.ndarray]:
@@ -78,8 +97,11 @@ def figure3(experiments: Sequence[Experiment], out: Path) -> list[Path]:
     the reference's curves overlaid."""
     fig, axes = _figure(2, 2)
     refs = reference_curves("train")
+    # The disassembly learner is the same in every corrected variant: show the preset's.
     by: dict[tuple[str, str, str], Experiment] = {
-        (e.method, e.reversal, e.bricks): e for e in experiments
+        (e.method, e.reversal, e.bricks): e
+        for e in experiments
+        if variant(e) in VARIANT and variant(e) != "algorithm1"
     }
     panels = [
         (0, 0, "assembly", "5", [("ppo", "")]),
@@ -148,21 +170,25 @@ def assembly_curves(experiments: Sequence[Experiment], out: Path) -> tuple[list[
             steps = m["charts/global_step"][0]
             batch = int(steps[0])
             x = steps - batch  # the policy of update u collected steps u*B .. (u+1)*B
-            variant = exp.reversal or "ppo"
-            label = "PPO on assembly" if exp.method == "ppo" else f"RRL ({exp.reversal})"
-            _band(ax, x, y, VARIANT[variant], label, dashed=False)
+            kind = variant(exp)
+            if kind not in VARIANT:
+                continue
+            _band(ax, x, y, VARIANT[kind], LABEL[kind], dashed=False)
             firsts = first_success_steps(m[f"{prefix}eval/success_rate"], batch)
             hit = [f for f in firsts if f is not None]
-            level = {"ppo": -0.03, "corrected": -0.06, "reference": -0.09}[variant]
-            ax.plot(hit, [level] * len(hit), "|", color=VARIANT[variant], ms=8)
+            level = -0.02 - 0.025 * list(VARIANT).index(kind)
+            ax.plot(hit, [level] * len(hit), "|", color=VARIANT[kind], ms=8)
             for seed, first in zip(exp.seeds, firsts, strict=True):
-                rows.append([exp.method, exp.reversal, bricks, seed, first if first else ""])
+                rows.append([exp.method, exp.reversal, exp.update, exp.head, bricks, seed,
+                             first if first else ""])  # fmt: skip
         ax.set_title(f"Assembly policy, {bricks} bricks")
         ax.set_xlabel("environment steps (ticks: first full assembly per seed)")
         ax.set_ylabel("deterministic evaluation return")
         ax.set_ylim(-0.12, 1.05)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7, loc="center right")
-    text = csv_text(["method", "reversal", "bricks", "seed", "first_success_step"], rows)
+    columns = ["method", "reversal", "assembly_update", "assembly_head", "bricks", "seed",
+               "first_success_step"]  # fmt: skip
+    text = csv_text(columns, rows)
     atomic_write_text(out / "first_assembly.csv", text)
     return _save(fig, out / "assembly_curves"), text

@@ -2,7 +2,9 @@
 
 ``paper`` is the reference's training exactly (see ``reference/README.md``):
 Stable-Baselines3 PPO defaults, which are :class:`PPOConfig`'s defaults, no
-action mask, the reference rules, and the paper's step budgets. ``fast`` trades
+action mask, the reference rules, the paper's step budgets, and its protocol
+(:data:`PAPER_PROTOCOL`: time limits as terminations, evaluations on the training
+environment). ``fast`` trades
 fidelity for wall-clock time: many environments, larger minibatches, a
 feasible-action mask and an autoregressive head.
 """
@@ -20,6 +22,12 @@ PRESETS = ("paper", "fast")
 PAPER_BUDGETS = {("ppo", 5): 100_000, ("ppo", None): 250_000, ("rrl", None): 50_000}
 """The paper's environment steps per run: direct PPO 100k on 5 bricks and 250k on
 larger structures; Reverse RL 50k on every structure."""
+
+PAPER_PROTOCOL: dict[str, Any] = {"timeouts": "terminal", "eval_on_train_env": 1000}
+"""How the published runs treated time limits and evaluations (reference README,
+details 1 and 2): gym_unity reported a cut episode as done, so SB3 1.6.2 never
+bootstrapped it, and the ``EvalCallback`` evaluated on the training environment every
+1000 steps, resetting it under the learner."""
 
 FAST: dict[str, Any] = {
     "num_envs": 16,
@@ -67,7 +75,7 @@ def ppo_config(
         fields = {k: v for k, v in FAST.items() if k not in _ENV_KEYS}
         return PPOConfig(**fields, total_timesteps=FAST_BUDGETS[algo])
     budget = PAPER_BUDGETS.get((algo, bricks), PAPER_BUDGETS[(algo, None)])
-    return dataclasses.replace(PPOConfig(), total_timesteps=budget)
+    return dataclasses.replace(PPOConfig(), total_timesteps=budget, **PAPER_PROTOCOL)
 
 
 def env_settings(preset: str) -> dict[str, str]:
@@ -90,7 +98,12 @@ def padded_bricks(preset: str, bricks: int) -> int:
 
 
 def rrl_config(
-    preset: str, reversal: str, ppo: PPOConfig, assembly_update: str | None = None
+    preset: str,
+    reversal: str,
+    ppo: PPOConfig,
+    assembly_update: str | None = None,
+    assembly_head: str | None = None,
+    side_channel: str = "every_step",
 ) -> RRLConfig:
     """Reverse RL settings of ``preset`` with ``ppo`` as both learners' PPO config.
 
@@ -100,16 +113,21 @@ def rrl_config(
     three independent branches fitted to them pick each branch's favourite, which can
     be no correct placement at all (the factorized head solved 4 of 8 seeds on 10
     bricks, the joint head 8 of 8, at 50k steps). The published variant
-    (``reversal="reference"``) keeps the paper's PPO update and three-branch heads."""
+    (``reversal="reference"``) keeps the paper's PPO update and three-branch heads.
+    ``assembly_update`` and ``assembly_head`` replace the preset's choices where given:
+    the corrected reversal with ``ppo`` and ``factorized`` is the paper's Algorithm 1
+    with correct data."""
     _check(preset)
     if reversal == "reference":
         return RRLConfig(ppo=ppo, reversal="reference", assembly_update=assembly_update or "ppo",
-                         disassembly_head="factorized", assembly_head="factorized")  # fmt: skip
+                         disassembly_head="factorized",
+                         assembly_head=assembly_head or "factorized",
+                         side_channel=side_channel)  # fmt: skip
     fast = preset == "fast"
     return RRLConfig(
         ppo=ppo,
         reversal=reversal,
         assembly_update=assembly_update or "awr",
         disassembly_head="brick" if fast else "factorized",
-        assembly_head=ppo.head if fast else "joint",
+        assembly_head=assembly_head or (ppo.head if fast else "joint"),
     )

@@ -17,7 +17,9 @@ from reverse_rl.experiments.stats import stratified_bootstrap_ci
 from reverse_rl.io import atomic_write_text
 
 TABLE1_COLUMNS = (
-    "method", "reversal", "trained_on", "evaluated_on", "bricks", "steps", "seeds",
+    "method", "reversal", "assembly_update", "assembly_head", "head", "mask", "timeouts",
+    "preset",
+    "trained_on", "evaluated_on", "bricks", "steps", "seeds",
     "return_mean", "return_std", "length_mean", "length_std", "success_rate",
     "paper_return_mean", "paper_return_std", "paper_length_mean", "paper_length_std",
 )  # fmt: skip
@@ -36,6 +38,29 @@ def read_episodes(exp: Experiment, out: Path) -> dict[str, np.ndarray]:
                          float(r["success"])] for r in sel])  # fmt: skip
         result[direction] = arr.reshape(len(exp.seeds), -1, 3)
     return result
+
+
+def learner_columns(settings: dict[str, Any]) -> dict[str, str]:
+    """What made a row: the update and head of the learner evaluated, the acting
+    (PPO or disassembly) learner's head, the mask and the preset's timeouts."""
+    rrl = settings.get("rrl")
+    ppo = settings["ppo"] if rrl is None else rrl["ppo"]
+    return {
+        "assembly_update": rrl["assembly_update"] if rrl else "",
+        "assembly_head": rrl["assembly_head"] if rrl else "",
+        "head": rrl["disassembly_head"] if rrl else ppo["head"],
+        "mask": settings["mask"],
+        "timeouts": ppo.get("timeouts", "bootstrap"),
+    }
+
+
+def learner_name(row: dict[str, Any]) -> str:
+    """A row's learner in words, e.g. ``PPO, factorized head`` or ``RRL corrected: awr
+    + joint head (disassembly: PPO + factorized head)``."""
+    if row["method"] == "ppo":
+        return f"PPO, {row['head']} head"
+    return (f"RRL {row['reversal']}: {row['assembly_update']} + {row['assembly_head']} head "
+            f"(disassembly: PPO + {row['head']} head)")  # fmt: skip
 
 
 def _num_updates(cfg: dict[str, Any]) -> int:
@@ -58,7 +83,8 @@ def table1_rows(experiments: Sequence[Experiment], out: Path) -> list[dict[str, 
             rows.append({
                 "method": exp.method,
                 "reversal": exp.reversal,
-                "assembly_update": settings["rrl"]["assembly_update"] if "rrl" in settings else "",
+                **learner_columns(settings),
+                "preset": exp.preset,
                 "trained_on": exp.trained_on,
                 "evaluated_on": direction,
                 "bricks": int(exp.bricks),
@@ -89,9 +115,7 @@ def format_table(rows: Sequence[dict[str, Any]]) -> str:
               "length", "paper length", "solved"]  # fmt: skip
     lines = []
     for r in rows:
-        method = r["method"].upper() + (f" ({r['reversal']})" if r["reversal"] else "")
-        if r["assembly_update"]:
-            method += f" {r['assembly_update']}"
+        method = learner_name(r)
         lines.append([
             method, r["evaluated_on"], str(r["bricks"]), f"{r['steps'] // 1000}k",
             pm(r["return_mean"], r["return_std"], 2),
@@ -108,22 +132,22 @@ def format_table(rows: Sequence[dict[str, Any]]) -> str:
 
 def markdown_table(rows: Sequence[dict[str, Any]]) -> str:
     """Table 1 in Markdown, ours beside the paper's, with IQM and 95% intervals."""
-    out = ["| method / assembly update | reversal | evaluated on | bricks | steps | return "
-           "| paper return "
-           "| length | paper length | success | IQM return [95% CI] |",
+    out = ["| learner (update + head) | mask, time limits | evaluated on | bricks | steps "
+           "| return | paper return | length | paper length | seeds solved "
+           "| IQM return [95% CI] |",
            "|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for r in rows:
-        method = r["method"] + (f" / {r['assembly_update']}" if r["assembly_update"] else "")
+        method = learner_name(r)
         paper_ret = (f"{r['paper_return_mean']:.2f} ± {r['paper_return_std']:.2f}"
                      if "paper_return_mean" in r else "")  # fmt: skip
         paper_len = (f"{r['paper_length_mean']:.1f} ± {r['paper_length_std']:.1f}"
                      if "paper_length_mean" in r else "")  # fmt: skip
         low, high = r["return_iqm_ci95"]
         out.append(
-            f"| {method} | {r['reversal'] or '-'} | {r['evaluated_on']} | {r['bricks']} "
+            f"| {method} | {r['mask']}, {r['timeouts']} | {r['evaluated_on']} | {r['bricks']} "
             f"| {r['steps']:,} | {r['return_mean']:.2f} ± {r['return_std']:.2f} | {paper_ret} "
             f"| {r['length_mean']:.1f} ± {r['length_std']:.1f} | {paper_len} "
-            f"| {r['success_rate']:.2f} | {r['return_iqm']:.2f} [{low:.2f}, {high:.2f}] |"
+            f"| {r['seeds_solved']}/{r['seeds']} | {r['return_iqm']:.2f} [{low:.2f}, {high:.2f}] |"
         )
     return "\n".join(out) + "\n"
 

@@ -16,7 +16,7 @@ import pytest
 from hypothesis import event, given, settings
 from hypothesis import strategies as st
 
-from reverse_rl.env import AutoReset, make
+from reverse_rl.env import AutoReset, make, make_params
 from reverse_rl.env.gym import BrickGymEnv
 from reverse_rl.structures import load, random_structure
 
@@ -232,7 +232,7 @@ def test_face_matches_core(
             break
     event("terminated" if record[-1][6] else "truncated" if record[-1][7] else "running")
 
-    params = load(structure).to_params(max_bricks=PAD, max_steps=max_steps)
+    params = make_params(load(structure), max_bricks=PAD, max_steps=max_steps)
     actions = np.zeros((steps, 3), dtype=np.int32)
     actions[: len(record)] = [r[0] for r in record]
     first, states, ts = core_rollout(direction, rules, mask, PAD)(params, jnp.asarray(actions))

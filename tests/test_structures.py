@@ -321,6 +321,14 @@ BAD_FILES = [
     ("cycle.toml", "goal = [[-1, -1], [2, 1], [1, 1]]", "brick 1: its parents form a cycle"),
     ("slot.json", '{"goal": [null, [0, 3], [0, 3]]}', "brick 2: position 3 on brick 0"),
     ("latin1.json", b'{"name": "\xe9"}', "cannot be read"),
+    ("typo.json", '{"gaol": [null, [0, 2]]}', "unknown key 'gaol'"),
+    ("extra.json", '{"goal": [null, [0, 2]], "colour": "red"}', "unknown key 'colour'"),
+    ("extra.toml", 'goal = [[-1, -1], [0, 2]]\nauthor = "x"', "unknown key 'author'"),
+    (
+        "conn.json",
+        '{"bricks": 2, "connections": [{"brick": 1, "parent": 0, "position": 2, "color": 4}]}',
+        "connection 0: unknown key 'color'",
+    ),
 ]
 
 
@@ -335,6 +343,16 @@ def test_bad_files(tmp_path, name, text, fault):
         load(path)
     message = one_line_error(excinfo)
     assert fault in message and name in message, message
+
+
+def test_unknown_keys_name_what_a_file_may_have(tmp_path):
+    path = tmp_path / "s.toml"
+    path.write_text('name = "t"\ngoal = [[-1, -1], [0, 2]]\nbricks = 2\nlayers = 2\n')
+    with pytest.raises(StructureError) as excinfo:
+        load(path)
+    message = one_line_error(excinfo)
+    assert "unknown key 'layers'" in message
+    assert "name, goal, bricks, connections" in message and "s.toml" in message
 
 
 def test_missing_file_wrong_suffix_and_folder(tmp_path):

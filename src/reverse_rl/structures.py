@@ -5,6 +5,10 @@ sits on exactly one parent at one of ``P = 7`` positions. Position ``p`` puts a
 brick ``p - 3`` studs right of its parent's left edge, one layer up, and a 2x4
 brick is 4 studs wide, so the structures are two-dimensional walls.
 
+Geometry (studs, layers, overlaps) comes from :mod:`reverse_rl.geometry`,
+rule sets from :mod:`reverse_rl.rulesets`; this module imports nothing from
+the environments.
+
 Structures come from presets (``"5"``, ``"10"``, ``"25"``: the reference's),
 from the paper's array form, from JSON or TOML files, or from a seeded random
 generator. Everything is validated before anything else runs; each fault is
@@ -23,7 +27,8 @@ or an explicit list of connections (TOML)::
     parent = 0
     position = 3
 
-TOML has no null, so a TOML ``goal`` writes the base as ``[-1, -1]``.
+TOML has no null, so a TOML ``goal`` writes the base as ``[-1, -1]``. Any
+other key is refused.
 """
 
 from __future__ import annotations
@@ -39,11 +44,25 @@ from typing import Any
 import numpy as np
 
 from reverse_rl.errors import StructureError
+from reverse_rl.geometry import (
+    BRICK_WIDTH,
+    NUM_POSITIONS,
+    STUD_OFFSET,
+    overlap,
+    overlapping_pairs,
+    stud_x,
+    tree_geometry,
+)
+from reverse_rl.rulesets import RULE_SETS, RuleSet, rule_set
 
-NUM_POSITIONS = 7
-STUD_OFFSET = 3
-BRICK_WIDTH = 4
-RULES = ("reference", "physical")
+__all__ = [
+    "BRICK_WIDTH", "CONNECTION_KEYS", "FILE_KEYS", "NUM_POSITIONS", "PRESETS", "RULES",
+    "RULE_SETS", "STUD_OFFSET", "RuleSet", "Structure", "StructureError", "default_max_steps",
+    "dumps", "find_overlaps", "geometry", "load", "random_structure", "save", "validate",
+]  # fmt: skip
+
+RULES = RULE_SETS
+"""The rule-set names: :data:`reverse_rl.rulesets.RULE_SETS` under its former name."""
 
 PRESETS: dict[str, list[tuple[int, int] | None]] = {
     "5": [None, (0, 2), (0, 6), (1, 3), (2, 5)],
@@ -80,7 +99,7 @@ class Structure:
     # -- construction ------------------------------------------------------------------------
 
     @classmethod
-    def from_goal(cls, goal: Any, name: str = "", rules: str = "reference") -> Structure:
+    def from_goal(cls, goal: Any, name: str = "", rules: str | RuleSet = "reference") -> Structure:
         """Build from the paper's array form: a list with ``None`` (or ``[-1, -1]``)
         for the base and ``(parent, position)`` for every other brick, or an
         ``N x 2`` integer array whose base row is ``-1, -1``."""
@@ -96,7 +115,7 @@ class Structure:
         n_bricks: int,
         connections: Iterable[tuple[int, int, int]],
         name: str = "",
-        rules: str = "reference",
+        rules: str | RuleSet = "reference",
     ) -> Structure:
         """Build from ``(brick, parent, position)`` connections, which must give
         every brick but the base exactly one parent."""
@@ -169,13 +188,6 @@ class Structure:
         """Pairs of bricks that occupy the same studs in one layer."""
         return find_overlaps(self.parent, self.position)
 
-    def to_params(self, max_bricks: int | None = None, max_steps: int | None = None) -> Any:
-        """The environment's :class:`~reverse_rl.env.types.EnvParams`, padded to
-        ``max_bricks`` (default: this structure's size)."""
-        from reverse_rl.env.params import make_params
-
-        return make_params(self, max_bricks=max_bricks, max_steps=max_steps)
-
     def to_dict(self) -> dict[str, Any]:
         """The JSON form written by :func:`save`."""
         out: dict[str, Any] = {"goal": [None if g is None else list(g) for g in self.goal()]}
@@ -224,46 +236,34 @@ def _goal_rows(goal: Any) -> list[tuple[int, int]]:
 
 
 def geometry(parent: Sequence[int], position: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
-    """Layer and left stud offset of every brick of a valid (acyclic) structure."""
-    n = len(parent)
-    layer = np.full(n, -1, dtype=np.int64)
-    x = np.zeros(n, dtype=np.int64)
-    layer[0] = 0
-
-    def resolve(i: int) -> None:
-        chain = []
-        while layer[i] < 0:
-            chain.append(i)
-            i = parent[i]
-        for j in reversed(chain):
-            layer[j] = layer[parent[j]] + 1
-            x[j] = x[parent[j]] + position[j] - STUD_OFFSET
-
-    for i in range(n):
-        resolve(i)
+    """int32 layer and left stud offset of every brick of a valid structure
+    (:func:`reverse_rl.geometry.tree_geometry`)."""
+    layer, x = tree_geometry(parent, position)
     return layer.astype(np.int32), x.astype(np.int32)
 
 
 def find_overlaps(parent: Sequence[int], position: Sequence[int]) -> list[tuple[int, int]]:
     """Pairs ``(i, j)``, ``i < j``, of bricks in one layer less than a brick width apart."""
-    layer, x = geometry(parent, position)
-    n = len(parent)
-    return [
-        (i, j)
-        for i in range(n)
-        for j in range(i + 1, n)
-        if layer[i] == layer[j] and abs(int(x[i]) - int(x[j])) < BRICK_WIDTH
-    ]
+    return overlapping_pairs(*tree_geometry(parent, position))
 
 
-def validate(parent: Sequence[int], position: Sequence[int], rules: str = "reference") -> list[str]:
+def _rule_set(rules: str | RuleSet) -> RuleSet:
+    try:
+        return rule_set(rules)
+    except ValueError as exc:
+        raise StructureError(str(exc)) from None
+
+
+def validate(
+    parent: Sequence[int], position: Sequence[int], rules: str | RuleSet = "reference"
+) -> list[str]:
     """Check a structure; raise :class:`StructureError` on the first fault.
 
-    Returns warnings: overlapping bricks, which the ``reference`` rules allow
-    (bricks teleport there) but ``physical`` rules reject.
+    Returns warnings: overlapping bricks, which rule sets without
+    ``forbid_overlaps`` (``reference``: bricks teleport there) allow and the
+    others (``physical``) reject. ``rules`` is a rule set or its name.
     """
-    if rules not in RULES:
-        raise StructureError(f"unknown rules {rules!r}; choose one of {', '.join(RULES)}")
+    ruleset = _rule_set(rules)
     n = len(parent)
     if n < 2:
         raise StructureError(f"a structure needs at least 2 bricks, got {n}")
@@ -299,21 +299,37 @@ def validate(parent: Sequence[int], position: Sequence[int], rules: str = "refer
                 f"is taken by brick {slots[key]}"
             )
         slots[key] = i
+    layer, x = tree_geometry(parent, position)
     warnings = [
-        f"brick {j}: overlaps brick {i} in layer {int(geometry(parent, position)[0][i])}"
-        for i, j in find_overlaps(parent, position)
+        f"brick {j}: overlaps brick {i} in layer {int(layer[i])}"
+        for i, j in overlapping_pairs(layer, x)
     ]
-    if warnings and rules == "physical":
-        raise StructureError(warnings[0] + " (not allowed under physical rules)")
+    if warnings and ruleset.forbid_overlaps:
+        raise StructureError(f"{warnings[0]} (not allowed under {ruleset.name} rules)")
     return warnings
 
 
 # -- files -----------------------------------------------------------------------------------
 
 
-def _from_mapping(data: Any, name: str, rules: str) -> Structure:
+FILE_KEYS = ("name", "goal", "bricks", "connections")
+"""The keys a structure file may have."""
+CONNECTION_KEYS = ("brick", "parent", "position")
+"""The keys of one entry of a file's ``connections``."""
+
+
+def _refuse_unknown_keys(
+    table: dict[str, Any], known: Sequence[str], where: str, what: str
+) -> None:
+    unknown = [key for key in table if key not in known]
+    if unknown:
+        raise StructureError(f"{where}unknown key {unknown[0]!r} ({what} has {', '.join(known)})")
+
+
+def _from_mapping(data: Any, name: str, rules: str | RuleSet) -> Structure:
     if not isinstance(data, dict):
         raise StructureError("a structure file must hold a table with 'goal' or 'connections'")
+    _refuse_unknown_keys(data, FILE_KEYS, "", "a structure file")
     name = str(data.get("name", name))
     if "goal" in data and "connections" in data:
         raise StructureError("give either 'goal' or 'connections', not both")
@@ -328,17 +344,20 @@ def _from_mapping(data: Any, name: str, rules: str) -> Structure:
             )
         conns = []
         for k, c in enumerate(data["connections"]):
-            if not isinstance(c, dict) or not {"brick", "parent", "position"} <= c.keys():
+            if not isinstance(c, dict) or not set(CONNECTION_KEYS) <= c.keys():
                 raise StructureError(
                     f"connection {k}: needs 'brick', 'parent' and 'position', got {c!r}"
                 )
+            _refuse_unknown_keys(c, CONNECTION_KEYS, f"connection {k}: ", "a connection")
             conns.append((c["brick"], c["parent"], c["position"]))
         return Structure.from_connections(data["bricks"], conns, name=name, rules=rules)
     raise StructureError("a structure file must have 'goal' or 'connections'")
 
 
-def load(spec: Any, rules: str = "reference") -> Structure:
-    """A structure from a preset name, a ``.json``/``.toml`` path, an array or a goal list."""
+def load(spec: Any, rules: str | RuleSet = "reference") -> Structure:
+    """A structure from a preset name, a ``.json``/``.toml`` path, an array or a goal
+    list, validated under ``rules`` (a rule set or its name)."""
+    rules = _rule_set(rules)
     if isinstance(spec, Structure):
         validate(spec.parent, spec.position, rules=rules)
         return spec
@@ -413,10 +432,8 @@ def random_structure(
         attempts += 1
         w = int(rng.integers(len(parent)))
         p = int(rng.integers(NUM_POSITIONS))
-        new_layer, new_x = layer[w] + 1, x[w] + p - STUD_OFFSET
-        clash = any(
-            layer[c] == new_layer and abs(x[c] - new_x) < BRICK_WIDTH for c in range(len(parent))
-        )
+        new_layer, new_x = layer[w] + 1, stud_x(x[w], p)
+        clash = any(overlap(layer[c], x[c], new_layer, new_x) for c in range(len(parent)))
         if not clash:
             parent.append(w)
             position.append(p)

@@ -13,7 +13,7 @@ from typing import Any
 import jax
 from flax import struct
 
-from reverse_rl.structures import BRICK_WIDTH, NUM_POSITIONS, STUD_OFFSET
+from reverse_rl.geometry import BRICK_WIDTH, NUM_POSITIONS, STUD_OFFSET
 
 __all__ = [
     "BRICK_WIDTH",

@@ -343,7 +343,8 @@ def regrow(structure: Structure, keep, rng) -> Structure:
 
 @cache
 def mask_fn(direction: str, rules: str):
-    """Jitted ``(state, params) -> (mask for each of MASKS, feasible, brick, effective)``."""
+    """Jitted ``(state, params) -> (mask for each of MASKS, feasible, brick, effective,
+    effective_actions)``: ``effective`` from stepping every action, one at a time."""
     envs = [make_env(direction, PAD, rules=rules, mask=mask) for mask in MASKS]
     env = envs[0]
     shape = env.action_shape
@@ -358,6 +359,7 @@ def mask_fn(direction: str, rules: str):
             env.feasible_mask(state, params),
             env.brick_mask(state, params),
             jax.vmap(effective)(every_action).reshape(shape),
+            env.effective_actions(state, params),
         )
 
     return jax.jit(masks)
@@ -375,9 +377,10 @@ def test_masks_follow_the_spec(direction, rules, n, seed):
     structure = random_structure(n, rng)
     parent, position, keep = reachable_state(direction, rules, structure, rng)
     state = State(jnp.asarray(parent), jnp.asarray(position), step_count=jnp.int32(0))
-    got, feasible, brick, effective = jax.tree.map(
+    got, feasible, brick, effective, at_once = jax.tree.map(
         np.asarray, mask_fn(direction, rules)(state, params_of(structure))
     )
+    np.testing.assert_array_equal(at_once, effective)
     # The goal decides which action succeeds, never which is allowed.
     other = mask_fn(direction, rules)(state, params_of(regrow(structure, keep, rng)))
     for a, b in zip(

@@ -15,6 +15,8 @@ from pathlib import Path
 from typing import Any
 
 from reverse_rl.cli import UsageError
+from reverse_rl.geometry import BRICK_WIDTH
+from reverse_rl.rulesets import RuleSet, rule_set
 from reverse_rl.structures import RULES, Structure, load, random_structure, validate
 
 RENDER_SUFFIXES = (".png", ".pdf", ".svg", ".ldr", ".txt")
@@ -166,17 +168,19 @@ def render_command(args: argparse.Namespace) -> int:
 # -- play ------------------------------------------------------------------------------------
 
 
-def optimal_actions(structure: Structure, direction: str, rules: str) -> list[tuple[int, int, int]]:
+def optimal_actions(
+    structure: Structure, direction: str, rules: str | RuleSet
+) -> list[tuple[int, int, int]]:
     """The shortest episode of ``direction``: parents before children, or the reverse.
 
-    Under reference rules a disassembly episode ends only one decision after
-    the last removal (the agent acts once more at the empty structure), so one
-    more action, which does nothing, completes the episode there.
+    Where the last removal does not end a disassembly (the rule set's
+    ``disassembly_ends``; reference rules end it one decision later), one more
+    action, which does nothing, completes the episode.
     """
     if direction == "assembly":
         return structure.assembly_actions()
     actions = structure.disassembly_actions()
-    if rules == "reference":
+    if not rule_set(rules).disassembly_ends(was_empty=False, is_empty=True):
         actions.append(actions[-1])
     return actions
 
@@ -217,11 +221,11 @@ def play_command(args: argparse.Namespace) -> int:
 # -- structure -------------------------------------------------------------------------------
 
 
-def summary(structure: Structure, label: str, rules: str = "reference") -> str:
+def summary(structure: Structure, label: str, rules: str | RuleSet = "reference") -> str:
     """One line: bricks, layers, width in studs and overlaps."""
     warnings = validate(structure.parent, structure.position, rules=rules)
     offsets = structure.offsets()
-    width = int(offsets.max() - offsets.min()) + 4
+    width = int(offsets.max() - offsets.min()) + BRICK_WIDTH
     layers = int(structure.layers().max()) + 1
     overlaps = f"{len(warnings)} overlap{'s' * (len(warnings) != 1)}" if warnings else "no overlaps"
     return f"{label}: {structure.n_bricks} bricks, {layers} layers, {width} studs wide, {overlaps}"

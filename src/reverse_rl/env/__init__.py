@@ -6,6 +6,9 @@ shapes) and its ``EnvParams`` (numbers, traced), in the manner of gymnax::
     env, params = make("disassembly", "10", rules="reference", mask="feasible")
     state, ts = env.reset(key, params)
     state, ts = env.step(state, action, params)
+
+``rules`` is a :class:`~reverse_rl.rulesets.RuleSet` or its name; ``env.rules``
+is always the RuleSet.
 """
 
 from __future__ import annotations
@@ -18,28 +21,30 @@ from reverse_rl.env.disassembly import DisassemblyEnv
 from reverse_rl.env.params import make_params
 from reverse_rl.env.types import EnvParams, Observation, State, TimeStep
 from reverse_rl.env.wrappers import AutoReset, AutoResetState
+from reverse_rl.rulesets import PHYSICAL, REFERENCE, RULE_SETS, RuleSet, rule_set
 
 DIRECTIONS = {"assembly": AssemblyEnv, "disassembly": DisassemblyEnv}
 
 __all__ = [
-    "DIRECTIONS", "AssemblyEnv", "AutoReset", "AutoResetState", "BrickEnv", "DisassemblyEnv",
-    "EnvParams", "Observation", "State", "TimeStep", "make", "make_env", "make_params",
+    "DIRECTIONS", "PHYSICAL", "REFERENCE", "RULE_SETS", "AssemblyEnv", "AutoReset",
+    "AutoResetState", "BrickEnv", "DisassemblyEnv", "EnvParams", "Observation", "RuleSet", "State",
+    "TimeStep", "make", "make_env", "make_params", "rule_set",
 ]  # fmt: skip
 
 
 def make_env(
-    direction: str, max_bricks: int, rules: str = "reference", mask: str = "none"
+    direction: str, max_bricks: int, rules: str | RuleSet = "reference", mask: str = "none"
 ) -> BrickEnv:
     """The environment object for ``direction`` (``assembly`` or ``disassembly``)."""
     if direction not in DIRECTIONS:
         raise ValueError(f"unknown direction {direction!r}; choose assembly or disassembly")
-    return DIRECTIONS[direction](max_bricks=max_bricks, rules=rules, mask=mask)
+    return DIRECTIONS[direction](max_bricks=max_bricks, rules=rule_set(rules), mask=mask)
 
 
 def make(
     direction: str,
     structure: Any,
-    rules: str = "reference",
+    rules: str | RuleSet = "reference",
     mask: str = "none",
     max_bricks: int | None = None,
     max_steps: int | None = None,

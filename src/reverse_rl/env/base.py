@@ -3,6 +3,11 @@
 The public ``step`` enforces the invariants once (range checks, step counting,
 termination versus truncation, rewards, masks); a direction only supplies its
 initial state, its transition and its feasible mask, all from ``rules``.
+
+Every method but ``reset`` and ``step`` also runs on numpy states and
+parameters (see :mod:`reverse_rl.env.rules`): the Gymnasium face steps one
+host-side episode with them, through :meth:`BrickEnv.outcome` as ``step``
+does.
 """
 
 from __future__ import annotations
@@ -14,7 +19,8 @@ import jax
 import jax.numpy as jnp
 
 from reverse_rl.env import rules as R
-from reverse_rl.env.types import NUM_POSITIONS, EnvParams, Observation, State, TimeStep
+from reverse_rl.env.types import NUM_POSITIONS, Array, EnvParams, Observation, State, TimeStep
+from reverse_rl.rulesets import REFERENCE, RuleSet
 
 
 @dataclasses.dataclass(frozen=True)
@@ -27,18 +33,17 @@ class BrickEnv:
 
     max_bricks: int
     """``N``: bricks per structure, padding included (fixes every array shape)."""
-    rules: str = "reference"
-    """``reference`` (the published environment) or ``physical``."""
+    rules: RuleSet = REFERENCE
+    """The rule set; its name (``reference``, ``physical``) is accepted too and
+    turned into the :class:`~reverse_rl.rulesets.RuleSet` on construction."""
     mask: str = "none"
     """``none``, ``brick`` (the reference's per-brick mask) or ``feasible`` (joint)."""
 
     direction: ClassVar[str] = ""
 
     def __post_init__(self) -> None:
-        if self.rules not in R.RULE_SETS:
-            raise ValueError(
-                f"unknown rules {self.rules!r}; choose one of {', '.join(R.RULE_SETS)}"
-            )
+        # Frozen: the one write, so that ``env.rules`` is a RuleSet whatever was given.
+        object.__setattr__(self, "rules", R.rule_set(self.rules))
         if self.mask not in R.MASKS:
             raise ValueError(f"unknown mask {self.mask!r}; choose one of {', '.join(R.MASKS)}")
         if self.max_bricks < 2:
@@ -67,35 +72,53 @@ class BrickEnv:
         """The state an episode starts from."""
         raise NotImplementedError
 
-    def transition(
-        self, state: State, action: jax.Array, params: EnvParams
-    ) -> tuple[State, jax.Array, jax.Array]:
-        """``(next_state, effective, augmented_action)`` for an in-range action."""
+    def can_act(self, state: State, action: Array, params: EnvParams) -> Array:
+        """bool []: whether an in-range ``action`` changes the structure."""
         raise NotImplementedError
 
-    def feasible_mask(self, state: State, params: EnvParams) -> jax.Array:
+    def act(self, state: State, action: Array) -> State:
+        """The state an in-range ``action`` leads to where :meth:`can_act` holds."""
+        raise NotImplementedError
+
+    def augmented_action(self, state: State, action: Array) -> Array:
+        """int32 [3]: ``(brick, parent, position)`` of the connection that an effective
+        ``action`` makes or removes in ``state``."""
+        raise NotImplementedError
+
+    def feasible_mask(self, state: State, params: EnvParams) -> Array:
         """bool [N, N, P]: the joint mask of physically possible actions."""
         raise NotImplementedError
 
-    def brick_mask(self, state: State, params: EnvParams) -> jax.Array:
+    def brick_mask(self, state: State, params: EnvParams) -> Array:
         """bool [N]: the reference's coarse per-brick mask."""
         raise NotImplementedError
 
-    def is_terminal(self, state: State, next_state: State, params: EnvParams) -> jax.Array:
-        """bool []: whether the step from ``state`` to ``next_state`` ends the episode:
-        by default, when it reaches the goal."""
-        return self.is_done_state(next_state, params)
-
-    def is_done_state(self, state: State, params: EnvParams) -> jax.Array:
+    def is_done_state(self, state: State, params: EnvParams) -> Array:
         """bool []: the task's goal holds in ``state`` (built, or taken apart)."""
         raise NotImplementedError
 
+    def ends_episode(self, was_done: Array, is_done: Array) -> Array:
+        """bool []: whether a step ends the episode, from :meth:`is_done_state` before
+        it (``was_done``) and after it (``is_done``): by default, when it reaches the
+        goal."""
+        return is_done
+
     # -- the public API ----------------------------------------------------------------------
 
-    def action_mask(self, state: State, params: EnvParams) -> jax.Array:
+    def effective_actions(self, state: State, params: EnvParams) -> Array:
+        """bool [N, N, P]: :meth:`can_act` of every action at once; the rules are
+        elementwise, so they broadcast over a grid of all actions."""
+        xp = R.array_namespace(state.parent)
+        ids = xp.arange(self.max_bricks)
+        grid = (ids[:, None, None], ids[None, :, None], xp.arange(NUM_POSITIONS)[None, None, :])
+        # ``&`` broadcasts a removal's [N, 1, 1] to every target and position, and
+        # costs less on the host than ``broadcast_to``.
+        return xp.ones(self.action_shape, dtype=bool) & self.can_act(state, grid, params)  # type: ignore[no-any-return]
+
+    def action_mask(self, state: State, params: EnvParams) -> Array:
         """bool [N, N, P]: the configured mask, never empty."""
         if self.mask == "none":
-            return jnp.ones(self.action_shape, dtype=bool)
+            return R.array_namespace(state.parent).ones(self.action_shape, dtype=bool)
         if self.mask == "brick":
             allowed = self.brick_mask(state, params)
         else:
@@ -107,7 +130,7 @@ class BrickEnv:
         """The observation of ``state``, with its action mask."""
         return Observation(features=R.features(state), action_mask=self.action_mask(state, params))
 
-    def reset(self, key: jax.Array, params: EnvParams) -> tuple[State, TimeStep]:
+    def reset(self, key: Array, params: EnvParams) -> tuple[State, TimeStep]:
         """Start an episode. The key is unused by these deterministic tasks but kept
         so that every environment resets the same way."""
         del key
@@ -123,7 +146,21 @@ class BrickEnv:
             },
         )
 
-    def step(self, state: State, action: jax.Array, params: EnvParams) -> tuple[State, TimeStep]:
+    def outcome(
+        self, effective: Array, was_done: Array, is_done: Array,
+        step_count: Array, params: EnvParams,
+    ) -> tuple[Array, Array, Array]:  # fmt: skip
+        """``(terminated, truncated, reward)`` of a step, from its facts: whether it
+        took effect, :meth:`is_done_state` before and after it, and the step count
+        after it. Termination wins over truncation on the same step."""
+        terminated = self.ends_episode(was_done, is_done)
+        truncated = (step_count >= params.max_steps) & ~terminated
+        # The step that achieves the goal is the last effective one, even where the
+        # episode ends a step later (reference disassembly).
+        reward = R.step_reward(effective, effective & is_done, params)
+        return terminated, truncated, reward
+
+    def step(self, state: State, action: Array, params: EnvParams) -> tuple[State, TimeStep]:
         """Take ``action = (brick, target, position)``; deterministic.
 
         Out-of-range actions (a policy can't produce them; the Gymnasium face
@@ -134,18 +171,21 @@ class BrickEnv:
         upper = jnp.array(self.action_shape, dtype=jnp.int32)
         in_range = ((action >= 0) & (action < upper)).all()
         safe = jnp.clip(action, 0, upper - 1)
-        moved, effective, augmented = self.transition(state, safe, params)
-        effective &= in_range
+        effective = self.can_act(state, safe, params) & in_range
+        moved = self.act(state, safe)
         next_state = jax.tree.map(lambda a, b: jnp.where(effective, a, b), moved, state)
         next_state = next_state.replace(step_count=state.step_count + 1)
-        terminated = self.is_terminal(state, next_state, params)
-        truncated = (next_state.step_count >= params.max_steps) & ~terminated
-        # The step that achieves the goal is the last effective one, even where the
-        # episode ends a step later (reference disassembly).
-        completes = effective & self.is_done_state(next_state, params)
+        terminated, truncated, reward = self.outcome(
+            effective,
+            self.is_done_state(state, params),
+            self.is_done_state(next_state, params),
+            next_state.step_count,
+            params,
+        )
+        augmented = self.augmented_action(state, safe)
         return next_state, TimeStep(
             observation=self.observe(next_state, params),
-            reward=R.step_reward(effective, completes, params),
+            reward=reward,
             terminated=terminated,
             truncated=truncated,
             extras={

@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-import jax
 import jax.numpy as jnp
 
 from reverse_rl.env import rules as R
 from reverse_rl.env.base import BrickEnv
-from reverse_rl.env.types import EnvParams, State
+from reverse_rl.env.types import Array, EnvParams, State
 
 
 class DisassemblyEnv(BrickEnv):
@@ -18,10 +17,10 @@ class DisassemblyEnv(BrickEnv):
     ``(brick, parent, position)`` as its augmented action: the assembly action
     that undoes it.
 
-    Under ``reference`` rules the episode ends one step after the last removal
-    (the agent acts once more at the empty structure, for no reward), as in the
-    published environment; under ``physical`` rules it terminates on the last
-    removal.
+    When the episode ends is the rule set's :meth:`~reverse_rl.rulesets.RuleSet.disassembly_ends`:
+    under ``reference`` rules one step after the last removal (the agent acts
+    once more at the empty structure, for no reward), as in the published
+    environment; under ``physical`` rules on the last removal.
     """
 
     direction = "disassembly"
@@ -32,27 +31,33 @@ class DisassemblyEnv(BrickEnv):
             parent=params.goal_parent, position=params.goal_position, step_count=jnp.int32(0)
         )
 
-    def transition(
-        self, state: State, action: jax.Array, params: EnvParams
-    ) -> tuple[State, jax.Array, jax.Array]:
-        """Detach the brick if nothing is on top of it."""
-        brick = action[0]
-        ok = R.can_remove(state, params, brick)
-        augmented = jnp.stack([brick, state.parent[brick], state.position[brick]])
-        return R.remove(state, brick), ok, augmented
+    def can_act(self, state: State, action: Array, params: EnvParams) -> Array:
+        """Nothing is on top of the brick (see :func:`rules.can_remove`)."""
+        return R.can_remove(state, params, action[0])
 
-    def feasible_mask(self, state: State, params: EnvParams) -> jax.Array:
+    def act(self, state: State, action: Array) -> State:
+        """Detach the brick."""
+        return R.remove(state, action[0])
+
+    def augmented_action(self, state: State, action: Array) -> Array:
+        """The brick with its current ``(parent, position)``: the placement that undoes
+        the removal."""
+        brick = action[0]
+        xp = R.array_namespace(state.parent)
+        return xp.stack([brick, state.parent[brick], state.position[brick]])  # type: ignore[no-any-return]
+
+    def feasible_mask(self, state: State, params: EnvParams) -> Array:
         """Removable bricks at their current connection (see :func:`rules.removal_mask`)."""
         return R.removal_mask(state, params)
 
-    def brick_mask(self, state: State, params: EnvParams) -> jax.Array:
+    def brick_mask(self, state: State, params: EnvParams) -> Array:
         """Connected bricks (the reference's disassembly mask)."""
         return R.movable_bricks(params, self.max_bricks) & state.connected
 
-    def is_done_state(self, state: State, params: EnvParams) -> jax.Array:
+    def is_done_state(self, state: State, params: EnvParams) -> Array:
         """No brick is connected."""
         return R.is_disassembled(state)
 
-    def is_terminal(self, state: State, next_state: State, params: EnvParams) -> jax.Array:
-        """Nothing is connected: before this step (reference) or after it (physical)."""
-        return self.is_done_state(state if self.rules == "reference" else next_state, params)
+    def ends_episode(self, was_done: Array, is_done: Array) -> Array:
+        """As the rule set says (:meth:`~reverse_rl.rulesets.RuleSet.disassembly_ends`)."""
+        return self.rules.disassembly_ends(was_done, is_done)  # type: ignore[no-any-return]

@@ -2,8 +2,10 @@
 
 Shapes use ``N`` for the padded number of bricks (the environment's static
 ``max_bricks``) and ``P`` for the number of connection positions (7). Every
-array is a JAX array; every container is an immutable pytree, so states can be
-carried through ``lax.scan`` and batched with ``vmap``.
+array is a JAX array in the functional core (numpy on the Gymnasium face's
+host path, which runs the same rule functions); every container is an
+immutable pytree, so states can be carried through ``lax.scan`` and batched
+with ``vmap``.
 """
 
 from __future__ import annotations
@@ -19,11 +21,17 @@ __all__ = [
     "BRICK_WIDTH",
     "NUM_POSITIONS",
     "STUD_OFFSET",
+    "Array",
     "EnvParams",
     "Observation",
     "State",
     "TimeStep",
 ]
+
+
+Array = Any
+"""What the rule functions take and give: a JAX array or tracer in the functional
+core, a numpy array or scalar on the Gymnasium face's host path."""
 
 
 @struct.dataclass
@@ -34,21 +42,21 @@ class EnvParams:
     structure of up to ``N`` bricks and parameter sweeps can be vmapped.
     """
 
-    goal_parent: jax.Array
+    goal_parent: Array
     """int32 [N]: parent of each brick in the target; -1 for the base and padding."""
-    goal_position: jax.Array
+    goal_position: Array
     """int32 [N]: position (0..P-1) on the parent; -1 for the base and padding."""
-    goal_layer: jax.Array
+    goal_layer: Array
     """int32 [N]: layer of each brick in the target (base 0); 0 for padding."""
-    goal_x: jax.Array
+    goal_x: Array
     """int32 [N]: left edge of each brick in studs, the base's at 0; 0 for padding."""
-    n_bricks: jax.Array
+    n_bricks: Array
     """int32 []: number of real bricks; bricks ``n_bricks..N-1`` are padding."""
-    max_steps: jax.Array
+    max_steps: Array
     """int32 []: decisions after which an episode is truncated."""
-    reward: jax.Array
+    reward: Array
     """float32 []: reward of one successful placement or removal (0.1)."""
-    completion_reward: jax.Array
+    completion_reward: Array
     """bool []: pay the whole ``reward * (n_bricks - 1)`` on the step that completes
     the task, nothing per step (the ``completion`` reward mode); False in the reference."""
 
@@ -57,15 +65,15 @@ class EnvParams:
 class State:
     """The world: which bricks are connected, and where."""
 
-    parent: jax.Array
+    parent: Array
     """int32 [N]: brick each brick is attached to; -1 when loose (and for the base)."""
-    position: jax.Array
+    position: Array
     """int32 [N]: position on that parent; -1 when loose."""
-    step_count: jax.Array
+    step_count: Array
     """int32 []: decisions taken in this episode."""
 
     @property
-    def connected(self) -> jax.Array:
+    def connected(self) -> Array:
         """bool [N]: whether each brick is attached to a parent (never the base)."""
         return self.parent >= 0
 

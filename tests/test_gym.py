@@ -213,7 +213,7 @@ def test_face_matches_core(
     obs, _ = env.reset(seed=action_seed)
     guide.reset()
     for _ in range(steps):
-        loose = [b for b in range(1, n) if guide.host.parent[b] < 0]
+        loose = [b for b in range(1, n) if guide.state.parent[b] < 0]
         u = rng.random()
         if u < greedy / 2 and direction == "assembly" and loose:
             b = loose[rng.integers(len(loose))]

@@ -44,7 +44,7 @@ class DisassemblyEnv(BrickEnv):
         the removal."""
         brick = action[0]
         xp = R.array_namespace(state.parent)
-        return xp.stack([brick, state.parent[brick], state.position[brick]])  # type: ignore[no-any-return]
+        return xp.asarray([brick, state.parent[brick], state.position[brick]])
 
     def feasible_mask(self, state: State, params: EnvParams) -> Array:
         """Removable bricks at their current connection (see :func:`rules.removal_mask`)."""

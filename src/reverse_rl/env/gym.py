@@ -5,19 +5,27 @@ mask="none", max_steps=None, render_mode=None)`` (and ``BrickDisassembly-v0``)
 gives an ordinary single environment for Stable-Baselines3, sb3-contrib's
 ``MaskablePPO`` or any other Gymnasium client.
 
+The face runs the functional core's own rules, not a copy. The core
+(``make``) builds the environment object, the task's parameters and the
+initial state; the face steps one unpadded episode on the host with that
+object's methods, the pieces ``BrickEnv.step`` is made of, called on numpy
+arrays: ``effective_actions`` (``can_act`` of every action), ``act``,
+``augmented_action``, ``is_done_state``, ``outcome`` and ``action_mask``.
+
 Speed: a jitted core step called from Python costs 50 to 150 µs of dispatch
-and conversion on a small CPU, so a face built on it would run at about 10
-thousand steps per second (see benchmarks/env_throughput.py). The face instead
-keeps one unbatched episode on the host in :class:`HostRules`, the fast host
-path of the same rules: the core (``make``) still builds the task's parameters
-and initial state, and tests/test_gym.py proves, by property tests over random
-structures and actions, that both give identical trajectories and masks. A
-change to ``rules.py`` or ``BrickEnv.step`` must be made here as well; those
-tests fail until it is.
+and conversion on a small CPU (about 10 thousand steps per second, see
+benchmarks/env_throughput.py). On the host, what depends on a structure alone
+(features, which actions take effect, whether the task is done, the mask) is
+computed once per structure and kept for when an episode comes back to it, and
+``outcome``, a pure function of a step's few facts, is memoized, so most steps
+cost a few lookups. tests/test_gym.py checks, by property tests over random
+structures and actions, that face and jitted core give identical trajectories
+and masks.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any, ClassVar
 
 import gymnasium
@@ -26,151 +34,39 @@ import numpy as np
 from gymnasium import spaces
 
 from reverse_rl.env import make
-from reverse_rl.env.rules import features
-from reverse_rl.env.types import BRICK_WIDTH, NUM_POSITIONS, STUD_OFFSET, State
+from reverse_rl.env import rules as R
+from reverse_rl.env.types import NUM_POSITIONS, State
+from reverse_rl.rulesets import RuleSet
 from reverse_rl.structures import load
 
-__all__ = ["BrickAssemblyGymEnv", "BrickDisassemblyGymEnv", "BrickGymEnv", "HostRules"]
+__all__ = ["BrickAssemblyGymEnv", "BrickDisassemblyGymEnv", "BrickGymEnv"]
 
 
-class HostRules:
-    """The fast host path of ``rules.py`` and ``BrickEnv.step`` for one unpadded episode.
+CACHE_BYTES = 8 << 20
+"""About how much memory one face's facts about visited structures may take
+(each holds two ``N x N x 7`` bool tables: 1.4 KB at 10 bricks, 8.8 KB at 25)."""
 
-    Built from the core's ``EnvParams`` and initial state, so it adds no task
-    definition of its own; each method names the core function it mirrors.
-    The state lives in Python lists because scalar access to them is several
-    times cheaper than to numpy arrays at these sizes.
-    """
 
-    def __init__(self, direction: str, rules: str, mask: str, params: Any, initial: State):
-        self.assembly = direction == "assembly"
-        self.physical = rules == "physical"
-        self.mask = mask
-        self.n = int(params.n_bricks)
-        self.goal_parent = np.asarray(params.goal_parent).tolist()
-        self.goal_position = np.asarray(params.goal_position).tolist()
-        self.max_steps = int(params.max_steps)
-        # The core's reward is a float32; handing out its exact value keeps trajectories equal.
-        self.reward = float(np.float32(params.reward))
-        self.initial_parent = np.asarray(initial.parent).tolist()
-        self.initial_position = np.asarray(initial.position).tolist()
-        self.initial_features = np.asarray(features(initial))
-        self.initial_children = [self.initial_parent.count(b) for b in range(self.n)]
-        n = self.n
-        self.not_self = ~np.eye(n, dtype=bool)
-        # Static part of rules.placement_mask's overlap test: would a brick at
-        # (target, position) overlap brick `other`, were `other` present?
-        layer = np.asarray(params.goal_layer)[:n]
-        x = np.asarray(params.goal_x)[:n]
-        new_x = x[:, None] + np.arange(NUM_POSITIONS)[None, :] - STUD_OFFSET
-        self.clash = (layer[None, None, :] == layer[:, None, None] + 1) & (
-            np.abs(x[None, None, :] - new_x[:, :, None]) < BRICK_WIDTH
-        )  # [target, position, other]
-        self.reset()
+def _on_host(tree: Any) -> Any:
+    # numpy copies; 0-d ones as numpy scalars, which numpy handles faster than 0-d arrays.
+    return jax.tree.map(lambda leaf: np.asarray(leaf)[()], tree)
 
-    def reset(self) -> None:
-        """Back to the initial state (``BrickEnv.reset``)."""
-        self.parent = list(self.initial_parent)
-        self.position = list(self.initial_position)
-        self.features = self.initial_features.copy()
-        self.children = list(self.initial_children)
-        self.n_connected = self.n - self.parent.count(-1)
-        self.step_count = 0
-        self._mask: np.ndarray | None = None
-        self._marginals: np.ndarray | None = None
 
-    def _write_features(self, b: int) -> None:
-        # rules.features, one brick at a time.
-        p = self.parent[b]
-        self.features[3 * b : 3 * b + 3] = (float(p >= 0), p, self.position[b])
+@dataclasses.dataclass
+class _Facts:
+    """What depends on one structure alone, from the core's functions."""
 
-    def step(self, b: int, w: int, p: int) -> tuple[bool, bool, bool, tuple[int, int, int]]:
-        """``(effective, terminated, truncated, augmented)`` for an in-range action."""
-        parent = self.parent
-        if self.assembly:
-            # rules.can_place
-            ok = (
-                b >= 1
-                and parent[b] < 0
-                and b != w
-                and self.goal_parent[b] == w
-                and self.goal_position[b] == p
-                and (not self.physical or w == 0 or parent[w] >= 0)
-            )
-            augmented = (b, w, p)
-            if ok:
-                parent[b], self.position[b] = w, p
-                self.children[w] += 1
-                self.n_connected += 1
-            terminated = self.n_connected == self.n - 1  # rules.is_complete
-        else:
-            # rules.can_remove
-            ok = b >= 1 and parent[b] >= 0 and self.children[b] == 0
-            augmented = (b, parent[b], self.position[b])
-            before = self.n_connected
-            if ok:
-                self.children[parent[b]] -= 1
-                parent[b], self.position[b] = -1, -1
-                self.n_connected -= 1
-            # DisassemblyEnv.is_terminal: reference rules end one step after the last removal.
-            terminated = (before if not self.physical else self.n_connected) == 0
-        if ok:
-            self._write_features(b)
-            self._mask = self._marginals = None
-        self.step_count += 1
-        truncated = self.step_count >= self.max_steps and not terminated
-        return ok, terminated, truncated, augmented
-
-    def joint_mask(self) -> np.ndarray:
-        """bool [N, N, P]: ``BrickEnv.action_mask`` of the current state (cached, read-only)."""
-        if self._mask is None:
-            self._mask = self._compute_mask()
-            self._mask.flags.writeable = False
-        return self._mask
-
-    def marginals(self) -> np.ndarray:
-        """bool [N + N + P]: per-branch marginals of :meth:`joint_mask` (cached, read-only)."""
-        if self._marginals is None:
-            mask = self.joint_mask()
-            self._marginals = np.concatenate(
-                [mask.any(axis=(1, 2)), mask.any(axis=(0, 2)), mask.any(axis=(0, 1))]
-            )
-            self._marginals.flags.writeable = False
-        return self._marginals
-
-    def _compute_mask(self) -> np.ndarray:
-        n = self.n
-        shape = (n, n, NUM_POSITIONS)
-        if self.mask == "none":
-            return np.ones(shape, dtype=bool)
-        parent = np.array(self.parent)
-        position = np.array(self.position)
-        connected = parent >= 0
-        movable = np.arange(n) >= 1
-        if self.mask == "brick":
-            allowed = movable & (~connected if self.assembly else connected)
-            mask = np.broadcast_to(allowed[:, None, None], shape)
-        elif self.assembly:  # rules.placement_mask
-            slot_ok = np.ones((n, NUM_POSITIONS), dtype=bool)
-            slot_ok[parent[connected], position[connected]] = False  # rules.occupied_slots
-            target_ok = np.ones(n, dtype=bool)
-            if self.physical:
-                present = connected.copy()  # rules.in_structure
-                present[0] = True
-                target_ok = present
-                slot_ok &= ~(self.clash & present).any(axis=-1)
-            mask = (
-                (movable & ~connected)[:, None, None]
-                & target_ok[None, :, None]
-                & self.not_self[:, :, None]
-                & slot_ok[None, :, :]
-            )
-        else:  # rules.removal_mask
-            has_children = np.array(self.children) > 0
-            removable = np.flatnonzero(movable & connected & ~has_children)
-            mask = np.zeros(shape, dtype=bool)
-            mask[removable, parent[removable], position[removable]] = True
-        return mask if mask.any() else np.ones(shape, dtype=bool)  # rules.never_empty
+    board: State
+    """The structure (its ``step_count`` is not the episode's; see ``BrickGymEnv.state``)."""
+    features: np.ndarray
+    done: Any
+    """``is_done_state``, a numpy bool."""
+    effective: np.ndarray
+    """``effective_actions``: which actions change the structure."""
+    mask: np.ndarray | None = None
+    """The configured mask, read-only, once asked for."""
+    marginals: np.ndarray | None = None
+    """Per-branch marginals of ``mask`` (sb3-contrib's format), once asked for."""
 
 
 class BrickGymEnv(gymnasium.Env[np.ndarray, np.ndarray]):
@@ -191,7 +87,7 @@ class BrickGymEnv(gymnasium.Env[np.ndarray, np.ndarray]):
     def __init__(
         self,
         structure: Any = "10",
-        rules: str = "reference",
+        rules: str | RuleSet = "reference",
         mask: str = "none",
         max_steps: int | None = None,
         render_mode: str | None = None,
@@ -201,12 +97,22 @@ class BrickGymEnv(gymnasium.Env[np.ndarray, np.ndarray]):
             raise ValueError(f"unknown render_mode {render_mode!r}; choose None, {modes}")
         self.render_mode = render_mode
         self.structure = load(structure, rules=rules)
+        """The target structure."""
         self.core, self.params = make(
             self.direction, self.structure, rules=rules, mask=mask, max_steps=max_steps
         )
-        self.host = HostRules(
-            self.direction, rules, mask, self.params, self.core.initial_state(self.params)
-        )
+        """The functional core's environment (unpadded) and its ``EnvParams``."""
+        self._host_params = _on_host(self.params)
+        self._initial = _on_host(self.core.initial_state(self.params))
+        # Episodes revisit structures, and all that the face needs about one is a pure
+        # function of it: computed once per structure, while the cache has room.
+        self._cache: dict[bytes, _Facts] = {}
+        self._cache_size = max(1, CACHE_BYTES // (2 * self.core.max_bricks**2 * NUM_POSITIONS))
+        self._now = self._facts(self._initial)
+        self._steps = 0
+        # ``outcome`` is a pure function of a step's facts, of which there are at most
+        # 8 * max_steps: memoized, it costs the face a lookup a step.
+        self._outcomes: dict[tuple[Any, Any, Any, int], tuple[bool, bool, float]] = {}
         n = self.structure.n_bricks
         self.action_space = spaces.MultiDiscrete([n, n, NUM_POSITIONS])
         self.observation_space = spaces.Box(
@@ -227,8 +133,29 @@ class BrickGymEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         super().reset(seed=seed)
         if seed is not None:
             self.key = jax.random.key(seed)
-        self.host.reset()
-        return self.host.features.copy(), {}
+        self._now = self._facts(self._initial)
+        self._steps = 0
+        return self._now.features.copy(), {}
+
+    @property
+    def state(self) -> State:
+        """The current state, as the core's :class:`State` of numpy arrays."""
+        return dataclasses.replace(self._now.board, step_count=np.int32(self._steps))
+
+    def _facts(self, board: State) -> _Facts:
+        key = board.parent.tobytes() + board.position.tobytes()
+        facts = self._cache.get(key)
+        if facts is None:
+            if len(self._cache) >= self._cache_size:
+                self._cache.clear()  # simpler than evicting, and rare
+            params = self._host_params
+            facts = self._cache[key] = _Facts(
+                board=board,
+                features=R.features(board),
+                done=self.core.is_done_state(board, params),
+                effective=self.core.effective_actions(board, params),
+            )
+        return facts
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         """Take ``action = (brick, target, position)``.
@@ -237,13 +164,23 @@ class BrickGymEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         action; an in-range action that is infeasible is a no-op with reward 0
         and ``info["effective"] = False``.
         """
-        b, w, p = self._check_action(action)
-        host = self.host
-        ok, terminated, truncated, augmented = host.step(b, w, p)
-        info: dict[str, Any] = {"effective": ok}
-        if ok and not host.assembly:
-            info["augmented_action"] = augmented
-        return host.features.copy(), host.reward if ok else 0.0, terminated, truncated, info
+        action = self._check_action(action)
+        core, before = self.core, self._now
+        effective = before.effective[action]
+        info: dict[str, Any] = {"effective": bool(effective)}
+        if effective:
+            if self.direction == "disassembly":
+                augmented = core.augmented_action(before.board, action)
+                info["augmented_action"] = tuple(augmented.tolist())
+            self._now = self._facts(core.act(before.board, action))
+        self._steps += 1
+        step = (effective, before.done, self._now.done, self._steps)
+        outcome = self._outcomes.get(step)
+        if outcome is None:
+            terminated, truncated, reward = core.outcome(*step, self._host_params)
+            outcome = self._outcomes[step] = (bool(terminated), bool(truncated), float(reward))
+        terminated, truncated, reward = outcome
+        return self._now.features.copy(), reward, terminated, truncated, info
 
     def _check_action(self, action: Any) -> tuple[int, int, int]:
         a = action if type(action) is np.ndarray else np.asarray(action)
@@ -264,24 +201,27 @@ class BrickGymEnv(gymnasium.Env[np.ndarray, np.ndarray]):
     def joint_action_mask(self) -> np.ndarray:
         """bool ``[N, N, 7]``: the configured mask over ``(brick, target, position)``,
         the core's ``Observation.action_mask``; never all False."""
-        return self.host.joint_mask()
+        now = self._now
+        if now.mask is None:
+            now.mask = self.core.action_mask(now.board, self._host_params)
+            now.mask.flags.writeable = False  # handed out uncopied
+        return now.mask
 
     def action_masks(self) -> np.ndarray:
         """bool ``[N + N + 7]``: per-branch marginals of the configured mask,
         concatenated, the format sb3-contrib's ``MaskablePPO`` expects for a
         ``MultiDiscrete`` space."""
-        return self.host.marginals().copy()
+        now = self._now
+        if now.marginals is None:
+            mask = self.joint_action_mask()
+            now.marginals = np.concatenate(
+                [mask.any(axis=(1, 2)), mask.any(axis=(0, 2)), mask.any(axis=(0, 1))]
+            )
+        return now.marginals.copy()
 
     def core_state(self) -> State:
-        """The current state as the functional core's :class:`State`."""
-        import jax.numpy as jnp
-
-        host = self.host
-        return State(
-            parent=jnp.asarray(host.parent, dtype=jnp.int32),
-            position=jnp.asarray(host.position, dtype=jnp.int32),
-            step_count=jnp.int32(host.step_count),
-        )
+        """The current state as the functional core's :class:`State` of JAX arrays."""
+        return jax.tree.map(jax.numpy.asarray, self.state)
 
     def render(self) -> Any:
         """A text picture (``ansi``) or an RGB image (``rgb_array``) of the current
@@ -291,8 +231,7 @@ class BrickGymEnv(gymnasium.Env[np.ndarray, np.ndarray]):
             return None
         from reverse_rl.env import render
 
-        parent = np.array(self.host.parent, dtype=np.int32)
-        position = np.array(self.host.position, dtype=np.int32)
+        parent, position = self._now.board.parent, self._now.board.position
         if self.render_mode == "ansi":
             return render.render_text(parent, position, self.structure.n_bricks)
         # The target's extent and a reserved line of loose bricks keep an episode's frames

@@ -186,7 +186,7 @@ def optimal_actions(
 
 
 def play_actions(
-    structure: Structure, actions: Sequence[Any], direction: str, rules: str,
+    structure: Structure, actions: Sequence[Any], direction: str, rules: str | RuleSet,
     output: Path | None, width: int | None = None, names: bool = True,
 ) -> list[Any]:  # fmt: skip
     """Replay ``actions`` in the core environment and write (or print) the episode.

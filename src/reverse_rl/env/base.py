@@ -2,7 +2,8 @@
 
 The public ``step`` enforces the invariants once (range checks, step counting,
 termination versus truncation, rewards, masks); a direction only supplies its
-initial state, its transition and its feasible mask, all from ``rules``.
+initial state, its transition (``can_act``, ``act``, ``augmented_action``), its
+goal test and its masks, all from ``rules``.
 
 Every method but ``reset`` and ``step`` also runs on numpy states and
 parameters (see :mod:`reverse_rl.env.rules`): the Gymnasium face steps one

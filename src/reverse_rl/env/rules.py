@@ -118,7 +118,8 @@ def can_place(
 
     It must make exactly the target structure's connection of a loose brick;
     with ``rules.placement_needs_support`` the target must already be in the
-    structure. Indices must be in range (the environments clip them first).
+    structure. Indices must be in range (the environments clip them first);
+    arrays of indices give the answer for each, broadcast.
     """
     ok = (
         movable(brick, params)
@@ -142,7 +143,8 @@ def place(state: State, brick: Array, target: Array, position: Array) -> State:
 
 
 def can_remove(state: State, params: EnvParams, brick: Array) -> Array:
-    """bool []: ``brick`` is connected and nothing is attached on top of it."""
+    """bool []: ``brick`` is connected and nothing is attached on top of it (for each
+    brick, given an array of them)."""
     return movable(brick, params) & state.connected[brick] & ~carries(state, brick)
 
 

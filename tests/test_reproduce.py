@@ -49,7 +49,7 @@ def test_smoke_writes_table1(smoke):
     # The preset's corrected learner, Algorithm 1 with correct data, the published one.
     assert learners == {("corrected", "awr", "joint"), ("corrected", "ppo", "factorized"),
                         ("reference", "ppo", "factorized")}  # fmt: skip
-    assert {r["timeouts"] for r in rows} == {"terminal"}
+    assert {r["timeouts"] for r in rows} == {"bootstrap"}  # the fast preset's
     for r in rows:
         assert r["seeds"] == "2"
         assert r["paper_return_mean"] != "" and r["paper_length_std"] != ""

@@ -120,7 +120,8 @@ def test_reference_reversal_flips_the_whole_buffer_with_stale_actions():
     # 1 after 3 succeeds; 0 (the base) fails and keeps 4's values.
     np.testing.assert_array_equal(stale[:4], [[3, 1, 3], [1, 0, 2], [4, 2, 5], [0, 2, 5]])
     np.testing.assert_array_equal(channel, stale[-1, 1:])
-    rev = reverse_rollout_reference(traj, stale, assembly_env_for(env), params)
+    rev = reverse_rollout_reference(traj, stale, assembly_env_for(env), params,
+                                    env.initial_state(params))  # fmt: skip
     np.testing.assert_array_equal(rev.source, np.arange(8)[::-1])
     np.testing.assert_array_equal(rev.weight, np.ones(8))
     np.testing.assert_array_equal(rev.action, np.asarray(stale)[::-1])
@@ -128,6 +129,9 @@ def test_reference_reversal_flips_the_whole_buffer_with_stale_actions():
     # at the last position), as the published second buffer's episode starts make it.
     done = np.asarray(traj.terminated | traj.truncated)
     np.testing.assert_array_equal(rev.terminated, np.r_[done[::-1][:-1], done[-1:]])
+    # A done step stored the next episode's first observation (the built structure).
+    last = int(np.flatnonzero(done)[0])
+    np.testing.assert_array_equal(rev.state.parent[7 - last], params.goal_parent)
 
 
 def test_stale_augmentation_starts_from_the_channel_and_follows_evaluations():

@@ -174,19 +174,28 @@ def stale_augmentation(
 
 
 def reverse_rollout_reference(
-    traj: Transition, actions: jax.Array, assembly_env: AssemblyEnv, params: EnvParams
+    traj: Transition,
+    actions: jax.Array,
+    assembly_env: AssemblyEnv,
+    params: EnvParams,
+    reset_state: State,
 ) -> ReversedSteps:
     """The published reversal of one column: the whole buffer flipped at once.
 
     ``actions`` [T, 3] are the stored, augmented actions (:func:`stale_augmentation`).
+    The second buffer stored each step's *returned* observation, which at an
+    episode's end is already the next episode's first, ``reset_state`` (the
+    disassembly start), not the state the episode ended in.
     Episode boundaries are ignored (a ``done`` only stops GAE, at a flipped
     position), failed removals keep weight 1 and a stale augmented action,
     and the extra final disassembly step enters the data. The borrowed
     log-probabilities and values are added by the trainer, which owns the
     assembly network.
     """
-    obs = jax.vmap(assembly_env.observe, in_axes=(0, None))(traj.next_state, params)
     done = traj.terminated | traj.truncated
+    stored = jax.tree.map(lambda r, s: jnp.where(done.reshape((-1,) + (1,) * r.ndim), r, s),
+                          reset_state, traj.next_state)  # fmt: skip
+    obs = jax.vmap(assembly_env.observe, in_axes=(0, None))(stored, params)
     # The second buffer stores each step's own ``done`` as the episode start of the
     # entry before it (and of the last entry), so after the flip SB3's GAE, which
     # cuts where the next entry starts an episode, cuts flipped position i at the
@@ -194,7 +203,7 @@ def reverse_rollout_reference(
     # last ``done`` (reference README, detail 5).
     next_start = jnp.concatenate([done[::-1][:-1], done[-1:]])
     steps = ReversedSteps(
-        state=traj.next_state,
+        state=stored,
         obs=obs,
         action=actions,
         reward=traj.reward,
@@ -258,8 +267,9 @@ def reference_batch(
     weights (all 1)."""
     cfg = learner.config
     network, head = learner.network, learner.head
-    rev = jax.vmap(reverse_rollout_reference, in_axes=(1, 1, None, None), out_axes=1)(
-        traj, actions, env, env_params
+    reset_state = DisassemblyEnv(env.max_bricks, env.rules, env.mask).initial_state(env_params)
+    rev = jax.vmap(reverse_rollout_reference, in_axes=(1, 1, None, None, None), out_axes=1)(
+        traj, actions, env, env_params, reset_state
     )
     logits_t, values_t = forward(network, params, traj.features)
     observe = jax.vmap(jax.vmap(env.observe, in_axes=(0, None)), in_axes=(0, None))

@@ -41,3 +41,20 @@ def test_bootstrap_resamples_runs_within_each_task():
     runs = np.tile(np.arange(10.0), (5, 1))
     point, low, high = stratified_bootstrap_ci([runs], reps=200, seed=0)
     assert low == pytest.approx(point) and high == pytest.approx(point)
+
+
+def test_fisher_exact_matches_known_values() -> None:
+    from reverse_rl.experiments.stats import fisher_exact
+
+    # scipy.stats.fisher_exact([[2, 6], [8, 0]]) and [[3, 6], [0, 8]], two-sided.
+    assert fisher_exact(2, 8, 8, 8) == pytest.approx(0.006993, abs=1e-6)
+    assert fisher_exact(3, 9, 0, 8) == pytest.approx(0.205882, abs=1e-6)
+    assert fisher_exact(6, 8, 6, 8) == pytest.approx(1.0)
+
+
+def test_bricks_short_counts_each_failed_seed() -> None:
+    from reverse_rl.experiments.stats import bricks_short
+
+    returns = np.array([[1.0, 1.0], [0.75, 0.75], [0.5, 0.5], [1.0, 1.0]])
+    assert bricks_short(returns, 5) == [1, 2]
+    assert bricks_short(np.ones((3, 10)), 10) == []

@@ -6,8 +6,11 @@ from __future__ import annotations
 import csv
 import io
 from importlib import resources
+from typing import Any
 
 import numpy as np
+
+from reverse_rl.experiments.stats import bricks_short, stratified_bootstrap_ci
 
 PAPER_TABLE_KEYS = ("method", "trained_on", "evaluated_on", "bricks")
 """What a row of the paper's Table 1 is keyed by."""
@@ -18,20 +21,29 @@ def reference_csv(name: str) -> str:
     return resources.files("reverse_rl.data").joinpath(name).read_text()
 
 
-def paper_table() -> dict[tuple[str, ...], dict[str, float]]:
+def paper_table() -> dict[tuple[str, ...], dict[str, Any]]:
     """The paper's Table 1 from its per-seed final evaluations: mean and (population)
-    standard deviation over every seed's ten episodes, which gives the published numbers."""
-    groups: dict[tuple[str, ...], list[tuple[float, float]]] = {}
+    standard deviation over every seed's ten episodes, which gives the published numbers;
+    and, computed the way ours are, the IQM with its 95% interval, the seeds solved and
+    how many bricks short each failed seed stalled."""
+    groups: dict[tuple[str, ...], dict[str, list[tuple[float, float]]]] = {}
     for row in csv.DictReader(io.StringIO(reference_csv("final_evaluations.csv"))):
         key = tuple(row[k] for k in PAPER_TABLE_KEYS)
-        groups.setdefault(key, []).append(
+        groups.setdefault(key, {}).setdefault(row["seed"], []).append(
             (float(row["eval_return_normalized"]), float(row["eval_episode_length"]))
         )
-    out = {}
-    for key, values in groups.items():
-        arr = np.array(values)
-        out[key] = {"return_mean": arr[:, 0].mean(), "return_std": arr[:, 0].std(),
-                    "length_mean": arr[:, 1].mean(), "length_std": arr[:, 1].std()}  # fmt: skip
+    out: dict[tuple[str, ...], dict[str, Any]] = {}
+    for key, by_seed in groups.items():
+        arr = np.array([by_seed[s] for s in sorted(by_seed, key=int)])  # [seeds, episodes, 2]
+        ret = arr[..., 0]
+        point, low, high = stratified_bootstrap_ci([ret], seed=0)
+        out[key] = {"return_mean": float(ret.mean()), "return_std": float(ret.std()),
+                    "length_mean": float(arr[..., 1].mean()),
+                    "length_std": float(arr[..., 1].std()),
+                    "return_iqm": point, "return_iqm_ci95": [low, high],
+                    "seeds_solved": int((ret.min(axis=1) >= 1.0 - 1e-6).sum()),
+                    "seeds": len(by_seed),
+                    "bricks_short": bricks_short(ret, int(key[-1]))}  # fmt: skip
     return out
 
 

@@ -9,6 +9,7 @@ enough to check by hand; ``rliable`` computes the same quantities.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -50,3 +51,24 @@ def stratified_bootstrap_ci(
     tail = (1.0 - confidence) / 2.0
     low, high = np.quantile(stats, [tail, 1.0 - tail])
     return point, float(low), float(high)
+
+
+def fisher_exact(a: int, n: int, b: int, m: int) -> float:
+    """Two-sided p-value of Fisher's exact test that ``a`` successes of ``n`` and ``b`` of
+    ``m`` come from one success rate: the probability, given ``a + b`` successes in all,
+    of a split at most as likely as the one seen (as ``scipy.stats.fisher_exact``)."""
+    total = a + b
+
+    def p(k: int) -> float:
+        return math.comb(n, k) * math.comb(m, total - k) / math.comb(n + m, total)
+
+    seen = p(a)
+    ks = range(max(0, total - m), min(n, total) + 1)
+    return min(1.0, sum(p(k) for k in ks if p(k) <= seen * (1 + 1e-7)))
+
+
+def bricks_short(returns: np.ndarray, n_bricks: int) -> list[int]:
+    """For every seed that did not finish (mean normalized return below 1), how many
+    placements or removals it was short: ``round((1 - return) (N - 1))``."""
+    per_seed = np.asarray(returns, dtype=np.float64).reshape(len(returns), -1).mean(axis=1)
+    return [int(np.rint((1.0 - r) * (n_bricks - 1))) for r in per_seed if r < 1.0 - 1e-6]

@@ -13,7 +13,7 @@ import numpy as np
 from reverse_rl.experiments.experiment import Experiment
 from reverse_rl.experiments.logging import csv_text, six_digits
 from reverse_rl.experiments.reference import paper_table
-from reverse_rl.experiments.stats import stratified_bootstrap_ci
+from reverse_rl.experiments.stats import bricks_short, fisher_exact, stratified_bootstrap_ci
 from reverse_rl.io import atomic_write_text
 
 TABLE1_COLUMNS = (
@@ -80,6 +80,7 @@ def table1_rows(experiments: Sequence[Experiment], out: Path) -> list[dict[str, 
             ret, length, success = arr[..., 0], arr[..., 1], arr[..., 2]
             ref = paper.get((exp.method, exp.trained_on, direction, exp.bricks), {})
             point, low, high = stratified_bootstrap_ci([ret], seed=0)
+            solved = int((success.mean(axis=1) == 1.0).sum())
             rows.append({
                 "method": exp.method,
                 "reversal": exp.reversal,
@@ -95,10 +96,14 @@ def table1_rows(experiments: Sequence[Experiment], out: Path) -> list[dict[str, 
                 "length_mean": float(length.mean()),
                 "length_std": float(length.std()),
                 "success_rate": float(success.mean()),
-                **{f"paper_{k}": float(v) for k, v in ref.items()},
+                **{f"paper_{k}": v for k, v in ref.items()},
                 "return_iqm": point,
                 "return_iqm_ci95": [low, high],
-                "seeds_solved": int((success.mean(axis=1) == 1.0).sum()),
+                "seeds_solved": solved,
+                "bricks_short": bricks_short(ret, int(exp.bricks)),
+                # Could ours and the paper's seeds share one success rate? (Fisher, 2-sided)
+                "solved_p_value": fisher_exact(solved, len(exp.seeds), ref["seeds_solved"],
+                                               ref["seeds"]) if ref else None,
             })  # fmt: skip
     return rows
 
@@ -133,9 +138,9 @@ def format_table(rows: Sequence[dict[str, Any]]) -> str:
 def markdown_table(rows: Sequence[dict[str, Any]]) -> str:
     """Table 1 in Markdown, ours beside the paper's, with IQM and 95% intervals."""
     out = ["| learner (update + head) | mask, time limits | evaluated on | bricks | steps "
-           "| return | paper return | length | paper length | seeds solved "
-           "| IQM return [95% CI] |",
-           "|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+           "| return | paper return | length | paper length | seeds solved (paper) "
+           "| failed seeds: bricks short (paper) | IQM return [95% CI] (paper) |",
+           "|---|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for r in rows:
         method = learner_name(r)
         paper_ret = (f"{r['paper_return_mean']:.2f} ± {r['paper_return_std']:.2f}"
@@ -143,11 +148,20 @@ def markdown_table(rows: Sequence[dict[str, Any]]) -> str:
         paper_len = (f"{r['paper_length_mean']:.1f} ± {r['paper_length_std']:.1f}"
                      if "paper_length_mean" in r else "")  # fmt: skip
         low, high = r["return_iqm_ci95"]
+        paper_solved = f" ({r['paper_seeds_solved']}/{r['paper_seeds']})" if paper_ret else ""
+        shorts = " ".join(map(str, r["bricks_short"])) or "–"
+        if paper_ret:
+            shorts += f" ({' '.join(map(str, r['paper_bricks_short'])) or '–'})"
+        paper_iqm = ""
+        if paper_ret:
+            p_low, p_high = r["paper_return_iqm_ci95"]
+            paper_iqm = f" ({r['paper_return_iqm']:.2f} [{p_low:.2f}, {p_high:.2f}])"
         out.append(
             f"| {method} | {r['mask']}, {r['timeouts']} | {r['evaluated_on']} | {r['bricks']} "
             f"| {r['steps']:,} | {r['return_mean']:.2f} ± {r['return_std']:.2f} | {paper_ret} "
             f"| {r['length_mean']:.1f} ± {r['length_std']:.1f} | {paper_len} "
-            f"| {r['seeds_solved']}/{r['seeds']} | {r['return_iqm']:.2f} [{low:.2f}, {high:.2f}] |"
+            f"| {r['seeds_solved']}/{r['seeds']}{paper_solved} | {shorts} "
+            f"| {r['return_iqm']:.2f} [{low:.2f}, {high:.2f}]{paper_iqm} |"
         )
     return "\n".join(out) + "\n"
 

@@ -176,23 +176,31 @@ def wmean(x: np.ndarray, w: np.ndarray) -> float:
 def check(got: tuple[jax.Array, dict[str, jax.Array]], want: dict[str, float]) -> None:
     loss, metrics = got
     np.testing.assert_allclose(float(loss), want["loss"], rtol=1e-5, atol=1e-6)
+    # The regression losses clip nothing and so report no clip fraction.
+    assert ("losses/clip_fraction" in metrics) == ("clip_fraction" in want)
     for name in ("policy_loss", "value_loss", "entropy", "approx_kl", "clip_fraction"):
+        if name not in want:
+            continue
         np.testing.assert_allclose(
             float(metrics[f"losses/{name}"]), want[name], rtol=1e-5, atol=1e-6, err_msg=name
         )
 
 
-def totals(policy: float, h: dict[str, np.ndarray], kl: float, clip: float) -> dict[str, float]:
+def totals(
+    policy: float, h: dict[str, np.ndarray], kl: float, clip: float | None = None
+) -> dict[str, float]:
     value = wmean((h["target"] - VALUES) ** 2, h["w"])
     entropy = wmean(h["entropy"], h["w"])
-    return {
+    out = {
         "loss": policy + CONFIG.vf_coef * value - CONFIG.ent_coef * entropy,
         "policy_loss": policy,
         "value_loss": value,
         "entropy": entropy,
         "approx_kl": kl,
-        "clip_fraction": clip,
     }
+    if clip is not None:
+        out["clip_fraction"] = clip
+    return out
 
 
 def test_ppo_loss_by_hand() -> None:
@@ -215,7 +223,7 @@ def test_awr_loss_by_hand(beta: float, max_weight: float) -> None:
     policy = wmean(-coef * h["log_prob"], h["w"])
     kl = wmean(h["old"] - h["log_prob"], h["w"])
     got = regression_loss(tiny_params(), tiny_batch(), NETWORK, HEAD, CONFIG, beta, max_weight)
-    check(got, totals(policy, h, kl, 0.0))
+    check(got, totals(policy, h, kl))
 
 
 def test_bc_loss_by_hand() -> None:
@@ -223,7 +231,7 @@ def test_bc_loss_by_hand() -> None:
     policy = wmean(-h["log_prob"], h["w"])
     kl = wmean(h["old"] - h["log_prob"], h["w"])
     loss = functools.partial(regression_loss, beta=None, max_weight=20.0)
-    check(loss(tiny_params(), tiny_batch(), NETWORK, HEAD, CONFIG), totals(policy, h, kl, 0.0))
+    check(loss(tiny_params(), tiny_batch(), NETWORK, HEAD, CONFIG), totals(policy, h, kl))
 
 
 def test_zero_weight_samples_do_not_move_the_loss_or_its_gradient() -> None:

@@ -146,7 +146,6 @@ def _total(
     value_loss: jax.Array,
     entropy: jax.Array,
     approx_kl: jax.Array,
-    clip_fraction: jax.Array,
     config: PPOConfig,
 ) -> tuple[jax.Array, dict[str, jax.Array]]:
     """The weighted sum of the three terms, and the metrics every loss reports."""
@@ -156,7 +155,6 @@ def _total(
         "losses/value_loss": value_loss,
         "losses/entropy": entropy,
         "losses/approx_kl": approx_kl,
-        "losses/clip_fraction": clip_fraction,
     }
 
 
@@ -179,16 +177,11 @@ def ppo_loss(
     policy_loss = weighted_mean(-jnp.minimum(adv * ratio, adv * clipped), w)
     value_loss = weighted_mean((batch.target - value) ** 2, w)
     entropy_mean = weighted_mean(entropy, w)
-    return _total(
-        policy_loss,
-        value_loss,
-        entropy_mean,
-        approx_kl=weighted_mean((ratio - 1.0) - log_ratio, w),
-        clip_fraction=weighted_mean(
-            (jnp.abs(ratio - 1.0) > config.clip_eps).astype(jnp.float32), w
-        ),
-        config=config,
-    )
+    approx_kl = weighted_mean((ratio - 1.0) - log_ratio, w)
+    loss, metrics = _total(policy_loss, value_loss, entropy_mean, approx_kl, config)
+    clipping = (jnp.abs(ratio - 1.0) > config.clip_eps).astype(jnp.float32)
+    metrics["losses/clip_fraction"] = weighted_mean(clipping, w)
+    return loss, metrics
 
 
 def regression_loss(
@@ -207,8 +200,8 @@ def regression_loss(
     minibatch, always positive (every weighted reversed action is a correct
     placement) and held constant under the gradient; with ``beta=None``, plain
     behavioural cloning (every coefficient 1). ``approx_kl`` is
-    ``mean(old log_prob - new log_prob)``; nothing is clipped, so
-    ``clip_fraction`` is 0. Bind ``beta`` and ``max_weight`` (``functools.partial``)
+    ``mean(old log_prob - new log_prob)``; nothing is clipped, so there is no
+    ``clip_fraction``. Bind ``beta`` and ``max_weight`` (``functools.partial``)
     to get a :data:`LossFn`.
     """
     log_prob, entropy, value = _evaluate(params, batch, network, head)
@@ -225,6 +218,5 @@ def regression_loss(
         value_loss,
         entropy_mean,
         approx_kl=weighted_mean(batch.log_prob - log_prob, batch.weight),
-        clip_fraction=jnp.float32(0.0),
         config=config,
     )

@@ -12,6 +12,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from reverse_rl.agents.reverse import (
+    make_rrl_train,
     reverse_rollout,
     reverse_rollout_reference,
     segment_permutation,
@@ -232,3 +233,21 @@ def test_rrl_learns_5_brick_assembly_from_disassembly():
     assert bool(assembly.success.all()), assembly.return_normalized
     np.testing.assert_array_equal(assembly.length, 4)  # N - 1 placements, no wasted step
     assert metrics["assembly/eval/return_normalized"].shape == (2, trainer.config.num_updates)
+
+
+def test_corrected_rrl_fast_preset_builds_five_bricks_in_every_seed():
+    """The default suite's learning test: corrected RRL with the fast preset (masked,
+    AWR, joint head, its 10k-step budget) builds the 5-brick structure in all 8 seeds,
+    from disassembly experience alone."""
+    from reverse_rl.experiments import presets
+
+    ppo = presets.ppo_config("fast", 5, "rrl")
+    config = presets.rrl_config("fast", "corrected", ppo)
+    env_settings = presets.env_settings("fast")
+    env, params = make("disassembly", "5", max_bricks=presets.padded_bricks("fast", 5),
+                       **env_settings)  # fmt: skip
+    trainer = make_rrl_train(config, env, params)
+    _, _, finals = trainer(jax.random.split(jax.random.key(0), 8))
+    assembly = finals["assembly"]
+    np.testing.assert_array_equal(assembly.success, True)
+    np.testing.assert_array_equal(assembly.length, 4)

@@ -611,7 +611,9 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--bricks", default="5", choices=["5", "10"])
     parser.add_argument("--steps", type=int, default=50_000)
     parser.add_argument("--seeds", type=int, default=8)
-    parser.add_argument("--workers", type=int, default=2, help="processes (one seed each)")
+    parser.add_argument(
+        "--workers", type=int, default=2, help="processes, one seed each (1: in this process)"
+    )
     parser.add_argument("--out", default=None, help="JSON path (default benchmarks/results/)")
     parser.add_argument("--eval-freq", type=int, default=EVAL_FREQ, help=argparse.SUPPRESS)
     parser.add_argument(
@@ -694,31 +696,27 @@ def main(argv: list[str] | None = None) -> int:
         data["summary"] = summarize(done, int(args.bricks))
         atomic_write_text(out, json.dumps(data, indent=1))
 
+    def record(result: dict[str, Any]) -> None:
+        data["per_seed"][str(result["seed"])] = result
+        write()
+        print(
+            f"seed {result['seed']}: disassembly {result['disassembly_return']:.2f}"
+            f"  assembly {result['assembly_return']:.2f}  {result['wall_seconds']:.0f} s",
+            flush=True,
+        )
+
     todo = [s for s in seeds if str(s) not in data["per_seed"]]
-    if todo:
-        context = multiprocessing.get_context("spawn")
+    jobs = [
+        (args.bricks, args.steps, s, dataclasses.asdict(switches), args.eval_freq) for s in todo
+    ]
+    if args.workers == 1:  # in this process, one seed after the other
+        for job in jobs:
+            record(run_seed(*job))
+    elif jobs:
+        context = multiprocessing.get_context("spawn")  # never fork a process that runs torch
         with ProcessPoolExecutor(max_workers=args.workers, mp_context=context) as pool:
-            futures = {
-                pool.submit(
-                    run_seed,
-                    args.bricks,
-                    args.steps,
-                    s,
-                    dataclasses.asdict(switches),
-                    args.eval_freq,
-                ): s
-                for s in todo
-            }
-            for fut in as_completed(futures):
-                result = fut.result()
-                data["per_seed"][str(futures[fut])] = result
-                write()
-                print(
-                    f"seed {result['seed']}: disassembly {result['disassembly_return']:.2f}"
-                    f"  assembly {result['assembly_return']:.2f}"
-                    f"  {result['wall_seconds']:.0f} s",
-                    flush=True,
-                )
+            for fut in as_completed([pool.submit(run_seed, *job) for job in jobs]):
+                record(fut.result())
     write()
     s = data["summary"]
     for task in ("disassembly", "assembly"):

@@ -62,7 +62,8 @@ by turning one off:
    reference's logged diagnostics (``approx_kl``, ...) are the assembly
    learner's. Here both learners' diagnostics are kept per iteration, with
    ``logged_at``, the step at which the reference's logger would have written
-   them (the next evaluation's dump).
+   them (the next evaluation's dump), and SB3's ``rollout/ep_len_mean`` and
+   ``ep_rew_mean`` (the last 100 training episodes).
 
 Hyper-parameters are SB3's PPO defaults, as in the paper. Episode limits are the
 env's defaults: 50 decisions for 5 bricks, 1000 for 10. Seeds are 100, 200, ....
@@ -107,7 +108,7 @@ from stable_baselines3.common.buffers import RolloutBuffer
 from stable_baselines3.common.callbacks import BaseCallback, EvalCallback
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.monitor import Monitor
-from stable_baselines3.common.utils import explained_variance, obs_as_tensor
+from stable_baselines3.common.utils import explained_variance, obs_as_tensor, safe_mean
 from stable_baselines3.common.vec_env import VecEnv
 from torch.nn import functional as F
 
@@ -453,6 +454,7 @@ class PublishedRPPO(PPO):
             self._update_current_progress_remaining(self.num_timesteps, total_timesteps)
             if log_interval is not None and iteration % log_interval == 0:
                 self.dump_logs(iteration)
+            episodes = list(self.ep_info_buffer or [])  # the last 100 training episodes
             self.train()
             disassembly = self._train_metrics()
             self.train_bw()
@@ -461,6 +463,8 @@ class PublishedRPPO(PPO):
                     "iteration": iteration,
                     "timesteps": self.num_timesteps,
                     "logged_at": EVAL_FREQ * (self.num_timesteps // EVAL_FREQ + 1),
+                    "rollout_ep_len_mean": safe_mean([e["l"] for e in episodes]),
+                    "rollout_ep_rew_mean": safe_mean([e["r"] for e in episodes]),
                     "disassembly": disassembly,
                     "assembly": self._train_metrics(),
                 }

@@ -32,8 +32,15 @@ def model(rrl, switches=None, n_steps=64, side_channel=None):
     side_channel = {"blockNr": 0, "blockPos": 0} if side_channel is None else side_channel
     switches = switches or rrl.Switches()
     env = rrl.make_env("disassembly", "5", switches, side_channel)
-    m = rrl.PublishedRPPO("MlpPolicy", env, n_steps=n_steps, batch_size=n_steps, seed=3,
-                          device="cpu", switches=switches)  # fmt: skip
+    m = rrl.PublishedRPPO(
+        "MlpPolicy",
+        env,
+        n_steps=n_steps,
+        batch_size=n_steps,
+        seed=3,
+        device="cpu",
+        switches=switches,
+    )
     return m, env, side_channel
 
 
@@ -97,8 +104,14 @@ def test_an_evaluation_resets_the_training_env(rrl):
     class Probe(BaseCallback):
         def _on_step(self):
             if self.n_calls % 10 == 0:
-                seen.append((bool(self.locals["dones"][0]), host.step_count,
-                             host.n_connected, len(env.get_episode_lengths())))  # fmt: skip
+                seen.append(
+                    (
+                        bool(self.locals["dones"][0]),
+                        host.step_count,
+                        host.n_connected,
+                        len(env.get_episode_lengths()),
+                    )
+                )
             return True
 
     evaluation = EvalCallback(env, eval_freq=10, n_eval_episodes=1, verbose=0)
@@ -117,15 +130,24 @@ def test_one_seed_writes_the_json(rrl, tmp_path):
     assert rrl.main(argv) == 0
     data = json.loads(out.read_text())
     assert data["config"]["switches"] == {
-        "timeouts": "terminal", "eval_env": "training", "augment_disassembly_buffer": True,
-        "failed_removal": "stale", "assembly_logprobs": "pre-step", "reversal": "buffer",
+        "timeouts": "terminal",
+        "eval_env": "training",
+        "augment_disassembly_buffer": True,
+        "failed_removal": "stale",
+        "assembly_logprobs": "pre-step",
+        "reversal": "buffer",
         "assembly_last_obs": "reset",
-    }  # fmt: skip
+    }
     for key in ("python", "stable_baselines3", "torch", "gymnasium", "numpy", "platform"):
         assert key in data["machine"]
     seed = data["per_seed"]["100"]
-    for key in ("assembly_return", "disassembly_return", "assembly_success",
-                "disassembly_success", "wall_seconds"):  # fmt: skip
+    for key in (
+        "assembly_return",
+        "disassembly_return",
+        "assembly_success",
+        "disassembly_success",
+        "wall_seconds",
+    ):
         assert isinstance(seed[key], float)
     for task in ("assembly", "disassembly"):
         episodes = seed[f"{task}_episodes"]

@@ -37,6 +37,14 @@ by turning one off:
    ``--no-augment-disassembly-buffer`` gives the disassembly buffer the action
    that policy sampled; ``--failed-removal sampled`` keeps the sampled
    branches on a failed removal instead of the stale side-channel values.
+   The stale values are what the committed sources do (``RLAgent.cs`` sends
+   only on a removal). The published runs did otherwise: in the assembly
+   buffers saved in their ``last_model.zip`` files (16 runs), every successful
+   removal carries its ``(parent, position)`` but a failed removal carries the
+   stale values no more often than chance, i.e. the sampled branches (as if
+   the Unity build also sent the action's own ``(target, position)`` every
+   step, the call that ``RLAgent.cs`` has commented out). So
+   ``--failed-removal sampled`` is the published runs' behaviour.
 4. The assembly policy's stored values and log-probabilities come from
    ``policy_rev`` at the observation *before* the step, for an action it
    sampled itself and that is thrown away (``--assembly-logprobs pre-step``).

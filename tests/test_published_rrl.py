@@ -98,7 +98,7 @@ def test_an_evaluation_resets_the_training_env(rrl):
     from stable_baselines3.common.callbacks import BaseCallback, EvalCallback
 
     m, env, channel = model(rrl)
-    host = env.unwrapped.host
+    face = env.unwrapped
     seen = []
 
     class Probe(BaseCallback):
@@ -107,8 +107,8 @@ def test_an_evaluation_resets_the_training_env(rrl):
                 seen.append(
                     (
                         bool(self.locals["dones"][0]),
-                        host.step_count,
-                        host.n_connected,
+                        int(face.state.step_count),
+                        int((face.state.parent >= 0).sum()),
                         len(env.get_episode_lengths()),
                     )
                 )

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing
 import os
 import sys
 import time
@@ -27,6 +28,9 @@ from typing import Any
 import reverse_rl  # noqa: F401  (the safe XLA flag before any JAX import; registers the ids)
 
 SEEDS = [100 * (i + 1) for i in range(16)]
+SPAWN = multiprocessing.get_context("spawn")
+"""Every pool starts fresh interpreters: a child forked after JAX or torch started can hang
+forever in XLA compilation."""
 
 
 def _pin(core: int | None) -> None:
@@ -146,7 +150,7 @@ def main(argv: list[str] | None = None) -> int:
 
     todo = [s for s in seeds if str(s) not in data["sb3"]]
     if todo and not args.skip_sb3:
-        with ProcessPoolExecutor(max_workers=args.workers) as pool:
+        with ProcessPoolExecutor(max_workers=args.workers, mp_context=SPAWN) as pool:
             futures = {pool.submit(run_sb3, args.bricks, args.steps, s, i % args.workers): s
                        for i, s in enumerate(todo)}  # fmt: skip
             for fut, seed in futures.items():
@@ -154,9 +158,9 @@ def main(argv: list[str] | None = None) -> int:
                 atomic_write_text(out, json.dumps(data, indent=1))
                 print(f"sb3 seed {seed}: {data['sb3'][str(seed)]['wall_seconds']:.1f} s",
                       flush=True)  # fmt: skip
-    with ProcessPoolExecutor(max_workers=1) as pool:
+    with ProcessPoolExecutor(max_workers=1, mp_context=SPAWN) as pool:
         data["ours"] = pool.submit(run_ours, args.bricks, args.steps, seeds, 0).result()
-    with ProcessPoolExecutor(max_workers=1) as pool:
+    with ProcessPoolExecutor(max_workers=1, mp_context=SPAWN) as pool:
         data["fast"] = pool.submit(run_fast, args.bricks, seeds, 0).result()
     sb3_total = sum(data["sb3"][str(s)]["wall_seconds"] for s in seeds if str(s) in data["sb3"])
     done = [s for s in seeds if str(s) in data["sb3"]]

@@ -254,11 +254,6 @@ def brute_force_mask(direction, rules, structure: Structure, parent, position):
     n = structure.n_bricks
     mask = np.zeros((PAD, PAD, NUM_POSITIONS), dtype=bool)
     connected = [parent[b] >= 0 for b in range(n)]
-    if direction == "disassembly":
-        for b in range(1, n):
-            if connected[b] and not any(parent[c] == b for c in range(n)):
-                mask[b, parent[b], position[b]] = True
-        return mask
     present = [b == 0 or connected[b] for b in range(n)]
     where = {0: (0, 0)}
 
@@ -268,10 +263,21 @@ def brute_force_mask(direction, rules, structure: Structure, parent, position):
             where[b] = (lay + 1, x + position[b] - STUD_OFFSET)
         return where[b]
 
+    def covered(lay, x):  # some present brick of layer ``lay`` covers studs of x..x+3
+        return any(ly == lay and abs(xx - x) < BRICK_WIDTH for ly, xx in where.values())
+
     if rules == "physical":
         for b in range(n):
             if present[b]:
                 locate(b)
+    if direction == "disassembly":
+        for b in range(1, n):
+            if not connected[b] or any(parent[c] == b for c in range(n)):
+                continue
+            if rules == "physical" and covered(where[b][0] + 1, where[b][1]):
+                continue  # a brick rests on it without being its child
+            mask[b, parent[b], position[b]] = True
+        return mask
     for b in range(1, n):
         for w in range(n):
             for p in range(NUM_POSITIONS):
@@ -283,11 +289,8 @@ def brute_force_mask(direction, rules, structure: Structure, parent, position):
                     if not present[w]:
                         continue
                     new_layer, new_x = where[w][0] + 1, where[w][1] + p - STUD_OFFSET
-                    if any(
-                        lay == new_layer and abs(xx - new_x) < BRICK_WIDTH
-                        for lay, xx in where.values()
-                    ):
-                        continue
+                    if covered(new_layer, new_x) or covered(new_layer + 1, new_x):
+                        continue  # an overlap, or sliding in under a brick
                 mask[b, w, p] = True
     return mask
 
@@ -395,7 +398,9 @@ def test_masks_follow_the_spec(direction, rules, n, seed):
     )
     expected = brute_force_mask(direction, rules, structure, parent, position)
     np.testing.assert_array_equal(feasible, expected)
-    if direction == "disassembly":
+    if direction == "assembly":  # (a removal names its brick, whatever its target)
+        assert not (effective & ~feasible).any(), "every placement that succeeds is allowed"
+    else:
         assert (effective[feasible]).all(), "every allowed removal succeeds"
     ended = connected[1:n].all() if direction == "assembly" else not connected.any()
     assert got[0].all(), "mask none allows everything"
@@ -406,7 +411,10 @@ def test_masks_follow_the_spec(direction, rules, n, seed):
             assert not raw.any() and mask.all(), "at the end an empty mask becomes all True"
         else:
             np.testing.assert_array_equal(mask, raw)
-            assert (mask & effective).any(), "before the end some allowed action succeeds"
+            # Under physical rules a brick placed early may overhang the slot of one
+            # placed later, which can then never go in: assembly can reach dead ends.
+            dead_end = direction == "assembly" and rules == "physical" and not effective.any()
+            assert dead_end or (mask & effective).any(), "some allowed action succeeds"
 
 
 # -- the auto-reset wrapper ------------------------------------------------------------------

@@ -37,6 +37,13 @@ class RuleSet:
     acts once more at the empty structure, for no reward), as in the published
     environment. Without it, the last removal terminates the episode, so the
     terminal state is recorded in the transition."""
+    held_by_studs: bool = False
+    """A brick is held by every brick of the layer below whose studs it covers, not
+    only by its parent: a removal needs no brick resting on it (any brick of the
+    layer above over its footprint), a placement needs nothing above its footprint
+    (a brick cannot slide in under an overhang), and a dragged removal takes off
+    everything resting on the brick, transitively. Without it only a brick's
+    children rest on it, as in the published environment."""
 
     def disassembly_ends(self, was_empty: Any, is_empty: Any) -> Any:
         """Whether a disassembly step ends the episode, from whether nothing was
@@ -59,6 +66,7 @@ PHYSICAL = RuleSet(
     placement_needs_support=True,
     forbid_overlaps=True,
     disassembly_extra_step=False,
+    held_by_studs=True,
 )
 """The same world with what a real assembly has."""
 

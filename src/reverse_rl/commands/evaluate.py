@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from reverse_rl.errors import UsageError
-from reverse_rl.experiments.config import EvaluateConfig, saved_config
+from reverse_rl.experiments.config import EvaluateConfig, check_chances, saved_config
 from reverse_rl.structures import Structure, load
 
 
@@ -71,6 +71,7 @@ def evaluate_command(cfg: EvaluateConfig, argv: Sequence[str] = ()) -> int:
     """``rrl evaluate``: evaluate saved policies, print a table, optionally write a CSV."""
     if cfg.episodes < 1:
         raise UsageError(f"--episodes must be at least 1, got {cfg.episodes}")
+    check_chances(cfg)
     out = Path(cfg.out) if cfg.out else None
     if out is not None and out.is_dir():
         raise UsageError(f"--out: {out} is a folder")
@@ -108,13 +109,18 @@ def evaluate_command(cfg: EvaluateConfig, argv: Sequence[str] = ()) -> int:
     mask = cfg.mask or str(info["mask"])
     # The saved episode limit belongs to the saved structure; another one gets its own.
     max_steps = info.get("max_steps") if cfg.structure is None else None
+    # Policies saved before the effects existed were trained without them.
+    slip = cfg.slip if cfg.slip is not None else float(info.get("slip", 0.0))
+    drag = cfg.drag if cfg.drag is not None else float(info.get("drag", 0.0))
     stats = evaluate.evaluate_policies(
-        spec, params, seeds, direction, structure, rules, mask, max_steps, cfg.episodes
-    )
+        spec, params, seeds, direction, structure, rules, mask, max_steps, cfg.episodes,
+        slip=slip, drag=drag,
+    )  # fmt: skip
     rows = evaluate.evaluation_rows(seeds, {direction: stats})
     print(
         f"{source.path} ({trained_on} policy) on {direction} of "
-        f"{structure.name or 'the structure'}, rules {rules}, mask {mask}:"
+        f"{structure.name or 'the structure'}, rules {rules}, mask {mask}"
+        + (f", slip {slip}, drag {drag}:" if slip or drag else ":")
     )
     print(evaluate.evaluation_table(rows))
     if out is not None:
@@ -157,5 +163,7 @@ def _from_checkpoint(path: Path, direction: str | None) -> tuple[Any, ...]:
         "rules": cfg.rules,
         "mask": cfg.mask,
         "max_steps": cfg.max_steps,
+        "slip": cfg.slip,
+        "drag": cfg.drag,
     }
     return specs[chosen], policies[chosen], chosen, list(cfg.seed_values), task

@@ -49,12 +49,18 @@ def make(
     max_bricks: int | None = None,
     max_steps: int | None = None,
     reward_mode: str = "per_step",
+    slip: float = 0.0,
+    drag: float = 0.0,
 ) -> tuple[BrickEnv, EnvParams]:
-    """An environment and its parameters for a structure (preset, path, array or Structure)."""
+    """An environment and its parameters for a structure (preset, path, array or Structure);
+    ``slip`` and ``drag`` are the chances of the non-reversible effects (0: none)."""
     from reverse_rl.structures import load
 
     struct_ = load(structure, rules=rules)
     size = struct_.n_bricks if max_bricks is None else max_bricks
     env = make_env(direction, size, rules=rules, mask=mask)
-    params = make_params(struct_, max_bricks=size, max_steps=max_steps, reward_mode=reward_mode)
+    params = make_params(
+        struct_, max_bricks=size, max_steps=max_steps, reward_mode=reward_mode,
+        slip=slip, drag=drag,
+    )  # fmt: skip
     return env, params

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 
 from reverse_rl.env import rules as R
@@ -13,9 +14,16 @@ class AssemblyEnv(BrickEnv):
     """Place bricks until every goal connection is made.
 
     A placement succeeds only if it makes exactly a goal connection of a loose
-    brick (and, where the rule set's ``placement_needs_support`` holds, its
-    target is already in the structure): reward 0.1. The episode terminates on
+    brick into a free slot (where the rule set's ``placement_needs_support``
+    holds, its target must already be in the structure; under ``physical`` rules
+    nothing may be in the brick's way): reward 0.1. The episode terminates on
     the step that completes the structure.
+
+    With slips (``params.slip > 0``) such a placement may land one position off
+    (:func:`rules.slip_outcome`), for reward 0, and the action ``(b, b, 0)``
+    (never a placement) takes brick ``b`` off again where nothing rests on it:
+    reward 0 for a brick that was not at its goal, -0.1 for one that was (its
+    placement's reward returned), so a normalized return stays at most 1.
     """
 
     direction = "assembly"
@@ -23,27 +31,54 @@ class AssemblyEnv(BrickEnv):
     def initial_state(self, params: EnvParams) -> State:
         """Every brick loose."""
         loose = jnp.full((self.max_bricks,), -1, dtype=jnp.int32)
-        return State(parent=loose, position=loose, step_count=jnp.int32(0))
+        return State(
+            parent=loose, position=loose, step_count=jnp.int32(0),
+            key=jnp.zeros(R.KEY_SHAPE, dtype=jnp.uint32),
+        )  # fmt: skip
 
     def can_act(self, state: State, action: Array, params: EnvParams) -> Array:
-        """The placement is the goal's (see :func:`rules.can_place`)."""
-        return R.can_place(state, params, action[0], action[1], action[2], self.rules)
+        """The placement is the goal's (see :func:`rules.can_place`), or a repair
+        (:func:`rules.can_repair`)."""
+        return R.can_place(
+            state, params, action[0], action[1], action[2], self.rules
+        ) | R.can_repair(state, params, action, self.rules)
 
-    def act(self, state: State, action: Array) -> State:
-        """Attach the brick."""
-        return R.place(state, action[0], action[1], action[2])
+    def chancy(self, state: State, action: Array, params: EnvParams) -> Array:
+        """A correct placement in a world with slips."""
+        return (params.slip > 0) & R.can_place(
+            state, params, action[0], action[1], action[2], self.rules
+        )
 
-    def augmented_action(self, state: State, action: Array) -> Array:
-        """The placement itself."""
-        return action  # type: ignore[no-any-return]
+    def act(
+        self, state: State, action: Array, params: EnvParams, draws: Array | None = None
+    ) -> tuple[State, Array, Array, Array]:
+        """Attach the brick, where it lands; or, for a repair, take it off."""
+        xp = R.array_namespace(state.parent)
+        brick, target, position = action[0], action[1], action[2]
+        repair = (brick == target) & (position == 0)
+        if draws is None:
+            lands, where = True, position
+        else:
+            lands, where = R.slip_outcome(state, params, target, position, draws, self.rules)
+        placed = R.place(state, brick, target, where)
+        taken = R.remove(state, brick)
+        nxt = jax.tree.map(lambda a, b: xp.where(repair, a, b), taken, placed)
+        gain = xp.where(
+            repair, -R.at_goal(state, params)[brick].astype(xp.int32), (where == position) * 1
+        ).astype(xp.int32)
+        removed = (xp.arange(self.max_bricks) == brick) & repair
+        return nxt, repair | lands, removed, gain
 
     def feasible_mask(self, state: State, params: EnvParams) -> Array:
-        """Every physically possible placement (see :func:`rules.placement_mask`)."""
+        """Every physically possible placement and repair (see :func:`rules.placement_mask`)."""
         return R.placement_mask(state, params, self.rules)
 
     def brick_mask(self, state: State, params: EnvParams) -> Array:
-        """Loose bricks (the reference's assembly mask)."""
-        return R.movable_bricks(params, self.max_bricks) & ~state.connected
+        """Loose bricks (the reference's assembly mask), and with slips the bricks that
+        a repair can take off."""
+        ids = R.array_namespace(state.parent).arange(self.max_bricks)
+        repairable = (params.slip > 0) & R.can_remove(state, params, ids, self.rules)
+        return (R.movable_bricks(params, self.max_bricks) & ~state.connected) | repairable
 
     def is_done_state(self, state: State, params: EnvParams) -> Array:
         """The structure is complete."""

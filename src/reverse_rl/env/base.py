@@ -74,17 +74,35 @@ class BrickEnv:
         raise NotImplementedError
 
     def can_act(self, state: State, action: Array, params: EnvParams) -> Array:
-        """bool []: whether an in-range ``action`` changes the structure."""
+        """bool []: whether an in-range ``action`` may change the structure (for certain,
+        or by chance where :meth:`chancy` holds)."""
         raise NotImplementedError
 
-    def act(self, state: State, action: Array) -> State:
-        """The state an in-range ``action`` leads to where :meth:`can_act` holds."""
+    def chancy(self, state: State, action: Array, params: EnvParams) -> Array:
+        """bool []: whether what an action that :meth:`can_act` allows does depends on
+        the step's draws (a non-reversible effect may happen)."""
         raise NotImplementedError
 
-    def augmented_action(self, state: State, action: Array) -> Array:
+    def act(
+        self, state: State, action: Array, params: EnvParams, draws: Array | None = None
+    ) -> tuple[State, Array, Array, Array]:
+        """What an in-range ``action`` that :meth:`can_act` allows does, given the step's
+        ``draws`` (:func:`rules.effect_draws`; None where :meth:`chancy` does not hold):
+        ``(state, lands, removed, gain)``, the state it leads to, whether it took
+        effect (bool []), the bricks it took off (bool [N]) and the net goal
+        connections it made (int32 [], see :func:`rules.step_reward`)."""
+        raise NotImplementedError
+
+    def augmented_action(self, state: State, next_state: State, action: Array) -> Array:
         """int32 [3]: ``(brick, parent, position)`` of the connection that an effective
-        ``action`` makes or removes in ``state``."""
-        raise NotImplementedError
+        ``action`` made (the brick is connected in ``next_state``) or removed (it was
+        in ``state``): the brick the action named, wherever it went."""
+        xp = R.array_namespace(state.parent)
+        brick = action[0]
+        placed = next_state.connected[brick]
+        parent = xp.where(placed, next_state.parent[brick], state.parent[brick])
+        position = xp.where(placed, next_state.position[brick], state.position[brick])
+        return xp.stack([xp.asarray(brick), parent, position]).astype(xp.int32)
 
     def feasible_mask(self, state: State, params: EnvParams) -> Array:
         """bool [N, N, P]: the joint mask of physically possible actions."""
@@ -131,11 +149,15 @@ class BrickEnv:
         """The observation of ``state``, with its action mask."""
         return Observation(features=R.features(state), action_mask=self.action_mask(state, params))
 
+    def start(self, params: EnvParams, key: Array) -> State:
+        """The initial state of an episode reset with ``key``: its ``State.key`` is
+        :func:`rules.episode_key` of it (what ``reset`` and ``AutoReset`` use)."""
+        return dataclasses.replace(self.initial_state(params), key=R.episode_key(key))
+
     def reset(self, key: Array, params: EnvParams) -> tuple[State, TimeStep]:
-        """Start an episode. The key is unused by these deterministic tasks but kept
-        so that every environment resets the same way."""
-        del key
-        state = self.initial_state(params)
+        """Start an episode. The episode's effects draw from ``key`` (see
+        :meth:`start`); the initial state itself does not depend on it."""
+        state = self.start(params, key)
         return state, TimeStep(
             observation=self.observe(state, params),
             reward=jnp.float32(0.0),
@@ -144,25 +166,29 @@ class BrickEnv:
             extras={
                 "effective": jnp.bool_(False),
                 "augmented_action": jnp.full((3,), -1, dtype=jnp.int32),
+                "removed": jnp.zeros((self.max_bricks,), dtype=bool),
             },
         )
 
     def outcome(
         self, effective: Array, was_done: Array, is_done: Array,
-        step_count: Array, params: EnvParams,
+        step_count: Array, params: EnvParams, gain: Array | None = None,
     ) -> tuple[Array, Array, Array]:  # fmt: skip
         """``(terminated, truncated, reward)`` of a step, from its facts: whether it
-        took effect, :meth:`is_done_state` before and after it, and the step count
-        after it. Termination wins over truncation on the same step."""
+        took effect, :meth:`is_done_state` before and after it, the step count
+        after it and its ``gain`` (see :func:`rules.step_reward`; 1 if not given).
+        Termination wins over truncation on the same step."""
         terminated = self.ends_episode(was_done, is_done)
         truncated = (step_count >= params.max_steps) & ~terminated
         # The step that achieves the goal is the last effective one, even where the
         # episode ends a step later (reference disassembly).
-        reward = R.step_reward(effective, effective & is_done, params)
+        reward = R.step_reward(effective, effective & is_done, params, gain)
         return terminated, truncated, reward
 
     def step(self, state: State, action: Array, params: EnvParams) -> tuple[State, TimeStep]:
-        """Take ``action = (brick, target, position)``; deterministic.
+        """Take ``action = (brick, target, position)``: deterministic given the state,
+        whose key decides the chances of the effects (none when ``params.slip`` and
+        ``params.drag`` are 0).
 
         Out-of-range actions (a policy can't produce them; the Gymnasium face
         rejects them) do nothing. An action that is in range but infeasible is a
@@ -172,8 +198,9 @@ class BrickEnv:
         upper = jnp.array(self.action_shape, dtype=jnp.int32)
         in_range = ((action >= 0) & (action < upper)).all()
         safe = jnp.clip(action, 0, upper - 1)
-        effective = self.can_act(state, safe, params) & in_range
-        moved = self.act(state, safe)
+        draws = R.effect_draws(state.key, state.step_count)
+        moved, lands, removed, gain = self.act(state, safe, params, draws)
+        effective = self.can_act(state, safe, params) & in_range & lands
         next_state = jax.tree.map(lambda a, b: jnp.where(effective, a, b), moved, state)
         next_state = next_state.replace(step_count=state.step_count + 1)
         terminated, truncated, reward = self.outcome(
@@ -182,8 +209,9 @@ class BrickEnv:
             self.is_done_state(next_state, params),
             next_state.step_count,
             params,
+            gain,
         )
-        augmented = self.augmented_action(state, safe)
+        augmented = self.augmented_action(state, moved, safe)
         return next_state, TimeStep(
             observation=self.observe(next_state, params),
             reward=reward,
@@ -192,5 +220,6 @@ class BrickEnv:
             extras={
                 "effective": effective,
                 "augmented_action": jnp.where(effective, augmented, -1).astype(jnp.int32),
+                "removed": removed & effective,
             },
         )

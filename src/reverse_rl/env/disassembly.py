@@ -13,9 +13,13 @@ class DisassemblyEnv(BrickEnv):
     """Remove bricks until none is connected.
 
     Only the brick of an action matters: it is removed if it is connected with
-    nothing on top (reward 0.1), and the step reports the removed connection
-    ``(brick, parent, position)`` as its augmented action: the assembly action
-    that undoes it.
+    nothing resting on it (reward 0.1), and the step reports the removed
+    connection ``(brick, parent, position)`` as its augmented action: the
+    assembly action that undoes it. With drag (``params.drag > 0``) a brick
+    that others rest on may be pulled too: with chance ``drag`` it comes off
+    with everything resting on it (0.1 per brick; the augmented action is
+    still the pulled brick's connection, ``extras["removed"]`` says which
+    came off), otherwise nothing happens.
 
     When the episode ends is the rule set's :meth:`~reverse_rl.rulesets.RuleSet.disassembly_ends`:
     under ``reference`` rules one step after the last removal (the agent acts
@@ -28,27 +32,40 @@ class DisassemblyEnv(BrickEnv):
     def initial_state(self, params: EnvParams) -> State:
         """The target structure, fully built."""
         return State(
-            parent=params.goal_parent, position=params.goal_position, step_count=jnp.int32(0)
-        )
+            parent=params.goal_parent, position=params.goal_position, step_count=jnp.int32(0),
+            key=jnp.zeros(R.KEY_SHAPE, dtype=jnp.uint32),
+        )  # fmt: skip
 
     def can_act(self, state: State, action: Array, params: EnvParams) -> Array:
-        """Nothing is on top of the brick (see :func:`rules.can_remove`)."""
-        return R.can_remove(state, params, action[0])
+        """Nothing rests on the brick (see :func:`rules.can_remove`), or, with drag,
+        something does (:func:`rules.can_drag`)."""
+        return R.can_remove(state, params, action[0], self.rules) | R.can_drag(
+            state, params, action[0], self.rules
+        )
 
-    def act(self, state: State, action: Array) -> State:
-        """Detach the brick."""
-        return R.remove(state, action[0])
+    def chancy(self, state: State, action: Array, params: EnvParams) -> Array:
+        """A removal of a brick that others rest on, in a world with drag."""
+        return R.can_drag(state, params, action[0], self.rules)
 
-    def augmented_action(self, state: State, action: Array) -> Array:
-        """The brick with its current ``(parent, position)``: the placement that undoes
-        the removal."""
-        brick = action[0]
+    def act(
+        self, state: State, action: Array, params: EnvParams, draws: Array | None = None
+    ) -> tuple[State, Array, Array, Array]:
+        """Detach the brick; a dragged one, with chance ``params.drag``, together with
+        everything resting on it (:func:`rules.sub_assembly`)."""
         xp = R.array_namespace(state.parent)
-        return xp.asarray([brick, state.parent[brick], state.position[brick]])
+        brick = action[0]
+        if draws is None:
+            taken, lands = xp.arange(self.max_bricks) == brick, True
+        else:
+            taken = R.sub_assembly(state, params, brick, self.rules)
+            dragged = R.carried(state, params, self.rules)[brick]
+            lands = ~dragged | (draws[0] < params.drag)
+        gain = taken.sum().astype(xp.int32)
+        return R.remove_all(state, taken), lands, taken, gain
 
     def feasible_mask(self, state: State, params: EnvParams) -> Array:
         """Removable bricks at their current connection (see :func:`rules.removal_mask`)."""
-        return R.removal_mask(state, params)
+        return R.removal_mask(state, params, self.rules)
 
     def brick_mask(self, state: State, params: EnvParams) -> Array:
         """Connected bricks (the reference's disassembly mask)."""

@@ -47,6 +47,10 @@ CACHE_BYTES = 8 << 20
 (each holds two ``N x N x 7`` bool tables: 1.4 KB at 10 bricks, 8.8 KB at 25)."""
 
 
+_effect_draws = jax.jit(R.effect_draws)
+"""The core's draws of one step, on the host: called only where an effect may happen."""
+
+
 def _on_host(tree: Any) -> Any:
     # numpy copies; 0-d ones as numpy scalars, which numpy handles faster than 0-d arrays.
     return jax.tree.map(lambda leaf: np.asarray(leaf)[()], tree)
@@ -91,6 +95,8 @@ class BrickGymEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         mask: str = "none",
         max_steps: int | None = None,
         render_mode: str | None = None,
+        slip: float = 0.0,
+        drag: float = 0.0,
     ):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             modes = ", ".join(self.metadata["render_modes"])
@@ -99,8 +105,9 @@ class BrickGymEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         self.structure = load(structure, rules=rules)
         """The target structure."""
         self.core, self.params = make(
-            self.direction, self.structure, rules=rules, mask=mask, max_steps=max_steps
-        )
+            self.direction, self.structure, rules=rules, mask=mask, max_steps=max_steps,
+            slip=slip, drag=drag,
+        )  # fmt: skip
         """The functional core's environment (unpadded) and its ``EnvParams``."""
         self._host_params = _on_host(self.params)
         self._initial = _on_host(self.core.initial_state(self.params))
@@ -112,7 +119,7 @@ class BrickGymEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         self._steps = 0
         # ``outcome`` is a pure function of a step's facts, of which there are at most
         # 8 * max_steps: memoized, it costs the face a lookup a step.
-        self._outcomes: dict[tuple[Any, Any, Any, int], tuple[bool, bool, float]] = {}
+        self._outcomes: dict[tuple[Any, Any, Any, int, int], tuple[bool, bool, float]] = {}
         n = self.structure.n_bricks
         self.action_space = spaces.MultiDiscrete([n, n, NUM_POSITIONS])
         self.observation_space = spaces.Box(
@@ -121,9 +128,14 @@ class BrickGymEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         self.key = jax.random.key(0)
         """The JAX key made from the last seed given to :meth:`reset`.
 
-        The core's ``reset`` does not use its key (the tasks are deterministic),
-        so the face need not split it per episode; it is kept for clients that
-        drive the functional core beside this face."""
+        The episode that ``reset(seed=s)`` starts is the core's ``reset(key)``
+        with this key, ``jax.random.key(s)``; the ``k``-th episode after it that
+        ``reset()`` starts uses ``jax.random.fold_in(key, k)``. Only the effects
+        (``slip``, ``drag``) draw from it, and the face derives an episode's key
+        from it only when one of them may happen."""
+        self._effects = bool(slip > 0 or drag > 0)
+        self._episode = 0
+        self._episode_key: np.ndarray | None = None
         self._upper = (n, n, NUM_POSITIONS)
 
     def reset(
@@ -133,6 +145,10 @@ class BrickGymEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         super().reset(seed=seed)
         if seed is not None:
             self.key = jax.random.key(seed)
+            self._episode = 0
+        else:
+            self._episode += 1
+        self._episode_key = None  # derived when first needed
         self._now = self._facts(self._initial)
         self._steps = 0
         return self._now.features.copy(), {}
@@ -140,7 +156,16 @@ class BrickGymEnv(gymnasium.Env[np.ndarray, np.ndarray]):
     @property
     def state(self) -> State:
         """The current state, as the core's :class:`State` of numpy arrays."""
-        return dataclasses.replace(self._now.board, step_count=np.int32(self._steps))
+        return dataclasses.replace(
+            self._now.board, step_count=np.int32(self._steps), key=self._state_key()
+        )
+
+    def _state_key(self) -> np.ndarray:
+        """``State.key`` of this episode, as the core's ``reset`` sets it."""
+        if self._episode_key is None:
+            key = self.key if self._episode == 0 else jax.random.fold_in(self.key, self._episode)
+            self._episode_key = np.asarray(R.episode_key(key))
+        return self._episode_key
 
     def _facts(self, board: State) -> _Facts:
         key = board.parent.tobytes() + board.position.tobytes()
@@ -165,19 +190,27 @@ class BrickGymEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         and ``info["effective"] = False``.
         """
         action = self._check_action(action)
-        core, before = self.core, self._now
-        effective = before.effective[action]
+        core, before, params = self.core, self._now, self._host_params
+        effective, gain = before.effective[action], 1
+        if effective:
+            draws = None
+            if core.chancy(before.board, action, params):  # never without effects
+                draws = np.asarray(_effect_draws(self._state_key(), self._steps))
+            board, lands, removed, gain = core.act(before.board, action, params, draws)
+            effective, gain = bool(lands), int(gain)
         info: dict[str, Any] = {"effective": bool(effective)}
         if effective:
             if self.direction == "disassembly":
-                augmented = core.augmented_action(before.board, action)
+                augmented = core.augmented_action(before.board, board, action)
                 info["augmented_action"] = tuple(augmented.tolist())
-            self._now = self._facts(core.act(before.board, action))
+            if self._effects:  # the reference's info stays the reference's
+                info["removed"] = tuple(np.flatnonzero(removed).tolist())
+            self._now = self._facts(board)
         self._steps += 1
-        step = (effective, before.done, self._now.done, self._steps)
+        step = (effective, before.done, self._now.done, self._steps, gain)
         outcome = self._outcomes.get(step)
         if outcome is None:
-            terminated, truncated, reward = core.outcome(*step, self._host_params)
+            terminated, truncated, reward = core.outcome(*step[:4], params, step[4])
             outcome = self._outcomes[step] = (bool(terminated), bool(truncated), float(reward))
         terminated, truncated, reward = outcome
         return self._now.features.copy(), reward, terminated, truncated, info

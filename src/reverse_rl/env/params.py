@@ -20,12 +20,16 @@ def make_params(
     max_bricks: int | None = None,
     max_steps: int | None = None,
     reward_mode: str = "per_step",
+    slip: float = 0.0,
+    drag: float = 0.0,
 ) -> EnvParams:
     """Parameters for ``structure``, padded with inert bricks to ``max_bricks``.
 
     Padding bricks have no goal, are never in the structure and are masked out
     by every non-trivial mask, so structures of different sizes share one
-    compiled program when they share ``max_bricks``.
+    compiled program when they share ``max_bricks``. ``slip`` and ``drag`` are
+    the chances of the non-reversible effects (see :class:`EnvParams`), each in
+    ``[0, 1]``; 0 leaves the world exactly as it is without them.
     """
     n = structure.n_bricks
     size = n if max_bricks is None else max_bricks
@@ -36,6 +40,10 @@ def make_params(
     steps = default_max_steps(n) if max_steps is None else max_steps
     if steps < 1:
         raise StructureError(f"max_steps must be at least 1, got {steps}")
+
+    for name, chance in (("slip", slip), ("drag", drag)):
+        if not 0.0 <= chance <= 1.0:  # also refuses NaN
+            raise StructureError(f"{name} must be a chance between 0 and 1, got {chance}")
 
     def padded(values: np.ndarray, fill: int) -> jnp.ndarray:
         out = np.full(size, fill, dtype=np.int32)
@@ -51,4 +59,6 @@ def make_params(
         max_steps=jnp.int32(steps),
         reward=jnp.float32(REWARD),
         completion_reward=jnp.bool_(reward_mode == "completion"),
+        slip=jnp.float32(slip),
+        drag=jnp.float32(drag),
     )

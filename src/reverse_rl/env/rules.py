@@ -15,6 +15,11 @@ What differs between rule sets is a field of :class:`RuleSet` (defined in
 :mod:`reverse_rl.rulesets`, re-exported here): ``REFERENCE`` is the published
 environment, ``PHYSICAL`` the same world with supports, solid bricks and a
 recorded terminal state.
+
+The non-reversible effects (``EnvParams.slip`` and ``drag``) are rules too:
+:func:`slip_outcome` and :func:`sub_assembly` decide what a placement or a
+removal does given the step's chances (:func:`effect_draws`), so that the
+core and the Gymnasium face, given the same draws, do the same thing.
 """
 
 from __future__ import annotations
@@ -22,6 +27,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -30,14 +36,19 @@ from reverse_rl.geometry import overlap, stud_x
 from reverse_rl.rulesets import PHYSICAL, REFERENCE, RULE_SETS, RuleSet, rule_set
 
 __all__ = [
-    "MASKS", "PHYSICAL", "REFERENCE", "RULE_SETS", "RuleSet", "array_namespace", "brick_rows",
-    "can_place", "can_remove", "carries", "features", "has_children", "in_structure", "is_complete",
-    "is_disassembled", "movable", "movable_bricks", "never_empty", "occupied_slots", "place",
-    "placement_mask", "real_bricks", "removal_mask", "remove", "rule_set",
-    "state_from_features", "step_reward",
+    "MASKS", "PHYSICAL", "REFERENCE", "RULE_SETS", "RuleSet", "array_namespace", "at_goal",
+    "brick_rows", "brick_x", "can_drag", "can_place", "can_remove", "can_repair", "carried",
+    "carries", "effect_draws", "episode_key", "features", "has_children", "in_structure",
+    "is_complete", "is_disassembled", "movable", "movable_bricks", "never_empty", "no_draws",
+    "occupied_slots", "place", "placement_mask", "real_bricks", "removal_mask", "remove",
+    "remove_all", "resting", "rule_set", "slip_outcome", "slot_free", "state_from_features",
+    "step_reward", "sub_assembly",
 ]  # fmt: skip
 
 MASKS = ("none", "brick", "feasible")
+
+KEY_SHAPE = (2,)
+"""Shape of ``State.key``: the data of one of JAX's default (threefry) keys."""
 
 
 def array_namespace(array: Any) -> Any:
@@ -100,10 +111,20 @@ def has_children(state: State) -> Array:
     return carries(state, array_namespace(state.parent).arange(state.parent.shape[0]))
 
 
+def at_goal(state: State, params: EnvParams) -> Array:
+    """bool [N]: each brick is connected exactly as in the target (never the base or
+    padding). Without slips every connected brick is."""
+    return (
+        state.connected
+        & (state.parent == params.goal_parent)
+        & (state.position == params.goal_position)
+    )
+
+
 def is_complete(state: State, params: EnvParams) -> Array:
-    """bool []: every brick of the target is connected (to its goal, the only way)."""
+    """bool []: every brick of the target is connected at its goal connection."""
     size = state.parent.shape[0]
-    return (state.connected | ~movable_bricks(params, size)).all()
+    return (at_goal(state, params) | ~movable_bricks(params, size)).all()
 
 
 def is_disassembled(state: State) -> Array:
@@ -111,26 +132,189 @@ def is_disassembled(state: State) -> Array:
     return ~state.connected.any()
 
 
+# -- where bricks are ------------------------------------------------------------------------
+
+
+def brick_x(state: State, params: EnvParams) -> Array:
+    """int32 [N]: left edge, in studs, of each brick as it sits: its goal's, shifted by
+    how far it and every brick below it on its chain of parents slipped.
+
+    A brick is only ever attached to its goal parent (placements and slips keep
+    the target), so its layer is its goal's and only positions can differ.
+    Without slips this is ``params.goal_x``. Meaningful for bricks in the
+    structure; under ``reference`` rules a brick on a loose brick gets its
+    goal's edge shifted likewise.
+    """
+    xp = array_namespace(state.parent)
+    size = state.parent.shape[0]
+    error = xp.where(state.connected, state.position - params.goal_position, 0)
+    shift = error
+    below = xp.maximum(state.parent, 0)  # the base (and loose bricks) add nothing
+    # A chain of parents holds at most N - 1 bricks above the base: N - 2 passes
+    # carry every error to the top.
+    for _ in range(max(size - 2, 0)):
+        shift = error + xp.where(state.connected, shift[below], 0)
+    return (params.goal_x + shift).astype(xp.int32)
+
+
+def resting(state: State, params: EnvParams, rules: RuleSet) -> Array:
+    """bool [N, N]: ``[i, j]`` when brick ``i`` rests on brick ``j``.
+
+    With ``rules.held_by_studs``: both are in the structure and ``i`` covers
+    studs of ``j`` from the layer above. Otherwise: ``j`` is ``i``'s parent.
+    A child always covers studs of its parent (positions shift by at most 3 of
+    its 4 studs), so the first relation contains the second.
+    """
+    xp = array_namespace(state.parent)
+    size = state.parent.shape[0]
+    if not rules.held_by_studs:
+        return state.parent[:, None] == xp.arange(size)[None, :]
+    present = in_structure(state, params)
+    x = brick_x(state, params)
+    layer = params.goal_layer
+    return (
+        present[:, None]
+        & present[None, :]
+        & overlap(layer[:, None], x[:, None], layer[None, :] + 1, x[None, :])
+    )
+
+
+def carried(state: State, params: EnvParams, rules: RuleSet) -> Array:
+    """bool [N]: some brick rests on each brick (:func:`resting`)."""
+    if not rules.held_by_studs:
+        return has_children(state)
+    return resting(state, params, rules).any(axis=0)
+
+
+def sub_assembly(state: State, params: EnvParams, brick: Array, rules: RuleSet) -> Array:
+    """bool [N]: ``brick`` and everything resting on it, directly or through others:
+    what comes off with it when it is dragged out."""
+    xp = array_namespace(state.parent)
+    size = state.parent.shape[0]
+    rests = resting(state, params, rules)
+    taken = xp.arange(size) == brick
+    # Every pass reaches one layer higher; N - 1 passes reach the top of any chain.
+    for _ in range(size - 1):
+        taken = taken | (rests & taken[None, :]).any(axis=1)
+    return taken
+
+
+def _in_the_way(state: State, params: EnvParams, layer: Array, x: Array, rules: RuleSet) -> Array:
+    """bool [...]: whether a brick at ``(layer, x)`` (arrays, broadcast) would share
+    studs with a brick in the structure in its own layer (``rules.forbid_overlaps``)
+    or would have to slide in under one in the layer above (``rules.held_by_studs``)."""
+    bx = brick_x(state, params)
+    layer, x = layer[..., None], x[..., None]
+    blocked: Any = False
+    if rules.forbid_overlaps:
+        blocked = overlap(layer, x, params.goal_layer, bx)
+    if rules.held_by_studs:
+        blocked = blocked | overlap(layer + 1, x, params.goal_layer, bx)
+    return (blocked & in_structure(state, params)).any(axis=-1)
+
+
+def slot_free(
+    state: State, params: EnvParams, target: Array, position: Array, rules: RuleSet
+) -> Array:
+    """bool [...]: a brick could go onto ``target`` at ``position`` (arrays of indices,
+    broadcast; ``position`` out of 0..P-1 is never free).
+
+    No brick sits on that slot and the target is a brick of the structure; with
+    ``rules.placement_needs_support`` the target is in the structure, and the
+    new brick's footprint must not be in the way of any brick
+    (:func:`_in_the_way`). The one test of a slot, for placements, slips and
+    the feasible mask alike.
+    """
+    xp = array_namespace(state.parent)
+    size = state.parent.shape[0]
+    in_range = (position >= 0) & (position < NUM_POSITIONS)
+    target = xp.asarray(target)
+    position = xp.clip(position, 0, NUM_POSITIONS - 1)
+    on_slot = (state.parent == target[..., None]) & (state.position == position[..., None])
+    taken = on_slot.any(axis=-1)
+    ok = in_range & ~taken
+    if rules.placement_needs_support:
+        ok = ok & in_structure(state, params)[target]
+    else:
+        ok = ok & real_bricks(params, size)[target]
+    if rules.forbid_overlaps or rules.held_by_studs:
+        new_x = stud_x(brick_x(state, params)[target], position)
+        ok = ok & ~_in_the_way(state, params, params.goal_layer[target] + 1, new_x, rules)
+    return ok
+
+
 def can_place(
     state: State, params: EnvParams, brick: Array, target: Array, position: Array, rules: RuleSet
 ) -> Array:
-    """bool []: placing ``brick`` on ``target`` at ``position`` succeeds.
+    """bool []: placing ``brick`` on ``target`` at ``position`` succeeds (before any slip).
 
-    It must make exactly the target structure's connection of a loose brick;
-    with ``rules.placement_needs_support`` the target must already be in the
-    structure. Indices must be in range (the environments clip them first);
-    arrays of indices give the answer for each, broadcast.
+    It must make exactly the target structure's connection of a loose brick,
+    into a free slot (:func:`slot_free`: with ``rules.placement_needs_support``
+    the target must already be in the structure, and under ``physical`` rules
+    nothing may be in the way of the brick). Indices must be in range (the
+    environments clip them first); arrays of indices give the answer for each,
+    broadcast.
     """
-    ok = (
+    return (
         movable(brick, params)
         & ~state.connected[brick]
         & (brick != target)
         & (params.goal_parent[brick] == target)
         & (params.goal_position[brick] == position)
+        & slot_free(state, params, target, position, rules)
     )
-    if rules.placement_needs_support:
-        ok &= in_structure(state, params)[target]
-    return ok
+
+
+def can_repair(state: State, params: EnvParams, action: Array, rules: RuleSet) -> Array:
+    """bool []: ``action`` is the assembly's repair ``(b, b, 0)`` of a brick that can come
+    off (:func:`can_remove`), in a world with slips, where a brick may need taking off
+    again. Never a placement: a brick is never its own target."""
+    brick, target, position = action[0], action[1], action[2]
+    return (
+        (params.slip > 0)
+        & (brick == target)
+        & (position == 0)
+        & can_remove(state, params, brick, rules)
+    )
+
+
+def effect_draws(key: Array, step_count: Array) -> jax.Array:
+    """float32 [2]: the chances of one step, uniform in [0, 1): whether its effect
+    happens, and which way a slip goes. ``key`` is ``State.key``; the draws depend
+    on nothing else than the key and the step, so any caller gets the same."""
+    base = jax.random.wrap_key_data(jnp.asarray(key, dtype=jnp.uint32))
+    return jax.random.uniform(jax.random.fold_in(base, step_count), (2,), dtype=jnp.float32)
+
+
+def no_draws() -> Array:
+    """float32 [2]: draws under which no effect happens (for a step that reads none)."""
+    return np.ones(2, dtype=np.float32)
+
+
+def episode_key(key: Array) -> jax.Array:
+    """uint32 [2]: ``State.key`` of an episode reset with ``key`` (typed or raw): a
+    stream of its own, so that a caller who keeps using ``key`` draws other numbers."""
+    return jax.random.key_data(jax.random.fold_in(key, 0x51_1D))
+
+
+def slip_outcome(
+    state: State, params: EnvParams, target: Array, position: Array, draws: Array,
+    rules: RuleSet,
+) -> tuple[Array, Array]:  # fmt: skip
+    """``(lands, position)`` of a placement that would be correct at ``position``.
+
+    With chance ``params.slip`` (``draws[0] < slip``) it slips to ``position - 1``
+    or ``position + 1``, whichever slot is free (:func:`slot_free`), the two
+    equally likely (``draws[1]``); where neither is, the brick stays loose
+    (``lands`` False). Otherwise it lands where it was put.
+    """
+    xp = array_namespace(state.parent)
+    slips = draws[0] < params.slip
+    left = slot_free(state, params, target, position - 1, rules)
+    right = slot_free(state, params, target, position + 1, rules)
+    go_left = left & (~right | (draws[1] < 0.5))
+    shifted = xp.where(go_left, position - 1, position + 1)
+    return ~slips | left | right, xp.where(slips, shifted, position)
 
 
 def place(state: State, brick: Array, target: Array, position: Array) -> State:
@@ -142,10 +326,24 @@ def place(state: State, brick: Array, target: Array, position: Array) -> State:
     )
 
 
-def can_remove(state: State, params: EnvParams, brick: Array) -> Array:
-    """bool []: ``brick`` is connected and nothing is attached on top of it (for each
-    brick, given an array of them)."""
-    return movable(brick, params) & state.connected[brick] & ~carries(state, brick)
+def can_remove(state: State, params: EnvParams, brick: Array, rules: RuleSet = REFERENCE) -> Array:
+    """bool []: ``brick`` is connected and nothing rests on it (:func:`carried`: its
+    children, or under ``rules.held_by_studs`` any brick over its footprint); for
+    each brick, given an array of them."""
+    if not rules.held_by_studs:
+        return movable(brick, params) & state.connected[brick] & ~carries(state, brick)
+    return movable(brick, params) & state.connected[brick] & ~carried(state, params, rules)[brick]
+
+
+def can_drag(state: State, params: EnvParams, brick: Array, rules: RuleSet) -> Array:
+    """bool []: ``brick`` is connected with bricks resting on it, in a world with drag:
+    pulling it takes it off, with everything on it, with chance ``params.drag``."""
+    return (
+        (params.drag > 0)
+        & movable(brick, params)
+        & state.connected[brick]
+        & carried(state, params, rules)[brick]
+    )
 
 
 def remove(state: State, brick: Array) -> State:
@@ -155,14 +353,28 @@ def remove(state: State, brick: Array) -> State:
     )
 
 
+def remove_all(state: State, bricks: Array) -> State:
+    """The state with every brick of ``bricks`` (bool [N]) detached."""
+    xp = array_namespace(state.parent)
+    return dataclasses.replace(
+        state,
+        parent=xp.where(bricks, -1, state.parent).astype(state.parent.dtype),
+        position=xp.where(bricks, -1, state.position).astype(state.position.dtype),
+    )
+
+
 def placement_mask(state: State, params: EnvParams, rules: RuleSet) -> Array:
-    """bool [N, N, P]: every placement that is physically possible in ``state``.
+    """bool [N, N, P]: every placement that is physically possible in ``state``, and
+    in a world with slips the repair of every brick that can come off.
 
     A loose brick, another brick as target, a free slot; with
-    ``rules.placement_needs_support`` also a target in the structure, and with
+    ``rules.placement_needs_support`` also a target in the structure, with
     ``rules.forbid_overlaps`` no overlap with a brick already in the new
-    brick's layer. Present bricks sit at their goal geometry, because the only
-    placement that succeeds is the goal's.
+    brick's layer, and with ``rules.held_by_studs`` no brick above the new
+    brick's footprint (:func:`slot_free` is the same test for one slot).
+    Present bricks sit where they are (:func:`brick_x`): at their goal's
+    geometry unless they or a brick below them slipped. With ``params.slip >
+    0``, ``(b, b, 0)`` is allowed for every ``b`` that :func:`can_repair` allows.
     """
     xp = array_namespace(state.parent)
     size = state.parent.shape[0]
@@ -172,35 +384,37 @@ def placement_mask(state: State, params: EnvParams, rules: RuleSet) -> Array:
     present = in_structure(state, params)
     if rules.placement_needs_support:
         target_ok = present
-    if rules.forbid_overlaps:
+    if rules.forbid_overlaps or rules.held_by_studs:
         new_layer = params.goal_layer + 1  # [N] by target
-        new_x = stud_x(params.goal_x[:, None], xp.arange(NUM_POSITIONS)[None, :])
-        # [target, position, other brick]
-        clash = present[None, None, :] & overlap(
-            new_layer[:, None, None], new_x[:, :, None],
-            params.goal_layer[None, None, :], params.goal_x[None, None, :],
-        )  # fmt: skip
-        slot_ok &= ~clash.any(axis=-1)
+        new_x = stud_x(brick_x(state, params)[:, None], xp.arange(NUM_POSITIONS)[None, :])
+        slot_ok &= ~_in_the_way(state, params, new_layer[:, None], new_x, rules)
     not_self = ~xp.eye(size, dtype=bool)
-    return (
+    mask = (
         brick_ok[:, None, None]
         & target_ok[None, :, None]
         & not_self[:, :, None]
         & slot_ok[None, :, :]
     )
+    repairable = (params.slip > 0) & can_remove(state, params, xp.arange(size), rules)
+    first = xp.arange(NUM_POSITIONS) == 0
+    return mask | (repairable[:, None, None] & ~not_self[:, :, None] & first[None, None, :])
 
 
-def removal_mask(state: State, params: EnvParams) -> Array:
+def removal_mask(state: State, params: EnvParams, rules: RuleSet = REFERENCE) -> Array:
     """bool [N, N, P]: removable bricks, each at its own ``(parent, position)``.
 
-    Only the brick matters to a removal; marking its current connection makes
-    the joint mask of disassembly exactly the set of augmented actions."""
+    Removable: connected with nothing resting on it (:func:`can_remove`), or,
+    in a world with drag, with bricks resting on it (:func:`can_drag`). Only
+    the brick matters to a removal; marking its current connection makes the
+    joint mask of disassembly exactly the set of augmented actions."""
     xp = array_namespace(state.parent)
     size = state.parent.shape[0]
-    removable = movable_bricks(params, size) & state.connected & ~has_children(state)
+    ids = xp.arange(size)
+    removable = movable_bricks(params, size) & state.connected
+    removable &= ~carried(state, params, rules) | (params.drag > 0)
     return (
         removable[:, None, None]
-        & (state.parent[:, None, None] == xp.arange(size)[None, :, None])
+        & (state.parent[:, None, None] == ids[None, :, None])
         & (state.position[:, None, None] == xp.arange(NUM_POSITIONS)[None, None, :])
     )
 
@@ -213,13 +427,22 @@ def brick_rows(allowed: Array) -> Array:
     )
 
 
-def step_reward(effective: Array, completes: Array, params: EnvParams) -> Array:
+def step_reward(
+    effective: Array, completes: Array, params: EnvParams, gain: Array | None = None
+) -> Array:
     """float32 []: a step's reward: per effective step, or all of it on completion.
 
-    Zero for a step without effect, in either mode."""
+    ``gain`` (int32 []) counts the goal connections the step made, net: 1 for a
+    correct placement or a removal (the default), the number of bricks a dragged
+    removal took off, 0 for a slipped placement or the repair of a wrongly placed
+    brick, -1 for taking a correctly placed brick off again; a normalized return
+    stays at most 1. Zero for a step without effect, in either mode."""
     xp = array_namespace(params.goal_parent)
     full = params.reward * (params.n_bricks - 1).astype(xp.float32)
-    per_step = xp.where(effective, params.reward, 0.0)
+    if gain is None:
+        per_step = xp.where(effective, params.reward, 0.0)
+    else:
+        per_step = xp.where(effective, params.reward * xp.asarray(gain).astype(xp.float32), 0.0)
     return xp.where(params.completion_reward, xp.where(completes, full, 0.0), per_step).astype(
         xp.float32
     )
@@ -240,7 +463,10 @@ def features(state: State) -> Array:
     )
 
 
-def state_from_features(feats: Array) -> State:
-    """The state an observation's features describe (its step count is unknown: 0)."""
+def state_from_features(feats: Array, key: Array | None = None) -> State:
+    """The state an observation's features describe (its step count is unknown: 0;
+    its ``key`` is ``key``, or zeros)."""
     table = feats.reshape(-1, 3).astype(jnp.int32)
-    return State(parent=table[:, 1], position=table[:, 2], step_count=jnp.int32(0))
+    if key is None:
+        key = jnp.zeros(KEY_SHAPE, dtype=jnp.uint32)
+    return State(parent=table[:, 1], position=table[:, 2], step_count=jnp.int32(0), key=key)

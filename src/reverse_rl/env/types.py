@@ -13,6 +13,7 @@ from __future__ import annotations
 from typing import Any
 
 import jax
+import numpy as np
 from flax import struct
 
 from reverse_rl.geometry import BRICK_WIDTH, NUM_POSITIONS, STUD_OFFSET
@@ -59,6 +60,14 @@ class EnvParams:
     completion_reward: Array
     """bool []: pay the whole ``reward * (n_bricks - 1)`` on the step that completes
     the task, nothing per step (the ``completion`` reward mode); False in the reference."""
+    slip: Array
+    """float32 []: chance that a placement which would be correct lands one position off
+    (see :func:`reverse_rl.env.rules.slip_outcome`); 0 switches slips off, and with
+    them the assembly's repair action ``(b, b, 0)``, which takes brick ``b`` off."""
+    drag: Array
+    """float32 []: chance that a removal of a brick with bricks resting on it takes it
+    off together with everything resting on it; 0 (no drag) leaves such a removal
+    impossible, as without effects."""
 
 
 @struct.dataclass
@@ -71,6 +80,11 @@ class State:
     """int32 [N]: position on that parent; -1 when loose."""
     step_count: Array
     """int32 []: decisions taken in this episode."""
+    key: Array = struct.field(default_factory=lambda: np.zeros(2, dtype=np.uint32))
+    """uint32 [2]: the raw data of the episode's key (``jax.random.key_data``), from
+    which each step draws its chances (:func:`reverse_rl.env.rules.effect_draws`);
+    constant within an episode. Only the effects (``EnvParams.slip``, ``drag``) read
+    it: with both 0 the world is deterministic. Zeros unless given."""
 
     @property
     def connected(self) -> Array:
@@ -111,6 +125,8 @@ class TimeStep:
     - ``effective`` (bool []): the action changed the structure;
     - ``augmented_action`` (int32 [3]): ``(brick, parent, position)`` of the
       connection the action made or removed; ``(-1, -1, -1)`` when it did nothing.
+    - ``removed`` (bool [N]): the bricks that came off in this step (one for a
+      plain removal or an assembly repair, a whole sub-assembly for a dragged one).
     """
 
     @property

@@ -72,10 +72,10 @@ class AutoReset:
         ep_return = state.episode_return + ts.reward
         ep_length = state.episode_length + 1
         done = ts.done
-        # These tasks start deterministically; the key still advances per episode, as a
-        # randomized start would need it to.
+        # The new episode starts as ``reset`` with this key would start it (its effects
+        # draw from it); the key advances per episode.
         key = jax.random.split(state.key)[0]
-        reset_state = self.env.initial_state(params)
+        reset_state = self.env.start(params, state.key)
 
         def pick(new: Any, old: Any) -> Any:
             return jax.tree.map(lambda a, b: jnp.where(done, a, b), new, old)

@@ -83,6 +83,12 @@ class TrainConfig:
     or removals (the committed simulator source)."""
     reward_mode: RewardMode = "per_step"
     """per_step: 0.1 per successful step (the reference's); completion: all on the last step."""
+    slip: float = 0.0
+    """Chance (0..1) that a placement which would be correct lands one position off; with
+    it, assembly can also take a brick off again with the action (b, b, 0). 0: no slips."""
+    drag: float = 0.0
+    """Chance (0..1) that pulling out a brick that others rest on takes it off with all of
+    them (disassembly); 0: such a brick cannot be pulled."""
     seeds: int = 8
     """Number of seeds, trained side by side (vmapped)."""
     seed0: int = 100
@@ -142,6 +148,12 @@ class EvaluateConfig:
     """Rule set; the trained one when not given."""
     mask: Mask | None = None
     """Action mask; the trained one when not given."""
+    slip: float | None = None
+    """Chance (0..1) that a correct placement lands one position off; the trained one when
+    not given."""
+    drag: float | None = None
+    """Chance (0..1) that pulling a brick others rest on takes them all off; the trained one
+    when not given."""
     episodes: int = 10
     """Episodes per seed."""
     seed: int | None = None
@@ -286,6 +298,15 @@ def _check_fields(cfg: TrainConfig) -> None:
             raise UsageError(f"{option_name(name)}: must be at least 1, got {value}")
     if cfg.force and cfg.resume:
         raise UsageError("--force and --resume exclude each other")
+    check_chances(cfg)
+
+
+def check_chances(cfg: Any) -> None:
+    """``--slip`` and ``--drag`` of a config, where given, are chances: in [0, 1]."""
+    for name in ("slip", "drag"):
+        value = getattr(cfg, name)
+        if value is not None and not 0.0 <= value <= 1.0:  # also refuses nan
+            raise UsageError(f"{option_name(name)}: must be a chance between 0 and 1, got {value}")
 
 
 def _shortcuts(cfg: TrainConfig) -> dict[str, Any]:

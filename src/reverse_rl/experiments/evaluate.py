@@ -43,6 +43,8 @@ def evaluate_policies(
     mask: str,
     max_steps: int | None,
     episodes: int,
+    slip: float = 0.0,
+    drag: float = 0.0,
 ) -> EpisodeStats:
     """Greedy evaluation of each seed's policy (``params`` [S]) on a task; fields
     ``[S, episodes]``. The structure may have fewer bricks than the policy was built for."""
@@ -66,6 +68,8 @@ def evaluate_policies(
             mask=mask,
             max_bricks=spec.max_bricks,
             max_steps=max_steps,
+            slip=slip,
+            drag=drag,
         )
     except ValueError as exc:  # an unknown mask or rule set
         raise UsageError(str(exc)) from None

@@ -29,7 +29,7 @@ def build_trainer(cfg: TrainConfig, max_bricks: int | None = None) -> Any:
     try:
         env, env_params = make(
             direction, structure, rules=cfg.rules, mask=cfg.mask, max_bricks=max_bricks,
-            max_steps=cfg.max_steps, reward_mode=cfg.reward_mode,
+            max_steps=cfg.max_steps, reward_mode=cfg.reward_mode, slip=cfg.slip, drag=cfg.drag,
         )  # fmt: skip
         if cfg.algo == "rrl":
             from reverse_rl.agents.reverse import make_rrl_train

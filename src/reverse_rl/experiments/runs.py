@@ -231,6 +231,8 @@ def train(cfg: TrainConfig, command: Sequence[str] | None = None) -> int:
             "rules": cfg.rules,
             "mask": cfg.mask,
             "max_steps": cfg.max_steps,
+            "slip": cfg.slip,
+            "drag": cfg.drag,
             "algo": cfg.algo,
             "preset": cfg.preset,
             "config_hash": checkpoint.config_hash,

@@ -1,16 +1,19 @@
 """Gymnasium face of the brick environments.
 
 ``gymnasium.make("reverse_rl/BrickAssembly-v0", structure="10", rules="reference",
-mask="none", max_steps=None, render_mode=None)`` (and ``BrickDisassembly-v0``)
-gives an ordinary single environment for Stable-Baselines3, sb3-contrib's
+mask="none", max_steps=None, render_mode=None, slip=0.0, drag=0.0)`` (and
+``BrickDisassembly-v0``) gives an ordinary single environment for Stable-Baselines3, sb3-contrib's
 ``MaskablePPO`` or any other Gymnasium client.
 
 The face runs the functional core's own rules, not a copy. The core
 (``make``) builds the environment object, the task's parameters and the
 initial state; the face steps one unpadded episode on the host with that
 object's methods, the pieces ``BrickEnv.step`` is made of, called on numpy
-arrays: ``effective_actions`` (``can_act`` of every action), ``act``,
-``augmented_action``, ``is_done_state``, ``outcome`` and ``action_mask``.
+arrays: ``effective_actions`` (``can_act`` of every action), ``chancy``,
+``act``, ``augmented_action``, ``is_done_state``, ``outcome`` and
+``action_mask``. Where an effect may happen (``chancy``), the step's draws
+come from the core's own ``rules.effect_draws`` with the episode's key, so
+face and core agree given the same keys.
 
 Speed: a jitted core step called from Python costs 50 to 150 µs of dispatch
 and conversion on a small CPU (about 10 thousand steps per second, see
@@ -117,8 +120,9 @@ class BrickGymEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         self._cache_size = max(1, CACHE_BYTES // (2 * self.core.max_bricks**2 * NUM_POSITIONS))
         self._now = self._facts(self._initial)
         self._steps = 0
-        # ``outcome`` is a pure function of a step's facts, of which there are at most
-        # 8 * max_steps: memoized, it costs the face a lookup a step.
+        # ``outcome`` is a pure function of a step's facts, of which there are a few
+        # per step count (the gain of a drag adds a few more): memoized, it costs the
+        # face a lookup a step.
         self._outcomes: dict[tuple[Any, Any, Any, int, int], tuple[bool, bool, float]] = {}
         n = self.structure.n_bricks
         self.action_space = spaces.MultiDiscrete([n, n, NUM_POSITIONS])

@@ -16,12 +16,18 @@ def _register_gymnasium() -> None:
         import gymnasium
     except ImportError:  # Gymnasium is a dependency, but keep the core usable without it.
         return
-    for env_id, entry_point in (
-        ("reverse_rl/BrickAssembly-v0", "reverse_rl.env.gym:BrickAssemblyGymEnv"),
-        ("reverse_rl/BrickDisassembly-v0", "reverse_rl.env.gym:BrickDisassemblyGymEnv"),
+    # Entry points are strings, so registering imports no JAX; ``vector_entry_point`` is
+    # what ``gymnasium.make_vec(..., vectorization_mode="vector_entry_point")`` builds.
+    for env_id, kind in (
+        ("reverse_rl/BrickAssembly-v0", "BrickAssembly"),
+        ("reverse_rl/BrickDisassembly-v0", "BrickDisassembly"),
     ):
         if env_id not in gymnasium.registry:
-            gymnasium.register(id=env_id, entry_point=entry_point)
+            gymnasium.register(
+                id=env_id,
+                entry_point=f"reverse_rl.env.gym:{kind}GymEnv",
+                vector_entry_point=f"reverse_rl.env.vector:{kind}VectorEnv",
+            )
 
 
 _register_gymnasium()

@@ -58,3 +58,20 @@ def test_bricks_short_counts_each_failed_seed() -> None:
     returns = np.array([[1.0, 1.0], [0.75, 0.75], [0.5, 0.5], [1.0, 1.0]])
     assert bricks_short(returns, 5) == [1, 2]
     assert bricks_short(np.ones((3, 10)), 10) == []
+
+
+def test_iqm_band_is_the_bootstrap_of_each_point() -> None:
+    from reverse_rl.experiments.stats import iqm_band, stratified_bootstrap_ci
+
+    y = np.random.default_rng(3).random((8, 6))
+    y[2, 0] = np.nan  # one run had no finished episode yet at the first point
+    y[:, 5] = np.nan  # nobody had
+    point, low, high = iqm_band(y, reps=500)
+    for j in range(1, 5):  # the same resamples as the pooled bootstrap of one task
+        assert (point[j], low[j], high[j]) == pytest.approx(
+            stratified_bootstrap_ci([y[:, j]], reps=500)
+        )
+    assert point[0] == pytest.approx(iqm(np.delete(y[:, 0], 2)))
+    assert low[0] <= point[0] <= high[0]
+    assert np.isnan([point[5], low[5], high[5]]).all()
+    assert (low[:5] >= 0).all() and (high[:5] <= 1).all()

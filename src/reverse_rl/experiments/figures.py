@@ -8,16 +8,17 @@ from __future__ import annotations
 
 import csv
 import io
-import warnings
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from reverse_rl.experiments import presets
 from reverse_rl.experiments.experiment import Experiment
 from reverse_rl.experiments.logging import csv_text
 from reverse_rl.experiments.reference import reference_curves
+from reverse_rl.experiments.stats import iqm_band, stratified_bootstrap_ci
 from reverse_rl.io import atomic_write_bytes, atomic_write_text
 
 EVAL_EVERY = 1000
@@ -63,13 +64,46 @@ def read_metrics(exp: Experiment, out: Path) -> dict[str, np.ndarray]:
     return arrays
 
 
-def _band(ax: Any, x: np.ndarray, y: np.ndarray, color: str, label: str, dashed: bool) -> None:
-    # Before any episode has ended a rollout statistic is NaN; those points are skipped.
-    with np.errstate(all="ignore"), warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        mean, std = np.nanmean(y, axis=0), np.nanstd(y, axis=0)
-    ax.plot(x, mean, color=color, lw=1.6, ls="--" if dashed else "-", label=label)
-    ax.fill_between(x, mean - std, mean + std, color=color, alpha=0.15 if dashed else 0.25, lw=0)
+BAND_NOTE = "lines: IQM over seeds; bands: 95% bootstrap interval of the IQM, clipped to {}"
+"""What the bands are, written on every figure that has them."""
+
+
+def _band(
+    ax: Any, x: np.ndarray, y: np.ndarray, color: str, label: str, dashed: bool,
+    clip: tuple[float, float], lw: float = 1.6,
+) -> None:  # fmt: skip
+    """The IQM of ``y`` ([seeds, points]) over seeds, with its 95% bootstrap interval,
+    clipped to the score's range ``clip`` (a resampled IQM cannot leave it; the clip
+    says so in code). Points before any episode ended (NaN for every seed) are skipped."""
+    point, low, high = iqm_band(y)
+    low, high = np.clip(low, *clip), np.clip(high, *clip)
+    ax.plot(x, point, color=color, lw=lw, ls="--" if dashed else "-", label=label)
+    ax.fill_between(x, low, high, color=color, alpha=0.15 if dashed else 0.25, lw=0)
+
+
+def _steps_axis(ax: Any, what: str = "environment steps") -> None:
+    """Environment steps on the x axis, written as 20k, 40k, ... (1.2M past a million)."""
+    from matplotlib.ticker import FuncFormatter
+
+    def text(x: float, _: Any) -> str:
+        if abs(x) >= 1e6:
+            return f"{x / 1e6:g}M"
+        return f"{x / 1e3:g}k" if x else "0"
+
+    ax.xaxis.set_major_formatter(FuncFormatter(text))
+    ax.set_xlabel(what)
+
+
+def _legend_below(fig: Any, axes: Any, note: str) -> None:
+    """One legend for the figure, below the panels (never over the data), and the note
+    that says what lines and bands are."""
+    seen: dict[str, Any] = {}
+    for ax in np.ravel(axes):
+        for handle, label in zip(*ax.get_legend_handles_labels(), strict=True):
+            seen.setdefault(label, handle)
+    fig.legend(list(seen.values()), list(seen), loc="outside lower center",
+               ncols=min(4, max(1, len(seen))), fontsize=8, frameon=False)  # fmt: skip
+    fig.suptitle(note, fontsize=8, color="#444444")
 
 
 def _save(fig: Any, stem: Path) -> list[Path]:
@@ -92,11 +126,13 @@ def _figure(ncols: int, nrows: int = 1) -> tuple[Any, Any]:
 
 
 def figure3(experiments: Sequence[Experiment], out: Path) -> list[Path]:
-    """The paper's Figure 3: training progress (rollout return, normalized) of direct PPO
-    on assembly and of RRL's disassembly, 5 and 10 bricks, mean ± std over seeds, with
-    the reference's curves overlaid."""
+    """The paper's Figure 3: training progress of direct PPO on assembly (rollout return,
+    normalized) and of RRL's disassembly (rollout episode length, where disassembly
+    learning shows: the normalized return reaches 1 early in every variant, while the
+    episodes shorten towards the fewest removals), 5 and 10 bricks, IQM and 95%
+    bootstrap interval over seeds, with the reference's curves overlaid."""
     fig, axes = _figure(2, 2)
-    refs = reference_curves("train")
+    refs = {m: reference_curves("train", m) for m in ("return_normalized", "episode_length")}
     # The disassembly learner is the same in every corrected variant: show the preset's.
     by: dict[tuple[str, str, str], Experiment] = {
         (e.method, e.reversal, e.bricks): e
@@ -111,26 +147,42 @@ def figure3(experiments: Sequence[Experiment], out: Path) -> list[Path]:
     ]
     for row, col, task, bricks, variants in panels:
         ax = axes[row][col]
-        for method, reversal in variants:
+        length = task == "disassembly"
+        rules = "reference"
+        for i, (method, reversal) in enumerate(variants):
             exp = by.get((method, reversal, bricks))
             if exp is None:
                 continue
+            rules = presets.env_settings(exp.preset)["rules"]
             m = read_metrics(exp, out)
             prefix = "" if method == "ppo" else "disassembly/"
-            y = m[f"{prefix}rollout/ep_return_mean"]
+            y = m[f"{prefix}rollout/{'ep_length_mean' if length else 'ep_return_mean'}"]
             x = m["charts/global_step"][0]
+            clip = (0.0, np.inf) if length else (0.0, 1.0)
             label = "ours: PPO" if method == "ppo" else f"ours: RRL ({reversal})"
-            _band(ax, x, y, VARIANT[reversal or "ppo"], label, dashed=False)
-        ref = refs.get(("ppo" if task == "assembly" else "rrl", task, bricks))
+            # Variants can coincide (a mask that leaves one way to act): the later one is
+            # drawn thinner, on top, so both stay visible.
+            _band(ax, x, y, VARIANT[reversal or "ppo"], label, dashed=False, clip=clip,
+                  lw=2.8 - 1.2 * i)  # fmt: skip
+        measure = "episode_length" if length else "return_normalized"
+        ref = refs[measure].get(("ppo" if task == "assembly" else "rrl", task, bricks))
         if ref is not None:
-            _band(ax, ref[0], ref[1], REFERENCE, "paper (reference logs)", dashed=True)
+            clip = (0.0, np.inf) if length else (0.0, 1.0)
+            _band(ax, ref[0], ref[1], REFERENCE, "paper (reference logs)", dashed=True, clip=clip)
         method_name = "PPO" if task == "assembly" else "RRL"
-        ax.set_title(f"{task.capitalize()}, {bricks} bricks ({method_name})")
-        ax.set_xlabel("environment steps")
-        ax.set_ylabel("rollout return (normalized)")
-        ax.set_ylim(bottom=-0.05)
+        ax.set_title(f"{task.capitalize()}, {bricks} bricks ({method_name})", fontsize=10)
+        _steps_axis(ax)
+        if length:
+            # The reference rules end a disassembly one step after the last removal.
+            fewest = int(bricks) - (0 if rules == "reference" else 1)
+            ax.axhline(fewest, color="black", lw=0.8, ls=":", label="fewest possible steps")
+            ax.set_ylabel("rollout episode length (steps)")
+            ax.set_ylim(bottom=0)
+        else:
+            ax.set_ylabel("rollout return (normalized)")
+            ax.set_ylim(-0.02, 1.02)
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=7, loc="lower right")
+    _legend_below(fig, axes, BAND_NOTE.format("the score's range ([0, 1]; lengths >= 0)"))
     return _save(fig, out / "figure3")
 
 
@@ -156,10 +208,12 @@ def first_success_steps(
 
 def assembly_curves(experiments: Sequence[Experiment], out: Path) -> tuple[list[Path], str]:
     """The figure the paper lacks: the assembly policy's deterministic evaluation during
-    training, RRL against direct PPO, with each seed's first full assembly marked.
+    training, RRL against direct PPO (IQM and 95% bootstrap interval over seeds), with
+    each seed's first full assembly marked.
 
     Also writes ``first_assembly.csv``; returns the figure paths and that CSV's text."""
     fig, axes = _figure(2)
+    fig.set_size_inches(10.5, 3.8)
     rows = []
     for col, bricks in enumerate(("5", "10")):
         ax = axes[0][col]
@@ -173,7 +227,7 @@ def assembly_curves(experiments: Sequence[Experiment], out: Path) -> tuple[list[
             kind = variant(exp)
             if kind not in VARIANT:
                 continue
-            _band(ax, x, y, VARIANT[kind], LABEL[kind], dashed=False)
+            _band(ax, x, y, VARIANT[kind], LABEL[kind], dashed=False, clip=(0.0, 1.0))
             firsts = first_success_steps(m[f"{prefix}eval/success_rate"], batch)
             hit = [f for f in firsts if f is not None]
             level = -0.02 - 0.025 * list(VARIANT).index(kind)
@@ -181,14 +235,52 @@ def assembly_curves(experiments: Sequence[Experiment], out: Path) -> tuple[list[
             for seed, first in zip(exp.seeds, firsts, strict=True):
                 rows.append([exp.method, exp.reversal, exp.update, exp.head, bricks, seed,
                              first if first else ""])  # fmt: skip
-        ax.set_title(f"Assembly policy, {bricks} bricks")
-        ax.set_xlabel("environment steps (ticks: first full assembly per seed)")
-        ax.set_ylabel("deterministic evaluation return")
+        ax.set_title(f"Assembly policy, {bricks} bricks", fontsize=10)
+        _steps_axis(ax)
+        ax.set_ylabel("greedy evaluation return (normalized)")
         ax.set_ylim(-0.12, 1.05)
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=7, loc="center right")
     columns = ["method", "reversal", "assembly_update", "assembly_head", "bricks", "seed",
                "first_success_step"]  # fmt: skip
     text = csv_text(columns, rows)
     atomic_write_text(out / "first_assembly.csv", text)
+    note = BAND_NOTE.format("[0, 1]") + "; ticks below 0: each seed's first full assembly"
+    _legend_below(fig, axes, note)
     return _save(fig, out / "assembly_curves"), text
+
+
+def sweep_figure(spec: Any, rows: Sequence[Sequence[Any]], stem: Path) -> list[Path]:
+    """A sweep's final evaluations: per evaluated direction, every cell's normalized
+    return, IQM over seeds with its 95% bootstrap interval (clipped to [0, 1]) and the
+    seeds as dots. ``rows`` are ``sweep.csv``'s; ``spec`` is the sweep's
+    :class:`~reverse_rl.experiments.sweep.Spec`."""
+    from reverse_rl.experiments.sweep import sweep_columns
+
+    columns = sweep_columns(spec)
+    at = {c: i for i, c in enumerate(columns)}
+    directions = sorted({r[at["evaluated_on"]] for r in rows})
+    cells = [c for c in spec.cells if any(r[0] == c.name for r in rows)]
+    fig, axes = _figure(len(directions))
+    fig.set_size_inches(max(4.2, 1.1 * len(cells) + 1.5) * len(directions), 3.6)
+    for col, direction in enumerate(directions):
+        ax = axes[0][col]
+        for i, cell in enumerate(cells):
+            scores = [float(r[at["return_normalized"]]) for r in rows
+                      if r[0] == cell.name and r[at["evaluated_on"]] == direction]  # fmt: skip
+            if not scores:
+                continue
+            point, low, high = stratified_bootstrap_ci([np.array(scores)])
+            low, high = max(low, 0.0), min(high, 1.0)
+            ax.errorbar([i], [point], yerr=[[point - low], [high - point]], fmt="o",
+                        color=OURS, capsize=3, label="IQM, 95% bootstrap interval")  # fmt: skip
+            ax.plot([i] * len(scores), scores, ".", color=REFERENCE, alpha=0.6, label="seeds")
+        ax.set_xticks(range(len(cells)), [c.label.replace(", ", "\n") for c in cells],
+                      fontsize=7)  # fmt: skip
+        ax.set_xlim(-0.6, len(cells) - 0.4)
+        ax.set_ylim(-0.05, 1.05)
+        ax.set_ylabel("final evaluation return (normalized)")
+        ax.set_title(f"Evaluated on {direction}", fontsize=10)
+        ax.grid(alpha=0.3, axis="y")
+    _legend_below(fig, axes, BAND_NOTE.replace("lines", "points").replace("bands", "bars")
+                  .format("[0, 1]") + f"; {spec.path.name}")  # fmt: skip
+    return _save(fig, stem)

@@ -47,13 +47,16 @@ def paper_table() -> dict[tuple[str, ...], dict[str, Any]]:
     return out
 
 
-def reference_curves(kind: str) -> dict[tuple[str, str, str], tuple[np.ndarray, np.ndarray]]:
+def reference_curves(
+    kind: str, measure: str = "return_normalized"
+) -> dict[tuple[str, str, str], tuple[np.ndarray, np.ndarray]]:
     """The reference's curves by (method, task, bricks): timesteps and ``[seeds, points]``.
 
-    ``kind`` is ``train`` (rollout return per PPO iteration, the paper's Figure 3)
-    or ``eval`` (the deterministic evaluation every 1000 steps)."""
-    name, column = (("train_curves.csv", "rollout_return_normalized") if kind == "train"
-                    else ("eval_curves.csv", "eval_return_normalized"))  # fmt: skip
+    ``kind`` is ``train`` (rollout statistics per PPO iteration, the paper's Figure 3)
+    or ``eval`` (the deterministic evaluation every 1000 steps); ``measure`` is
+    ``return_normalized`` or ``episode_length``."""
+    name = "train_curves.csv" if kind == "train" else "eval_curves.csv"
+    column = f"{'rollout' if kind == 'train' else 'eval'}_{measure}"
     table: dict[tuple[str, str, str], dict[int, dict[int, float]]] = {}
     for r in csv.DictReader(io.StringIO(reference_csv(name))):
         key = (r["method"], r["task"], r["bricks"])

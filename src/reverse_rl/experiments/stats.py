@@ -53,6 +53,37 @@ def stratified_bootstrap_ci(
     return point, float(low), float(high)
 
 
+def iqm_band(
+    curves: np.ndarray, reps: int = 1000, confidence: float = 0.95, seed: int = 0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(iqm, low, high)``, each ``[T]``: at every point of ``[runs, T]`` curves, the IQM
+    over runs and its percentile bootstrap interval (runs resampled with replacement,
+    the same resamples at every point, so the band is smooth). A point where some runs
+    are NaN (no episode had ended yet) uses the others; where all are, it is NaN."""
+    y = np.asarray(curves, dtype=np.float64)
+    if y.ndim != 2 or y.shape[0] == 0:
+        raise ValueError(f"curves must be [runs, points] with a run, got shape {y.shape}")
+    runs, points = y.shape
+    picks = np.random.default_rng(seed).integers(0, runs, size=(reps, runs))
+    point, low, high = (np.full(points, np.nan) for _ in range(3))
+    tail = (1.0 - confidence) / 2.0
+    finite = np.isfinite(y)
+    for pattern in {tuple(col) for col in finite.T}:  # one pass per pattern of missing runs
+        rows = np.array(pattern, dtype=bool)
+        keep = np.flatnonzero(rows)
+        cols = np.flatnonzero(np.equal(finite.T, rows).all(axis=1))
+        if keep.size == 0:
+            continue
+        sub = y[np.ix_(keep, cols)]
+        resampled = np.sort(sub[picks[:, : keep.size] % keep.size], axis=1)  # [reps, k, c]
+        cut = keep.size // 4
+        stats = resampled[:, cut : keep.size - cut].mean(axis=1)
+        ordered = np.sort(sub, axis=0)
+        point[cols] = ordered[cut : keep.size - cut].mean(axis=0)
+        low[cols], high[cols] = np.quantile(stats, [tail, 1.0 - tail], axis=0)
+    return point, low, high
+
+
 def fisher_exact(a: int, n: int, b: int, m: int) -> float:
     """Two-sided p-value of Fisher's exact test that ``a`` successes of ``n`` and ``b`` of
     ``m`` come from one success rate: the probability, given ``a + b`` successes in all,

@@ -22,7 +22,7 @@ from typing import Annotated, Any, Union
 import tyro
 
 from reverse_rl.agents.config import PPOConfig
-from reverse_rl.commands import evaluate, pictures, reproduce, train
+from reverse_rl.commands import evaluate, pictures, reproduce, sweep, train
 from reverse_rl.errors import StructureError, UsageError
 from reverse_rl.experiments import config as C
 
@@ -63,6 +63,9 @@ COMMANDS = {
     "reproduce": Command(
         C.ReproduceConfig, reproduce.reproduce_command,
         "reproduce the paper's Table 1 and Figure 3",
+    ),
+    "sweep": Command(
+        C.SweepConfig, sweep.sweep_command, "train a grid of runs on Ray (see docs/sweeps.md)"
     ),
     "render": Command(
         C.RenderConfig, pictures.render_command, "draw a structure (image, LDraw model or text)"

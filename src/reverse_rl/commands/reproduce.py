@@ -3,7 +3,6 @@
 
 from __future__ import annotations
 
-import sys
 from collections.abc import Sequence
 
 from reverse_rl.errors import UsageError
@@ -21,7 +20,7 @@ def reproduce_command(cfg: ReproduceConfig, argv: Sequence[str] = ()) -> int:
         raise UsageError(f"--out {out} exists and is not a folder")
     from reverse_rl.experiments.reproduce import reproduce
 
-    progress = sys.stderr.isatty() if cfg.progress is None else cfg.progress
+    progress = not cfg.quiet and cfg.progress is not False
     reproduce(
         what=cfg.what,
         preset=cfg.preset,

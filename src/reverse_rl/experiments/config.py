@@ -100,7 +100,20 @@ class TrainConfig:
     resume: bool = False
     """Continue the run in the folder from its latest checkpoint."""
     progress: bool | None = None
-    """Show a progress bar; by default only when stderr is a terminal."""
+    """Show the progress line on stderr (steps/s, latest evaluation, ETA): rewritten in
+    place on a terminal, a plain line every 10 s elsewhere; on unless --no-progress."""
+    console: bool | None = None
+    """Print a line per chunk with the main metrics (returns, losses, steps/s) on stdout;
+    by default only when stdout is not a terminal (log files, CI)."""
+    quiet: bool = False
+    """Neither progress nor console lines (errors and the final summary still print)."""
+    wandb: bool = False
+    """Also log to Weights & Biases, one run per seed (needs reverse-rl[wandb])."""
+    wandb_project: str = "reverse-rl"
+    """W&B project of --wandb."""
+    wandb_mode: Literal["offline", "online"] = "offline"
+    """W&B mode of --wandb: offline writes <run>/wandb without a network (upload later with
+    wandb sync); online sends as it goes."""
     ppo: PPOConfig | None = None
     """PPO hyper-parameters; the preset's, with every --ppo.* option given laid over them."""
 
@@ -121,7 +134,8 @@ class TrainConfig:
         return Path("runs") / f"{task}-{name}-{self.preset}"
 
 
-RUN_CONTROL = ("out", "checkpoint_every", "tensorboard", "force", "resume", "progress")
+RUN_CONTROL = ("out", "checkpoint_every", "tensorboard", "force", "resume", "progress", "console",
+               "quiet", "wandb", "wandb_project", "wandb_mode")  # fmt: skip
 """Fields of :class:`TrainConfig` that change how a run is carried out, not what it computes."""
 
 
@@ -174,7 +188,11 @@ class ReproduceConfig:
     cache: bool = True
     """Keep compiled programs on disk between runs."""
     progress: bool | None = None
-    """Show a progress bar; by default only when stderr is a terminal."""
+    """Show a progress line per program on stderr (steps/s, latest evaluation, ETA):
+    rewritten in place on a terminal, a plain line every 10 s elsewhere; on unless
+    --no-progress."""
+    quiet: bool = False
+    """No progress lines (same as --no-progress)."""
 
     @property
     def folder(self) -> Path:
@@ -182,6 +200,31 @@ class ReproduceConfig:
         if self.out is not None:
             return Path(self.out)
         return Path(f"results/smoke-{self.preset}" if self.smoke else f"results/{self.preset}")
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepConfig:
+    """Train a grid of runs (any rrl train options x structures x seeds) described by a
+    TOML spec, one Ray task per cell, into OUT/cells/; merge their final evaluations into
+    OUT/sweep.csv with a figure. A rerun skips finished cells and resumes interrupted
+    ones; a failed cell is tried once more, then reported while the others go on. Needs
+    Ray (pip install 'reverse-rl[sweep]'); see docs/sweeps.md."""
+
+    spec: Positional[Annotated[str, arg(metavar="SPEC.toml")]]
+    """The sweep's spec: fixed rrl train fields at the top, the swept ones under [grid]."""
+    address: str | None = None
+    """Ray cluster to join (as ray.init(address=...) takes it); a local Ray when not given."""
+    out: Annotated[str | None, arg(metavar="DIR")] = None
+    """Results folder; sweeps/<spec file name> when not given."""
+    cpus: int | None = None
+    """CPUs of the local Ray (one cell per CPU); every CPU of this machine when not given."""
+    cache: bool = True
+    """Keep compiled programs on disk, shared by the cells (and reruns) of one shape."""
+
+    @property
+    def folder(self) -> Path:
+        """The results folder (``out``, or the default name)."""
+        return Path(self.out) if self.out is not None else Path("sweeps") / Path(self.spec).stem
 
 
 @dataclasses.dataclass(frozen=True)

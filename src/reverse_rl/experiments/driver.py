@@ -25,7 +25,7 @@ are chosen by.
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import jax
@@ -41,6 +41,7 @@ __all__ = [
     "final_evaluations",
     "initial_best",
     "policies_of",
+    "reported_eval",
     "run_chunk",
     "run_to_end",
     "seed_keys",
@@ -74,13 +75,50 @@ def start_runs(trainers: Sequence[Any], seeds: Sequence[int]) -> tuple[Any, Any]
 
 
 def run_to_end(
-    trainers: Any, runner: Any, num_updates: int
+    trainers: Any, runner: Any, num_updates: int, report: Callable[[int, float], None] | None = None
 ) -> tuple[Any, dict[str, np.ndarray], dict[str, EpisodeStats]]:
     """Every update of every run of :func:`start_runs` and the final evaluations, in one
     compiled program; returns the runners, the metrics ``[B, updates]`` and the
-    evaluations by direction ``[B, eval_episodes]``, on the host."""
-    runner, metrics, finals = run_batched(trainers, runner, num_updates)
+    evaluations by direction ``[B, eval_episodes]``, on the host.
+
+    With ``report``, the program also calls ``report(update, eval_return)`` on the
+    host after every update of every run (``update`` counts from 1; ``eval_return``
+    is :func:`reported_eval` of that update's metrics), so progress can be shown while
+    it runs. The updates are the same either way."""
+    if report is None:
+        runner, metrics, finals = run_batched(trainers, runner, num_updates)
+    else:
+        runner, metrics, finals = _run_reporting(trainers, runner, num_updates, report)
     return runner, _host(metrics), _host(finals)
+
+
+def reported_eval(metrics: Mapping[str, jax.Array]) -> jax.Array:
+    """The evaluation a progress line shows: assembly's normalized return where there
+    are two policies, else the only one's; NaN where there is none."""
+    for name in ("assembly/eval/return_normalized", "eval/return_normalized",
+                 "disassembly/eval/return_normalized"):  # fmt: skip
+        if name in metrics:
+            return metrics[name].astype(jnp.float32)
+    return jnp.float32(jnp.nan)
+
+
+def _run_reporting_impl(
+    trainers: Any, runners: Any, num_updates: int, report: Callable[[int, float], None]
+) -> tuple[Any, dict[str, jax.Array], dict[str, EpisodeStats]]:
+    def one(trainer: Any, runner: Any) -> tuple[Any, dict[str, jax.Array], Any]:
+        def body(runner: Any, i: jax.Array) -> tuple[Any, dict[str, jax.Array]]:
+            runner, metrics = trainer.update(runner)
+            # Under vmap the host hears every run's update on its own.
+            jax.debug.callback(report, i + 1, reported_eval(metrics))
+            return runner, metrics
+
+        runner, metrics = jax.lax.scan(body, runner, jnp.arange(num_updates, dtype=jnp.int32))
+        return runner, metrics, trainer.final_evaluations(runner)
+
+    return jax.vmap(one)(trainers, runners)  # type: ignore[no-any-return]
+
+
+_run_reporting = jax.jit(_run_reporting_impl, static_argnums=(2, 3))
 
 
 # --------------------------------------------------------------------------------------------

@@ -21,6 +21,7 @@ import json
 import multiprocessing as mp
 import os
 import sys
+import threading
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -74,7 +75,11 @@ def run_group(group: Sequence[Experiment], out: str) -> dict[str, float]:
     trainers = [build_trainer(exp.train_config(), max_bricks=exp.max_bricks) for exp in group]
     n = len(group[0].seeds)
     batched, runner = driver.start_runs(trainers, group[0].seeds)
-    _, metrics, finals = driver.run_to_end(batched, runner, int(trainers[0].config.num_updates))
+    updates = int(trainers[0].config.num_updates)
+    report = _Reporter(program_name(group), _REPORTS) if _REPORTS is not None else None
+    _, metrics, finals = driver.run_to_end(batched, runner, updates, report)
+    if report is not None:
+        report.end()
     wall = time.perf_counter() - start
     for i, exp in enumerate(group):
         mine = slice(i * n, (i + 1) * n)
@@ -125,7 +130,45 @@ def versions() -> dict[str, Any]:
     return {**package_versions(), **machine()}
 
 
-def _worker_init(counter: Any, cache_dir: str | None) -> None:
+_REPORTS: Any = None
+"""In a worker: the queue that progress reports go to (None: no progress shown)."""
+
+
+def program_name(group: Sequence[Experiment]) -> str:
+    """How a program's progress line names it: its first experiment, and how many more."""
+    more = f" (+{len(group) - 1})" if len(group) > 1 else ""
+    return group[0].name + more
+
+
+class _Reporter:
+    """The training program's host hook (see :func:`driver.run_to_end`): averages the
+    runs' reports of an update and sends ``(program, update, eval)`` to the parent,
+    at most every 0.2 s and for the last update."""
+
+    def __init__(self, name: str, queue: Any):
+        self.name, self.queue = name, queue
+        self.update, self.sent = 0, 0.0
+        self.values: list[float] = []
+
+    def __call__(self, update: Any, eval_return: Any) -> None:
+        update = int(update)
+        if update != self.update:
+            if self.values and time.perf_counter() - self.sent > 0.2:
+                self.queue.put((self.name, self.update, float(np.nanmean(self.values))))
+                self.sent = time.perf_counter()
+            self.update, self.values = update, []
+        if np.isfinite(eval_return):
+            self.values.append(float(eval_return))
+
+    def end(self) -> None:
+        mean = float(np.nanmean(self.values)) if self.values else float("nan")
+        self.queue.put((self.name, self.update, mean))
+        self.queue.put((self.name, None, None))
+
+
+def _worker_init(counter: Any, cache_dir: str | None, reports: Any = None) -> None:
+    global _REPORTS
+    _REPORTS = reports
     # One core per worker: the training programs are chains of small ops that
     # gain nothing from XLA's thread pool and lose to the contention.
     with counter.get_lock():
@@ -221,25 +264,48 @@ def _dispatch(
     ctx = mp.get_context("spawn")
     counter = ctx.Value("i", 0)
     walls: dict[str, float] = {}
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=len(groups), desc="programs", unit="program", file=sys.stderr)
+    reports = ctx.Queue() if progress else None
+    listener = _show_progress(groups, reports) if reports is not None else None
     # The biggest programs first, so that the last one to start is a short one.
     order = sorted(groups, key=lambda g: -_cost(g[0]) * len(g))
-    with ProcessPoolExecutor(
-        max_workers=max(1, min(workers, len(groups))), mp_context=ctx,
-        initializer=_worker_init, initargs=(counter, cache_dir),
-    ) as pool:  # fmt: skip
-        futures = [pool.submit(run_group, g, str(out)) for g in order]
-        for fut in as_completed(futures):
-            walls.update(fut.result())
-            if bar is not None:
-                bar.update(1)
-    if bar is not None:
-        bar.close()
+    try:
+        with ProcessPoolExecutor(
+            max_workers=max(1, min(workers, len(groups))), mp_context=ctx,
+            initializer=_worker_init, initargs=(counter, cache_dir, reports),
+        ) as pool:  # fmt: skip
+            futures = [pool.submit(run_group, g, str(out)) for g in order]
+            for fut in as_completed(futures):
+                walls.update(fut.result())
+    finally:
+        if reports is not None and listener is not None:
+            reports.put(None)
+            listener.join()
     return walls
+
+
+def _show_progress(groups: Sequence[Sequence[Experiment]], reports: Any) -> threading.Thread:
+    """A thread that shows the programs' progress lines from the workers' reports."""
+    from reverse_rl.experiments.logging import ProgressBoard
+
+    board = ProgressBoard(sys.stderr)
+    for group in groups:
+        s = group[0].settings()
+        ppo = s.get("ppo") or s["rrl"]["ppo"]
+        steps = ppo["num_envs"] * ppo["num_steps"] * len(group) * len(group[0].seeds)
+        batch = ppo["num_envs"] * ppo["num_steps"]
+        board.add(program_name(group), max(1, -(-ppo["total_timesteps"] // batch)), steps)
+
+    def listen() -> None:
+        while (item := reports.get()) is not None:
+            name, done, value = item
+            if done is None:
+                board.end(name)
+            else:
+                board.update(name, done, value)
+
+    thread = threading.Thread(target=listen, daemon=True)
+    thread.start()
+    return thread
 
 
 def _cost(exp: Experiment) -> float:

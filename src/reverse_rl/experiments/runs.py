@@ -198,6 +198,8 @@ def train(cfg: TrainConfig, command: Sequence[str] | None = None) -> int:
     run = cfg.run_dir
     if cfg.tensorboard:
         run_logging.tensorboard_writer_class()  # refuse now, not after compiling
+    if cfg.wandb:
+        run_logging.wandb_module()
     trainer = build_trainer(cfg)  # cheap (nothing compiles) and may refuse: before --force deletes
     _prepare_folder(run, cfg)
     seeds = cfg.seed_values
@@ -236,8 +238,8 @@ def train(cfg: TrainConfig, command: Sequence[str] | None = None) -> int:
             "config_hash": checkpoint.config_hash,
         }
         every = cfg.checkpoint_every
-        log = run_logging.RunLog(run, seeds, cfg.tensorboard, done if cfg.resume else None)
-        bar = _progress_bar(cfg, num_updates, done)
+        log = _run_log(cfg, run, seeds, num_updates, done)
+        bar = _progress(cfg, num_updates)
         try:
             while done < num_updates:
                 count = min(every, num_updates - done)
@@ -259,9 +261,8 @@ def train(cfg: TrainConfig, command: Sequence[str] | None = None) -> int:
                 runner, best, done = new_runner, new_best, done + count
                 save_models(run, trainer, runner, best, specs, model_meta, done)
                 checkpoint.save(runner, best, done, seeds)
-                bar.update(count)
+                bar.update(done, run_logging.latest_eval(metrics, count))
                 if stop.is_set() and done < num_updates:
-                    bar.close()
                     print(
                         f"rrl train: interrupted at update {done} of {num_updates}; continue "
                         f"with: rrl train --resume --out {run}",
@@ -280,18 +281,30 @@ def train(cfg: TrainConfig, command: Sequence[str] | None = None) -> int:
     return 0
 
 
-def _progress_bar(cfg: TrainConfig, total: int, done: int) -> Any:
-    from tqdm import tqdm
+def _run_log(
+    cfg: TrainConfig, run: Path, seeds: Sequence[int], total: int, done: int
+) -> run_logging.RunLog:
+    """``metrics.csv`` and the sinks the options ask for."""
+    from reverse_rl.experiments.config import RUN_CONTROL
 
-    show = cfg.progress if cfg.progress is not None else sys.stderr.isatty()
-    return tqdm(
-        total=total,
-        initial=done,
-        unit="update",
-        disable=not show,
-        leave=False,
-        desc=f"{cfg.algo} {cfg.structure}",
+    hparams = run_logging.hyperparameters(
+        {k: v for k, v in to_dict(cfg).items() if k not in RUN_CONTROL}
     )
+    sinks: list[run_logging.Sink] = []
+    console = cfg.console if cfg.console is not None else not sys.stdout.isatty()
+    if console and not cfg.quiet:
+        sinks.append(run_logging.Console(total, len(seeds), sys.stdout, name=str(run)))
+    if cfg.wandb:
+        sinks.append(run_logging.WandB(run, seeds, hparams, cfg.wandb_project, cfg.wandb_mode))
+    resumed_at = done if cfg.resume else None
+    return run_logging.RunLog(run, seeds, cfg.tensorboard, resumed_at, sinks, hparams)
+
+
+def _progress(cfg: TrainConfig, total: int) -> run_logging.Progress:
+    assert cfg.ppo is not None  # resolved
+    steps = cfg.ppo.num_envs * cfg.ppo.num_steps * cfg.seeds
+    quiet = cfg.quiet or cfg.progress is False
+    return run_logging.Progress(f"{cfg.algo} {cfg.structure}", total, steps, quiet=quiet)
 
 
 def _summary(

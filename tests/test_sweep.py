@@ -1,0 +1,151 @@
+"""``rrl sweep``: specs checked before anything starts, and a real local Ray running a
+4-cell grid with a cell that fails on purpose, then a rerun that skips."""
+
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+
+from reverse_rl.cli import main
+from reverse_rl.experiments import sweep
+
+TINY = """\
+algo = "ppo"
+preset = "fast"
+structure = "5"
+seeds = 2
+checkpoint_every = 4
+[ppo]
+num_envs = 2
+num_steps = 16
+minibatch_size = 16
+update_epochs = 1
+total_timesteps = 128
+eval_episodes = 1
+[grid]
+max_steps = [20, 30]
+seed0 = [100, 1000]
+"""
+# Cells that differ in traced numbers only (episode limits, seeds) share one compiled
+# program: with the compilation cache, the grid compiles about once.
+
+ISSUE_EXAMPLE = """\
+algo = "rrl"
+preset = "fast"
+seeds = 2
+[grid]
+structure = ["5", "10"]
+"ppo.learning_rate" = [0.0003, 0.001]
+"""
+
+
+def write(tmp_path: Path, text: str, name: str = "spec.toml") -> Path:
+    path = tmp_path / name
+    path.write_text(textwrap.dedent(text))
+    return path
+
+
+def test_the_documented_example_expands_to_four_resolved_cells(tmp_path):
+    spec = sweep.load_spec(write(tmp_path, ISSUE_EXAMPLE))
+    assert [dict(c.values) for c in spec.cells] == [
+        {"structure": s, "ppo.learning_rate": lr} for s in ("5", "10") for lr in (0.0003, 0.001)
+    ]
+    for cell in spec.cells:
+        assert cell.config.algo == "rrl" and cell.config.seeds == 2
+        assert cell.config.ppo.learning_rate == dict(cell.values)["ppo.learning_rate"]
+    assert len({c.name for c in spec.cells}) == 4
+    assert spec.cells[0].name.startswith("structure=5_ppo.learning_rate=0.0003-")
+
+
+@pytest.mark.parametrize(
+    ("text", "expected"),
+    [
+        ('algo = "rrl"\n[grid]\n"ppo.learnin_rate" = [0.1]\n', "unknown field 'ppo.learnin_rate'"),
+        ('algoo = "rrl"\n', "unknown field 'algoo'"),
+        ('[grid]\nstructure = "5"\n', "grid.structure: expected a non-empty list"),
+        ('[grid]\n"ppo.learning_rate" = ["fast"]\n', "ppo.learning_rate: expected a number"),
+        ('[grid]\nstructure = ["5", "11"]\n', "(cell structure='11')"),
+        ('preset = "slow"\n', "preset: invalid choice 'slow'"),
+        ('out = "x"\n', "out: set by the sweep for each cell"),
+        ("seeds = 2\n[grid]\nseeds = [1, 2]\n", "seeds: both fixed and in the grid"),
+        ("[grid\n", "not valid TOML"),
+    ],
+)
+def test_bad_specs_are_one_line_and_exit_2(tmp_path, capsys, text, expected):
+    path = write(tmp_path, text)
+    assert main(["sweep", str(path), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"rrl sweep: error: {path}: ") and expected in err, err
+    assert err.count("\n") == 1
+    assert not (tmp_path / "out").exists()
+
+
+def test_the_driver_starts_neither_jax_nor_ray_to_check_a_spec(tmp_path):
+    bad = write(tmp_path, '[grid]\n"ppo.num_envs" = [0]\n', "bad.toml")
+    good = write(tmp_path, ISSUE_EXAMPLE, "good.toml")
+    code = f"""
+import sys
+from reverse_rl.cli import main
+from reverse_rl.experiments import sweep
+assert sweep.load_spec({str(good)!r}).cells
+print(main(["sweep", {str(bad)!r}]), "jax" in sys.modules, "ray" in sys.modules)
+"""
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert done.stdout.split() == ["2", "False", "False"], done.stderr
+    assert "ppo.num_envs: must be at least 1" in done.stderr or "num_envs" in done.stderr
+
+
+def test_local_ray_runs_the_grid_retries_a_failure_and_skips_on_rerun(tmp_path):
+    pytest.importorskip("ray")
+    spec = sweep.load_spec(write(tmp_path, TINY))
+    out = tmp_path / "out"
+    broken = spec.cells[3]  # its folder is a file: its run cannot start, twice
+    sweep.cell_folder(out, broken).parent.mkdir(parents=True)
+    sweep.cell_folder(out, broken).write_text("in the way")
+    lines: list[str] = []
+    cache = str(tmp_path / "cache")
+    summary = sweep.run_sweep(spec, out, cpus=2, cache_dir=cache, log=lines.append)
+
+    assert summary["failed"] == 1 and summary["skipped"] == 0
+    by_cell = {c["cell"]: c for c in summary["cells"]}
+    assert by_cell[broken.name]["status"] == "failed" and by_cell[broken.name]["attempts"] == 2
+    assert "is a file" in by_cell[broken.name]["error"]
+    assert any("trying once more" in line for line in lines)
+    for cell in spec.cells[:3]:
+        assert by_cell[cell.name]["status"] == "done"
+        assert sweep.cell_status(out, cell) == "done"
+    with (out / "sweep.csv").open(newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 3 * 2  # finished cells x seeds (one evaluated direction)
+    assert {(r["max_steps"], r["seed0"]) for r in rows} == {("20", "100"), ("20", "1000"),
+                                                           ("30", "100")}  # fmt: skip
+    assert {r["seed"] for r in rows} == {"100", "200", "1000", "2000"}
+    assert all(0.0 <= float(r["return_normalized"]) <= 1.0 for r in rows)
+    assert (out / "sweep.png").stat().st_size > 1000
+    assert json.loads((out / "sweep.json").read_text())["failed"] == 1
+
+    # Rerun with the obstacle gone: the finished cells are skipped (their files untouched),
+    # the failed one runs.
+    stamps = {c.name: (sweep.cell_folder(out, c) / "evaluation.csv").stat().st_mtime_ns
+              for c in spec.cells[:3]}  # fmt: skip
+    sweep.cell_folder(out, broken).unlink()
+    lines.clear()
+    again = sweep.run_sweep(spec, out, cpus=2, cache_dir=cache, log=lines.append)
+    assert again["skipped"] == 3 and again["failed"] == 0
+    assert lines[0].startswith("skipping 3 finished cell(s) of 4")
+    for cell in spec.cells[:3]:
+        stamp = (sweep.cell_folder(out, cell) / "evaluation.csv").stat().st_mtime_ns
+        assert stamp == stamps[cell.name]
+    with (out / "sweep.csv").open(newline="") as f:
+        assert len(list(csv.DictReader(f))) == 4 * 2
+
+    # Once every cell is finished, a rerun starts no Ray at all.
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(sweep, "_start_ray", lambda *a: pytest.fail("Ray started"))
+        assert sweep.run_sweep(spec, out, log=lines.append)["skipped"] == 4

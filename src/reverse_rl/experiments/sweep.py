@@ -162,13 +162,16 @@ def _spec_words(message: str) -> str:
     return re.sub(r"--([a-z0-9][a-z0-9.-]*)", lambda m: m[1].replace("-", "_"), message)
 
 
-def _check_names(names: Sequence[str], where: str) -> None:
+def _check_names(names: Sequence[str], where: str, section: str = "") -> None:
     known = _fields()
+    within = f" in [{section}]" if section else ""
     for name in names:
         if name in NOT_SWEPT:
-            raise UsageError(f"{where}{name}: set by the sweep for each cell, not by the spec")
+            raise UsageError(f"{where}{name}{within}: set by the sweep for each cell, not a spec")
         if name not in known:
-            raise UsageError(f"{where}unknown field {name!r} (fields of rrl train's options)")
+            raise UsageError(
+                f"{where}unknown field {name!r}{within} (fields of rrl train's options)"
+            )
 
 
 def _cell_config(values: Mapping[str, Any]) -> TrainConfig:
@@ -202,7 +205,7 @@ def load_spec(path: str | Path) -> Spec:
         raise UsageError(f"{where}grid: expected a table of lists, got {grid_table!r}")
     fixed, grid = _flatten(data, where), _flatten(grid_table, where + "grid.")
     _check_names(list(fixed), where)
-    _check_names(list(grid), where + "grid.")
+    _check_names(list(grid), where, "grid")
     for name, values in grid.items():
         if not isinstance(values, list) or not values:
             raise UsageError(f"{where}grid.{name}: expected a non-empty list, got {values!r}")

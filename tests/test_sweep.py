@@ -101,6 +101,7 @@ print(main(["sweep", {str(bad)!r}]), "jax" in sys.modules, "ray" in sys.modules)
     assert "ppo.num_envs: must be at least 1" in done.stderr or "num_envs" in done.stderr
 
 
+@pytest.mark.slow  # two local Ray starts and three compiled runs: over the default budget
 def test_local_ray_runs_the_grid_retries_a_failure_and_skips_on_rerun(tmp_path):
     pytest.importorskip("ray")
     spec = sweep.load_spec(write(tmp_path, TINY))

@@ -108,6 +108,7 @@ def test_progress_is_plain_every_10_s_off_a_terminal_and_live_on_one():
     bar.close()
     lines = plain.getvalue().splitlines()
     assert len(lines) == 2  # the first report, then the last at the end (< 10 s apart)
+    assert lines[0].startswith("rrl 5: 1/10 updates")
     assert lines[-1].startswith("rrl 5: 10/10 updates") and "eval 1" in lines[-1]
     assert "env steps/s" in lines[-1] and "ETA 0 s" in lines[-1]
 
@@ -117,6 +118,12 @@ def test_progress_is_plain_every_10_s_off_a_terminal_and_live_on_one():
         bar.update(done)
     bar.close()
     assert live.getvalue().count("\r") == 3 and live.getvalue().endswith("\n")
+
+    once = io.StringIO()  # nothing new since the last line: close adds none
+    bar = run_logging.Progress("p", 2, 128, stream=once, live=False)
+    bar.update(2, 0.5)
+    bar.close()
+    assert len(once.getvalue().splitlines()) == 1
 
     quiet = io.StringIO()
     bar = run_logging.Progress("q", 10, 128, stream=quiet, quiet=True, live=True)

@@ -66,7 +66,10 @@ def test_the_documented_example_expands_to_four_resolved_cells(tmp_path):
 @pytest.mark.parametrize(
     ("text", "expected"),
     [
-        ('algo = "rrl"\n[grid]\n"ppo.learnin_rate" = [0.1]\n', "unknown field 'ppo.learnin_rate' in [grid]"),
+        (
+            'algo = "rrl"\n[grid]\n"ppo.learnin_rate" = [0.1]\n',
+            "unknown field 'ppo.learnin_rate' in [grid]",
+        ),
         ('algoo = "rrl"\n', "unknown field 'algoo'"),
         ('[grid]\nstructure = "5"\n', "grid.structure: expected a non-empty list"),
         ('[grid]\n"ppo.learning_rate" = ["fast"]\n', "ppo.learning_rate: expected a number"),

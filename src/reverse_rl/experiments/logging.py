@@ -335,6 +335,7 @@ class Progress:
         self.first_done: int | None = None
         self.last_print = -math.inf
         self.done, self.ret = 0, math.nan
+        self.printed: int | None = None
         self.width = 0
 
     def update(self, done: int, eval_return: float = math.nan) -> None:
@@ -347,7 +348,7 @@ class Progress:
             self.ret = eval_return
         if self.quiet or (not self.live and now - self.last_print < self.every):
             return
-        self.last_print = now
+        self.last_print, self.printed = now, done
         self._write(self.line(now))
 
     def line(self, now: float | None = None) -> str:
@@ -375,7 +376,7 @@ class Progress:
         """The last line, kept on screen."""
         if self.quiet:
             return
-        if not self.live and self.last_print < time.perf_counter():
+        if not self.live and self.printed != self.done:  # the last state, unless shown
             self._write(self.line())
         elif self.live:
             self.stream.write("\n")

@@ -231,14 +231,15 @@ class BrickVectorEnv(VectorEnv):
         mask (sb3-contrib's ``MultiDiscrete`` format), for the current states."""
         if self._state is None:
             raise RuntimeError("call reset() before action_masks()")
-        return np.asarray(_marginal_masks_jit(self.env, self._state, self.params))
+        # A writable copy: learners (torch) may refuse read-only arrays.
+        return np.array(_marginal_masks_jit(self.env, self._state, self.params))
 
     def joint_action_masks(self) -> np.ndarray:
         """bool ``[K, N, N, 7]``: every copy's configured mask over ``(brick, target,
         position)`` (the core's ``Observation.action_mask``), for the current states."""
         if self._state is None:
             raise RuntimeError("call reset() before joint_action_masks()")
-        return np.asarray(_joint_masks_jit(self.env, self._state, self.params))
+        return np.array(_joint_masks_jit(self.env, self._state, self.params))
 
 
 class BrickAssemblyVectorEnv(BrickVectorEnv):

@@ -261,7 +261,7 @@ def sweep_figure(spec: Any, rows: Sequence[Sequence[Any]], stem: Path) -> list[P
     directions = sorted({r[at["evaluated_on"]] for r in rows})
     cells = [c for c in spec.cells if any(r[0] == c.name for r in rows)]
     fig, axes = _figure(len(directions))
-    fig.set_size_inches(max(4.2, 1.9 * len(cells) + 1.0) * len(directions), 3.6)
+    fig.set_size_inches(max(4.2, 1.5 * len(cells) + 1.0) * len(directions), 3.6)
     for col, direction in enumerate(directions):
         ax = axes[0][col]
         for i, cell in enumerate(cells):

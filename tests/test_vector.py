@@ -99,8 +99,9 @@ def test_same_arrays_as_sync_vector_env_over_the_single_env(direction):
     assert a[2].dtype == b[2].dtype
 
 
-def test_seeding_and_partial_reset():
-    env = vector("assembly", 4, structure="5")
+@pytest.mark.parametrize("effects", [{}, {"slip": 0.3, "drag": 0.2}])
+def test_seeding_and_partial_reset(effects):
+    env = vector("assembly", 4, structure="5", **effects)
     actions = np.random.default_rng(1).integers(0, [5, 5, 7], size=(30, 4, 3))
 
     def trajectory(seed: int) -> list[np.ndarray]:
@@ -113,6 +114,8 @@ def test_seeding_and_partial_reset():
     for x, y in zip(first, again, strict=True):
         np.testing.assert_array_equal(x, y)
     assert env.np_random_seed == 7
+    if effects:
+        return
     # Only the marked copies start over.
     start, _ = env.reset(seed=0)
     goal = (1, int(env.params.goal_parent[1]), int(env.params.goal_position[1]))

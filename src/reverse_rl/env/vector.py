@@ -2,7 +2,7 @@
 
 ``gymnasium.make_vec("reverse_rl/BrickAssembly-v0", num_envs=K,
 vectorization_mode="vector_entry_point", structure="10", rules="reference",
-mask="none", max_steps=None)`` (and ``BrickDisassembly-v0``) gives a
+mask="none", max_steps=None, slip=0.0, drag=0.0)`` (and ``BrickDisassembly-v0``) gives a
 :class:`BrickVectorEnv`: ``K`` copies of the task stepped by one jitted,
 vmapped call of the core's :class:`~reverse_rl.env.wrappers.AutoReset`, with
 numpy arrays in and out. The states stay on the JAX device between calls; a
@@ -23,6 +23,11 @@ Masks are not computed by ``step``: :meth:`BrickVectorEnv.action_masks`
 :meth:`BrickVectorEnv.joint_action_masks` (``[K, N, N, 7]``) compute them for
 the current states when asked, so a learner that does not use a mask does not
 pay for one.
+
+With effects (``slip``, ``drag``), each copy draws from its own episode key, which
+``AutoReset`` derives from the keys of :meth:`BrickVectorEnv.reset`'s seed: the same
+seed gives the same trajectories, but not the single env's (whose keys follow its own
+episodes).
 """
 
 from __future__ import annotations
@@ -120,12 +125,15 @@ class BrickVectorEnv(VectorEnv):
         rules: str | RuleSet = "reference",
         mask: str = "none",
         max_steps: int | None = None,
+        slip: float = 0.0,
+        drag: float = 0.0,
     ):
         if not isinstance(num_envs, int) or isinstance(num_envs, bool) or num_envs < 1:
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
         core, self.params = make(
-            self.direction, structure, rules=rules, mask=mask, max_steps=max_steps
-        )
+            self.direction, structure, rules=rules, mask=mask, max_steps=max_steps,
+            slip=slip, drag=drag,
+        )  # fmt: skip
         self.env = AutoReset(core)
         """The wrapped functional core (unpadded), stepped vmapped."""
         self.num_envs = num_envs

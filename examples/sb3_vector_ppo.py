@@ -3,7 +3,9 @@
 Stable-Baselines3 has its own ``VecEnv`` interface rather than Gymnasium's
 ``VectorEnv``; the small adapter below is all it takes, because the native env
 already resets in the same step (SB3's convention) and hands out every copy's
-mask at once. Runs in about a minute on a laptop CPU:
+mask at once. 20k steps cost about 170 CPU seconds on a 2-core x86_64 CPU (SB3's
+update dominates; fewer --timesteps finish sooner); that budget trains the policy to
+place about one brick of four, direct PPO needs more to build 5 bricks:
 
     python examples/sb3_vector_ppo.py --timesteps 20000
 """

@@ -38,6 +38,23 @@ RUNS = {
 """The recorded runs, as ``rrl train`` command lines (without ``--out``)."""
 
 
+ADDED = ("reversal/kept_fraction",)
+"""Metrics added since the runs were recorded. The self-checking reversal keeps every
+reversed step of these exactly reversible worlds, so they read 1 on every row."""
+
+
+def without_added(rows: list[dict[str, str]]) -> list[dict[str, str]]:
+    """The rows without the :data:`ADDED` columns, each checked to read 1 where present."""
+    out = []
+    for row in rows:
+        row = dict(row)
+        for column in ADDED:
+            if column in row:
+                assert float(row.pop(column)) == 1.0, (column, row["seed"], row["update"])
+        out.append(row)
+    return out
+
+
 def read_csv(path: Path) -> list[dict[str, str]]:
     with path.open(newline="") as f:
         return list(csv.DictReader(f))
@@ -60,7 +77,7 @@ def test_same_run_same_files(name: str, tmp_path: Path) -> None:
     out = tmp_path / name
     assert cli.main(["train", *RUNS[name], *COMMON, "--out", str(out)]) == 0
     want = read_csv(DATA / name / "metrics.csv")
-    got = read_csv(out / "metrics.csv")
+    got = without_added(read_csv(out / "metrics.csv"))
     assert [r.keys() for r in got] == [r.keys() for r in want]
     assert [(r["seed"], r["update"]) for r in got] == [(r["seed"], r["update"]) for r in want]
     # The first update's metrics (losses included) agree to 1e-5 whatever the arithmetic.

@@ -12,7 +12,9 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from reverse_rl.agents.reverse import (
+    kept_fraction,
     make_rrl_train,
+    replays,
     reverse_rollout,
     reverse_rollout_reference,
     segment_permutation,
@@ -99,6 +101,53 @@ def test_segment_cut_by_the_rollout_start_is_bootstrapped():
     np.testing.assert_array_equal(rev.cut, [0, 0, 1, 0, 0])
     # Physical rules: no extra step, so every step of episode 1 is a placement.
     np.testing.assert_array_equal(rev.weight, [1, 1, 1, 1, 1])
+
+
+def dragged(traj, t):
+    """The column with steps ``t`` and ``t + 1`` merged into one that starts where step
+    ``t`` starts and ends where step ``t + 1`` ends: a removal that freed two bricks at
+    once, with the second removal's augmented action (what drag makes of a removal)."""
+
+    def merge(x):
+        return jnp.concatenate([x[:t], x[t + 1 : t + 2], x[t + 2 :]])
+
+    merged = jax.tree.map(merge, traj)
+    start = jax.tree.map(lambda x: x[t], traj)
+    return merged.replace(
+        state=jax.tree.map(lambda m, s: m.at[t].set(s), merged.state, start.state),
+        features=merged.features.at[t].set(start.features),
+    )
+
+
+def test_reversal_drops_exactly_the_steps_that_do_not_replay():
+    env, params = make("disassembly", FIVE, rules="physical", mask="feasible")
+    asm_env = assembly_env_for(env)
+    # Removing 3, then 1 (which carried 3), then 4 and 2: every step replays.
+    exact = scripted_rollout(env, params, [3, 1, 4, 2])
+    rev = reverse_rollout(exact, asm_env, params)
+    np.testing.assert_array_equal(rev.weight, [1, 1, 1, 1])
+    assert float(kept_fraction(exact, jnp.mean(rev.weight))) == 1.0
+    # The same episode with 1 dragged off together with 3 on top of it, then 4 and 2.
+    traj = dragged(exact, 0)
+    assert traj.effective.tolist() == [True, True, True]
+    assert (np.asarray(traj.state.parent[0]) >= 0).sum() == 4  # full, then two bricks fewer
+    assert (np.asarray(traj.next_state.parent[0]) >= 0).sum() == 2
+    rev = reverse_rollout(traj, asm_env, params)
+    np.testing.assert_array_equal(rev.source, [2, 1, 0])
+    # Placing 1 back does not put 3 back: that step alone is dropped, with no reward
+    # and an allowed placeholder; the segment still ends at the full structure.
+    np.testing.assert_array_equal(rev.weight, [1, 1, 0])
+    np.testing.assert_allclose(rev.reward, [0.1, 0.1, 0.0], atol=1e-6)
+    np.testing.assert_array_equal(rev.terminated, [0, 0, 1])
+    np.testing.assert_array_equal(rev.cut, [0, 0, 0])
+    assert bool(rev.obs.action_mask[2][tuple(np.asarray(rev.action[2]))])
+    np.testing.assert_allclose(float(kept_fraction(traj, jnp.mean(rev.weight))), 2 / 3, rtol=1e-6)
+    # The check itself, step by step.
+    start = jax.tree.map(lambda x: x[0], traj)
+    assert not bool(replays(start.next_state, start.augmented_action, start.state, asm_env,
+                            params))  # fmt: skip
+    one = jax.tree.map(lambda x: x[1], exact)
+    assert bool(replays(one.next_state, one.augmented_action, one.state, asm_env, params))
 
 
 def test_completion_reward_stays_at_the_completion_of_the_assembly():

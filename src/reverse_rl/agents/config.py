@@ -158,11 +158,31 @@ class RRLConfig:
     """AWR temperature on standardized advantages."""
     awr_max_weight: float = 20.0
     """AWR's clip on ``exp(advantage / beta)``."""
+    finetune: int = 0
+    """Environment steps of forward fine-tuning (0: none). After the reversed updates, the
+    assembly learner acts in the assembly world for this many steps (rounded up to whole
+    rollouts of ``ppo.batch_size``) and takes a PPO update on each of its own rollouts
+    (:mod:`reverse_rl.agents.finetune`); the disassembly learner rests."""
+    finetune_reversed: bool = True
+    """During fine-tuning, follow each PPO update of assembly by an update on the last
+    disassembly rollout, reversed again under the current assembly critic, with the loss
+    ``assembly_update`` names (the reversed data kept as an auxiliary loss)."""
+
+    @property
+    def reverse_updates(self) -> int:
+        """Rollouts of disassembly, each reversed into an update of assembly."""
+        return self.ppo.num_updates
+
+    @property
+    def finetune_updates(self) -> int:
+        """Rollouts of the assembly learner in the assembly world (0 without fine-tuning)."""
+        return math.ceil(self.finetune / self.ppo.batch_size) if self.finetune else 0
 
     @property
     def num_updates(self) -> int:
-        """Rollouts (and updates of both learners) in the run."""
-        return self.ppo.num_updates
+        """Updates in the run: the reversed ones, then the fine-tuning ones; each collects
+        one rollout of ``ppo.batch_size`` environment steps."""
+        return self.reverse_updates + self.finetune_updates
 
     @property
     def eval_episodes(self) -> int:
@@ -192,3 +212,7 @@ class RRLConfig:
             raise ValueError(f"side_channel must be one of {', '.join(SIDE_CHANNELS)}")
         if not self.awr_beta > 0 or not self.awr_max_weight > 0:
             raise ValueError("awr_beta and awr_max_weight must be positive")
+        if self.finetune < 0:
+            raise ValueError(f"finetune must be 0 (none) or positive, got {self.finetune}")
+        if self.finetune and self.reversal != "corrected":
+            raise ValueError("finetune needs the corrected reversal")

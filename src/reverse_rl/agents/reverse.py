@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-from typing import Any
+from typing import Any, TypeVar
 
 import jax
 import jax.numpy as jnp
@@ -74,7 +74,8 @@ class ReversedSteps:
     """bool [T]: the segment ends here without completing (the rollout boundary cut the
     disassembly episode): bootstrap from ``next_features``."""
     weight: jax.Array
-    """float32 [T]: 1 for a real placement, 0 for sanitized no-op steps."""
+    """float32 [T]: 1 for a real placement, 0 for sanitized no-op steps and for steps whose
+    replay in the assembly world does not reproduce them (:func:`replays`)."""
     source: jax.Array
     """int32 [T]: the disassembly step each position came from."""
 
@@ -101,6 +102,21 @@ def first_allowed(mask: jax.Array) -> jax.Array:
     return jnp.stack(jnp.unravel_index(flat, mask.shape)).astype(jnp.int32)
 
 
+def replays(
+    before: State, action: jax.Array, after: State, assembly_env: AssemblyEnv, params: EnvParams
+) -> jax.Array:
+    """bool []: the placement ``action`` in ``before`` is allowed by the assembly mask,
+    succeeds by the assembly world's deterministic rules and leads exactly to ``after``.
+
+    This is the reversal's self-check. In an exactly reversible world every effective
+    removal passes it; a removal that freed more than its own brick (drag) does not,
+    because one placement puts back one brick."""
+    allowed = assembly_env.action_mask(before, params)[action[0], action[1], action[2]]
+    placed = assembly_env.act(before, action, params)[0]  # no draws: the effects are off
+    same = (placed.parent == after.parent).all() & (placed.position == after.position).all()
+    return allowed & assembly_env.can_act(before, action, params) & same
+
+
 def reverse_rollout(
     traj: Transition, assembly_env: AssemblyEnv, params: EnvParams
 ) -> ReversedSteps:
@@ -115,11 +131,19 @@ def reverse_rollout(
     mode: per placement, or all of it on completion. The reference rules' extra
     final disassembly step did nothing and so carries no weight. The states are
     the transitions' own (``next_state`` before the placement, ``state`` after).
+
+    Every effective step is replayed from its start state (:func:`replays`); one
+    that does not reproduce its end state is dropped like a no-op (weight 0,
+    reward 0, a placeholder action), while the segment keeps its states, so GAE
+    runs through it and a segment that reaches the complete structure still
+    terminates there. In an exactly reversible world nothing is dropped.
     """
     before, after = traj.next_state, traj.state
     obs = jax.vmap(assembly_env.observe, in_axes=(0, None))(before, params)
-    effective = traj.effective
-    completes = effective & jax.vmap(R.is_complete, in_axes=(0, None))(after, params)
+    reached = traj.effective & jax.vmap(R.is_complete, in_axes=(0, None))(after, params)
+    check = jax.vmap(replays, in_axes=(0, 0, 0, None, None))
+    effective = traj.effective & check(before, traj.augmented_action, after, assembly_env, params)
+    completes = effective & reached
     if assembly_env.mask == "none":
         # Everything is allowed. (Searching the constant all-True mask instead makes
         # XLA constant-fold an argmax over [T, N, N, P] for seconds.)
@@ -134,8 +158,8 @@ def reverse_rollout(
         reward=jax.vmap(R.step_reward, in_axes=(0, 0, None))(effective, completes, params),
         next_state=after,
         next_features=traj.features,
-        terminated=completes,
-        cut=starts & ~completes,
+        terminated=reached,
+        cut=starts & ~reached,
         weight=effective.astype(jnp.float32),
         source=jnp.arange(perm.shape[0], dtype=jnp.int32),
     )
@@ -311,6 +335,14 @@ def _batch(
     )
 
 
+def kept_fraction(traj: Transition, weighted: jax.Array) -> jax.Array:
+    """float32 []: the fraction of a rollout's effective removals that the self-checking
+    reversal kept, from the fraction ``weighted`` of its steps that carry weight (1 where
+    no removal took effect: nothing was dropped)."""
+    effective = jnp.mean(traj.effective.astype(jnp.float32))
+    return jnp.where(effective > 0, weighted / jnp.maximum(effective, 1e-9), 1.0)
+
+
 def assembly_loss(config: RRLConfig) -> LossFn:
     """The assembly learner's loss: PPO's clipped surrogate, or the regression loss as
     advantage-weighted regression (``awr``) or cloning (``bc``)."""
@@ -339,6 +371,9 @@ class RRLRunner(RunnerBase):
     """int32 [E, 2]: the published side channel's last ``(parent, position)`` per
     environment, which the ``reference`` reversal writes into the stored actions
     (zeros at the start, as the reference's; unused by the corrected reversal)."""
+
+
+RRLRunnerT = TypeVar("RRLRunnerT", bound=RRLRunner)
 
 
 @struct.dataclass
@@ -424,6 +459,13 @@ class RRLTrainer(TrainerBase):
     def update(self, runner: RRLRunner) -> tuple[RRLRunner, dict[str, jax.Array]]:
         """One disassembly rollout; a PPO update of disassembly; the reversal; an
         update of assembly on it (one seed)."""
+        runner, metrics, _ = self.reverse_step(runner)
+        return runner, metrics
+
+    def reverse_step(
+        self, runner: RRLRunnerT
+    ) -> tuple[RRLRunnerT, dict[str, jax.Array], Transition]:
+        """:meth:`update`, also returning the disassembly rollout ``[T, E]`` it reversed."""
         cfg = self.config
         key, rollout_key, dis_key, asm_key, rev_key, eval_key = jax.random.split(runner.key, 6)
         metrics: dict[str, jax.Array] = {
@@ -466,10 +508,12 @@ class RRLTrainer(TrainerBase):
         )
         metrics.update({f"assembly/{k}": v for k, v in asm_losses.items()})
         metrics["assembly/rollout/weighted_fraction"] = used
+        if cfg.reversal == "corrected":
+            metrics["reversal/kept_fraction"] = kept_fraction(traj, used)
 
         runner = dataclasses.replace(runner, disassembly=disassembly, assembly=assembly,
                                      key=key, update=runner.update + 1)  # fmt: skip
-        return runner, metrics
+        return runner, metrics, traj
 
     def final_evaluations(self, runner: RRLRunner) -> dict[str, EpisodeStats]:
         """Deterministic final evaluation of both policies on their own tasks (one seed)."""

@@ -83,6 +83,13 @@ class TrainConfig:
     or removals (the committed simulator source)."""
     reward_mode: RewardMode = "per_step"
     """per_step: 0.1 per successful step (the reference's); completion: all on the last step."""
+    finetune: int = 0
+    """Reverse RL only: after its updates, the assembly learner acts in the assembly world
+    for this many env steps (whole rollouts) with PPO on its own rollouts; counted in the
+    run's steps. 0: no fine-tuning."""
+    finetune_reversed: bool = True
+    """With --finetune: follow each fine-tuning update by one on the last reversed
+    disassembly rollout (the reversed data as an auxiliary loss)."""
     slip: float = 0.0
     """Chance (0..1) that a placement which would be correct lands one position off; with
     it, assembly can also take a brick off again with the action (b, b, 0). 0: no slips."""
@@ -341,6 +348,12 @@ def _check_fields(cfg: TrainConfig) -> None:
             raise UsageError(f"{option_name(name)}: must be at least 1, got {value}")
     if cfg.force and cfg.resume:
         raise UsageError("--force and --resume exclude each other")
+    if cfg.finetune < 0:
+        raise UsageError(f"--finetune: must be 0 (none) or positive, got {cfg.finetune}")
+    if cfg.finetune and cfg.algo != "rrl":
+        raise UsageError("--finetune: fine-tunes Reverse RL's assembly learner; needs --algo rrl")
+    if cfg.finetune and cfg.reversal != "corrected":
+        raise UsageError("--finetune: needs the corrected reversal (--reversal corrected)")
     check_chances(cfg)
 
 

@@ -32,10 +32,18 @@ def build_trainer(cfg: TrainConfig, max_bricks: int | None = None) -> Any:
             max_steps=cfg.max_steps, reward_mode=cfg.reward_mode, slip=cfg.slip, drag=cfg.drag,
         )  # fmt: skip
         if cfg.algo == "rrl":
+            import dataclasses
+
             from reverse_rl.agents.reverse import make_rrl_train
 
             rrl = presets.rrl_config(cfg.preset, cfg.reversal, cfg.ppo, cfg.assembly_update,
                                      cfg.assembly_head, cfg.side_channel)  # fmt: skip
+            if cfg.finetune:
+                from reverse_rl.agents.finetune import make_finetune_train
+
+                rrl = dataclasses.replace(rrl, finetune=cfg.finetune,
+                                          finetune_reversed=cfg.finetune_reversed)  # fmt: skip
+                return make_finetune_train(rrl, env, env_params)
             return make_rrl_train(rrl, env, env_params)
         from reverse_rl.agents.ppo import make_train
 

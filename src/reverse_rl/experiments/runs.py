@@ -161,8 +161,11 @@ def _first_nonfinite(metrics: Mapping[str, np.ndarray], count: int) -> tuple[int
     """``(step, seed index, name)`` of the first non-finite loss in a chunk, else None.
 
     Losses are the ``losses/*`` metrics (prefixed ones too); explained variance
-    is a diagnostic that is NaN by definition when the value targets are constant.
+    is a diagnostic that is NaN by definition when the value targets are constant. A run
+    in phases (``charts/finetuning``, see :mod:`reverse_rl.agents.finetune`) reports a loss
+    that its phase does not compute as NaN in every seed; that is not a failure.
     """
+    phased = "charts/finetuning" in metrics
     names = [
         n
         for n in sorted(metrics)
@@ -170,7 +173,10 @@ def _first_nonfinite(metrics: Mapping[str, np.ndarray], count: int) -> tuple[int
     ]
     for i in range(count):
         for name in names:
-            bad = ~np.isfinite(metrics[name][:, i])
+            column = metrics[name][:, i]
+            bad = ~np.isfinite(column)
+            if phased and np.isnan(column).all():
+                continue
             if bad.any():
                 return i, int(np.argmax(bad)), name
     return None

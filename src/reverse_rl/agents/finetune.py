@@ -1,0 +1,169 @@
+"""Forward fine-tuning: Reverse RL, then the assembly learner acting in the assembly world.
+
+A reversed disassembly is a perfect demonstration only where the world is exactly
+reversible. Where placements can slip, the assembly policy meets states no reversed
+disassembly contains (a brick one position off) and actions none of them needs (taking a
+brick off again). Fine-tuning lets it learn those from its own experience.
+
+The run has two phases of updates, each of one rollout of ``ppo.batch_size``
+environment steps, so ``charts/global_step`` counts the steps of both worlds:
+
+1. ``reverse_updates``: Reverse RL's own update (:meth:`RRLTrainer.reverse_step`);
+2. ``finetune_updates``: the assembly learner collects a rollout in the assembly world
+   and takes PPO's step on it (:meth:`~reverse_rl.agents.ppo.Learner.learn`); with
+   ``finetune_reversed`` it then takes one more update on the last disassembly rollout,
+   reversed again under its current critic, with the reversed update's loss (the
+   reversed data as an auxiliary loss). The disassembly learner rests.
+
+Every update reports the same metrics (what a phase does not measure is NaN), so the
+two phases share one scan: :meth:`FinetuneTrainer.run` scans each phase on its own
+(one compiled body each); :meth:`FinetuneTrainer.update`, which the chunked driver
+calls, chooses the phase by the update count.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from reverse_rl.agents.reverse import RRLRunner, RRLTrainer, assembly_loss, make_rrl_train
+from reverse_rl.agents.rollout import EpisodeWindow, Transition, collect_rollout, reset_envs
+from reverse_rl.agents.trainer import RunnerBase
+from reverse_rl.env.base import BrickEnv
+from reverse_rl.env.types import EnvParams
+from reverse_rl.env.wrappers import AutoReset
+from reverse_rl.evaluation import eval_metrics, run_episode
+
+PREFIX = "finetune"
+"""Metric prefix of the assembly learner's own rollouts and PPO losses."""
+
+
+@struct.dataclass
+class FinetuneRunner(RRLRunner):
+    """An RRL runner with the assembly learner's own environments and the last
+    disassembly rollout (one seed)."""
+
+    acting: RunnerBase
+    """The assembly environments the learner fine-tunes in, with their episode window
+    and update count (its ``key`` is unused: the run's key is split instead)."""
+    last: Transition
+    """[T, E]: the last disassembly rollout, reversed again for the auxiliary update."""
+
+
+@struct.dataclass
+class FinetuneTrainer(RRLTrainer):
+    """Reverse RL followed by forward fine-tuning of its assembly learner (see the module)."""
+
+    def start(self, learners: tuple[Any, ...], key: jax.Array) -> FinetuneRunner:
+        """The RRL runner, ``num_envs`` fresh assembly environments and an empty rollout."""
+        rrl = super().start(learners, key)
+        key, env_state, obs = reset_envs(AutoReset(self.assembly_env), self.env_params,
+                                         self.config.ppo.num_envs, rrl.key)  # fmt: skip
+        acting = RunnerBase(env_state, obs, EpisodeWindow.empty(), key, jnp.int32(0))
+        shapes = jax.eval_shape(self._rollout, rrl)
+        last = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
+        fields = {f.name: getattr(rrl, f.name) for f in dataclasses.fields(rrl)}
+        return FinetuneRunner(**{**fields, "key": key}, acting=acting, last=last)
+
+    def _rollout(self, runner: RRLRunner) -> Transition:
+        # Only its shape is used (eval_shape): a disassembly rollout as reverse_step keeps.
+        learner = self.learner("disassembly")
+        return collect_rollout(
+            runner.disassembly.params, runner.env_state, runner.obs, runner.key,
+            AutoReset(self.disassembly_env), self.env_params, learner.network, learner.head,
+            self.config.ppo.num_steps,
+        )[2]  # fmt: skip
+
+    # -- the two phases ----------------------------------------------------------------------
+
+    def reverse_phase(self, runner: FinetuneRunner) -> tuple[FinetuneRunner, dict[str, Any]]:
+        """Reverse RL's update, keeping its rollout (one seed)."""
+        runner, metrics, traj = self.reverse_step(runner)
+        metrics["charts/finetuning"] = jnp.float32(0.0)
+        return dataclasses.replace(runner, last=traj), metrics
+
+    def finetune_phase(self, runner: FinetuneRunner) -> tuple[FinetuneRunner, dict[str, Any]]:
+        """The assembly learner's evaluation, a rollout of its own in the assembly world, PPO's
+        update on it and, with ``finetune_reversed``, the auxiliary reversed update."""
+        cfg = self.config
+        key, eval_key, rollout_key, ppo_key, rev_key, aux_key = jax.random.split(runner.key, 6)
+        learner = self.learner("assembly")
+        stats = run_episode(self.assembly_env, self.env_params,
+                            learner.policy(runner.assembly.params), eval_key)  # fmt: skip
+        metrics: dict[str, Any] = {
+            "charts/global_step": (runner.update + 1) * cfg.ppo.batch_size,
+            "charts/finetuning": jnp.float32(1.0),
+            **eval_metrics(stats, prefix="assembly/eval"),
+        }
+        assembly, acting, _, own = learner.learn(
+            runner.assembly, runner.acting, AutoReset(self.assembly_env), self.env_params,
+            rollout_key, ppo_key,
+        )  # fmt: skip
+        metrics.update({f"{PREFIX}/{k}": v for k, v in own.items()})
+        if cfg.finetune_reversed:
+            view = dataclasses.replace(runner, assembly=assembly)
+            batch, used = self.assembly_batch(runner.last, view, rev_key, jnp.zeros(3, jnp.int32))
+            assembly, aux = learner.update(assembly, batch, aux_key, assembly_loss(cfg))
+            metrics.update({f"assembly/{k}": v for k, v in aux.items()})
+            metrics["assembly/rollout/weighted_fraction"] = used
+        acting = dataclasses.replace(acting, update=acting.update + 1)
+        runner = dataclasses.replace(runner, assembly=assembly, acting=acting, key=key,
+                                     update=runner.update + 1)  # fmt: skip
+        return runner, metrics
+
+    # -- every update, in either phase -------------------------------------------------------
+
+    def metric_shapes(self, runner: FinetuneRunner) -> dict[str, Any]:
+        """Every metric either phase reports, with its shape (one seed)."""
+        reverse = jax.eval_shape(self.reverse_phase, runner)[1]
+        finetune = jax.eval_shape(self.finetune_phase, runner)[1]
+        return {**reverse, **finetune}
+
+    def _complete(self, metrics: dict[str, Any], shapes: dict[str, Any]) -> dict[str, Any]:
+        # A metric the phase does not measure is NaN (a count stays a count: -1).
+        def missing(s: Any) -> jax.Array:
+            fill = jnp.nan if jnp.issubdtype(s.dtype, jnp.floating) else -1
+            return jnp.full(s.shape, fill, s.dtype)
+
+        return {k: metrics[k] if k in metrics else missing(s) for k, s in shapes.items()}
+
+    def _phase(self, finetuning: bool, runner: FinetuneRunner, shapes: dict[str, Any]) -> Any:
+        step = self.finetune_phase if finetuning else self.reverse_phase
+        runner, metrics = step(runner)
+        return runner, self._complete(metrics, shapes)
+
+    def update(self, runner: FinetuneRunner) -> tuple[FinetuneRunner, dict[str, jax.Array]]:
+        """One update of the phase that ``runner.update`` is in (one seed)."""
+        shapes = self.metric_shapes(runner)
+        return jax.lax.cond(  # type: ignore[no-any-return]
+            runner.update < self.config.reverse_updates,
+            lambda r: self._phase(False, r, shapes),
+            lambda r: self._phase(True, r, shapes),
+            runner,
+        )
+
+    def run(self, runner: Any, num_updates: int) -> tuple[Any, dict[str, jax.Array]]:
+        """``num_updates`` updates from the start, each phase scanned on its own: under a
+        vmap over seeds a ``cond`` on the (batched) update count would run both phases."""
+        shapes = self.metric_shapes(runner)
+        first = min(num_updates, self.config.reverse_updates)
+        parts = []
+        for finetuning, length in ((False, first), (True, num_updates - first)):
+            if length:
+                runner, metrics = jax.lax.scan(
+                    lambda r, _, f=finetuning: self._phase(f, r, shapes), runner, None, length
+                )
+                parts.append(metrics)
+        return runner, jax.tree.map(lambda *m: jnp.concatenate(m), *parts)
+
+
+def make_finetune_train(config: Any, env: BrickEnv, env_params: EnvParams) -> FinetuneTrainer:
+    """Reverse RL with forward fine-tuning (``config.finetune > 0``) on the disassembly task
+    ``env``; built as :func:`~reverse_rl.agents.reverse.make_rrl_train` builds RRL's."""
+    rrl = make_rrl_train(config, env, env_params)
+    fields = {f.name: getattr(rrl, f.name) for f in dataclasses.fields(rrl)}
+    return FinetuneTrainer(**fields)

@@ -136,7 +136,7 @@ class FinetuneTrainer(RRLTrainer):
         runner, metrics = step(runner)
         return runner, self._complete(metrics, shapes)
 
-    def update(self, runner: FinetuneRunner) -> tuple[FinetuneRunner, dict[str, jax.Array]]:
+    def update(self, runner: Any) -> tuple[Any, dict[str, jax.Array]]:
         """One update of the phase that ``runner.update`` is in (one seed)."""
         shapes = self.metric_shapes(runner)
         return jax.lax.cond(  # type: ignore[no-any-return]
@@ -154,9 +154,11 @@ class FinetuneTrainer(RRLTrainer):
         parts = []
         for finetuning, length in ((False, first), (True, num_updates - first)):
             if length:
-                runner, metrics = jax.lax.scan(
-                    lambda r, _, f=finetuning: self._phase(f, r, shapes), runner, None, length
-                )
+
+                def body(r: Any, _: Any, f: bool = finetuning) -> Any:
+                    return self._phase(f, r, shapes)
+
+                runner, metrics = jax.lax.scan(body, runner, None, length)
                 parts.append(metrics)
         return runner, jax.tree.map(lambda *m: jnp.concatenate(m), *parts)
 

@@ -18,6 +18,15 @@ def reproduce_command(cfg: ReproduceConfig, argv: Sequence[str] = ()) -> int:
     out = cfg.folder
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out {out} exists and is not a folder")
+    if cfg.what == "irreversible":
+        from reverse_rl.experiments.irreversible import irreversible
+        from reverse_rl.experiments.reproduce import default_cache_dir, seed_values
+
+        irreversible(preset=cfg.preset, seeds=seed_values(cfg.seeds), out=out, smoke=cfg.smoke,
+                     force=cfg.force, workers=cfg.workers,
+                     cache_dir=default_cache_dir() if cfg.cache else None,
+                     argv=["rrl", *argv])  # fmt: skip
+        return 0
     from reverse_rl.experiments.reproduce import reproduce
 
     progress = not cfg.quiet and cfg.progress is not False

@@ -38,7 +38,7 @@ AssemblyUpdate = Literal["ppo", "awr", "bc"]
 AssemblyHead = Literal["joint", "autoregressive", "factorized"]
 SideChannel = Literal["every_step", "removals"]
 RewardMode = Literal["per_step", "completion"]
-Target = Literal["all", "table1", "figure3", "updates"]
+Target = Literal["all", "table1", "figure3", "updates", "irreversible"]
 # The names above are the options' choices; tests/test_config.py checks that they are
 # exactly the names that the environment, the learners and the presets accept.
 
@@ -191,7 +191,8 @@ class ReproduceConfig:
     made with other settings are never overwritten without --force."""
 
     what: Positional[Target] = "all"
-    """all (Table 1 and figures), table1, figure3, or updates (RRL with ppo, awr and bc)."""
+    """all (Table 1 and figures), table1, figure3, updates (RRL with ppo, awr and bc), or
+    irreversible (10 bricks with slips and drag: every method, irreversible.csv and .png)."""
     preset: Preset = "fast"
     """fast: our quick setup; paper: the paper's exact setup."""
     seeds: int = 8

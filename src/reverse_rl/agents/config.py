@@ -163,6 +163,11 @@ class RRLConfig:
     assembly learner acts in the assembly world for this many steps (rounded up to whole
     rollouts of ``ppo.batch_size``) and takes a PPO update on each of its own rollouts
     (:mod:`reverse_rl.agents.finetune`); the disassembly learner rests."""
+    finetune_episode_steps: int = 50
+    """Decisions after which a fine-tuning training episode is cut (bootstrapped) and the
+    environment reset, where the world's own limit is longer (0: the world's). A policy
+    stuck at a brick that slipped would otherwise spend most of a rollout repeating
+    placements that do nothing; evaluations keep the world's limit."""
     finetune_reversed: bool = True
     """During fine-tuning, follow each PPO update of assembly by an update on the last
     disassembly rollout, reversed again under the current assembly critic, with the loss
@@ -214,5 +219,10 @@ class RRLConfig:
             raise ValueError("awr_beta and awr_max_weight must be positive")
         if self.finetune < 0:
             raise ValueError(f"finetune must be 0 (none) or positive, got {self.finetune}")
+        if self.finetune_episode_steps < 0:
+            raise ValueError(
+                f"finetune_episode_steps must be 0 (the world's) or positive, "
+                f"got {self.finetune_episode_steps}"
+            )
         if self.finetune and self.reversal != "corrected":
             raise ValueError("finetune needs the corrected reversal")

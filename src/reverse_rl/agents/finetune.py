@@ -10,7 +10,8 @@ environment steps, so ``charts/global_step`` counts the steps of both worlds:
 
 1. ``reverse_updates``: Reverse RL's own update (:meth:`RRLTrainer.reverse_step`);
 2. ``finetune_updates``: the assembly learner collects a rollout in the assembly world
-   and takes PPO's step on it (:meth:`~reverse_rl.agents.ppo.Learner.learn`); with
+   (its training episodes cut at ``finetune_episode_steps``) and takes PPO's step on it
+   (:meth:`~reverse_rl.agents.ppo.Learner.learn`); with
    ``finetune_reversed`` it then takes one more update on the last disassembly rollout,
    reversed again under its current critic, with the reversed update's loss (the
    reversed data as an auxiliary loss). The disassembly learner rests.
@@ -78,6 +79,15 @@ class FinetuneTrainer(RRLTrainer):
             self.config.ppo.num_steps,
         )[2]  # fmt: skip
 
+    @property
+    def training_params(self) -> EnvParams:
+        """The assembly world of the fine-tuning rollouts: the same, with episodes cut at
+        ``finetune_episode_steps`` where that is shorter than the world's own limit."""
+        limit = self.config.finetune_episode_steps
+        if not limit:
+            return self.env_params
+        return self.env_params.replace(max_steps=jnp.minimum(self.env_params.max_steps, limit))
+
     # -- the two phases ----------------------------------------------------------------------
 
     def reverse_phase(self, runner: FinetuneRunner) -> tuple[FinetuneRunner, dict[str, Any]]:
@@ -100,7 +110,7 @@ class FinetuneTrainer(RRLTrainer):
             **eval_metrics(stats, prefix="assembly/eval"),
         }
         assembly, acting, _, own = learner.learn(
-            runner.assembly, runner.acting, AutoReset(self.assembly_env), self.env_params,
+            runner.assembly, runner.acting, AutoReset(self.assembly_env), self.training_params,
             rollout_key, ppo_key,
         )  # fmt: skip
         metrics.update({f"{PREFIX}/{k}": v for k, v in own.items()})

@@ -125,11 +125,15 @@ class Cell:
     def settings(self) -> dict[str, Any]:
         """Everything that changes the results."""
         from reverse_rl.experiments.config import to_dict
+        from reverse_rl.experiments.factory import build_trainer
 
-        cfg = to_dict(self.train_config())
+        train = self.train_config()
+        cfg = to_dict(train)
         for name in ("out", "progress", "force", "resume", "tensorboard", "checkpoint_every"):
             cfg.pop(name)
-        return {"method": self.method, "slip": self.slip, "drag": self.drag, "train": cfg}
+        learner = dataclasses.asdict(build_trainer(train).config)  # every learner setting
+        return {"method": self.method, "slip": self.slip, "drag": self.drag, "train": cfg,
+                "learner": learner}  # fmt: skip
 
     def fingerprint(self) -> str:
         """Hash of :meth:`settings` and the package version."""

@@ -26,6 +26,7 @@ def test_the_sweep_is_every_method_at_every_cell():
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(3600)  # four programs compile: minutes on a loaded 2-core machine
 def test_smoke_sweep_writes_the_table_and_the_figure_and_reuses_cells(tmp_path, capsys):
     out = tmp_path / "irr"
     args = ["reproduce", "irreversible", "--smoke", "--seeds", "2", "--out", str(out),

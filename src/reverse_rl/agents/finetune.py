@@ -86,7 +86,9 @@ class FinetuneTrainer(RRLTrainer):
         limit = self.config.finetune_episode_steps
         if not limit:
             return self.env_params
-        return self.env_params.replace(max_steps=jnp.minimum(self.env_params.max_steps, limit))
+        return dataclasses.replace(
+            self.env_params, max_steps=jnp.minimum(self.env_params.max_steps, limit)
+        )
 
     # -- the two phases ----------------------------------------------------------------------
 

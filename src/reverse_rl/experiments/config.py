@@ -375,7 +375,12 @@ def _shortcuts(cfg: TrainConfig) -> dict[str, Any]:
 def _preset_ppo(cfg: TrainConfig) -> PPOConfig:
     """The preset's PPOConfig for the structure, algo and direction of ``cfg``."""
     structure = load(cfg.structure, rules=cfg.rules or presets.env_settings(cfg.preset)["rules"])
-    return presets.ppo_config(cfg.preset, structure.n_bricks, cfg.algo, cfg.direction)
+    ppo = presets.ppo_config(cfg.preset, structure.n_bricks, cfg.algo, cfg.direction)
+    if cfg.slip or cfg.drag:
+        # A random world: one greedy episode no longer says all about a policy.
+        episodes = max(ppo.eval_episodes, presets.RANDOM_WORLD_EVAL_EPISODES)
+        ppo = dataclasses.replace(ppo, eval_episodes=episodes)
+    return ppo
 
 
 def resolve(cfg: TrainConfig, ppo_overrides: Mapping[str, Any] | None = None) -> TrainConfig:

@@ -95,14 +95,14 @@ class Cell:
             "assembly",)  # fmt: skip
 
     def train_config(self) -> TrainConfig:
-        """The cell's training as an ``rrl train`` config (``plan``: Reverse RL's), resolved,
-        without its effects (see :func:`with_effects`)."""
+        """The cell's training as an ``rrl train`` config (``plan``: Reverse RL's), resolved."""
         method = "rrl" if self.method == "plan" else self.method
         cfg = TrainConfig(
             structure=BRICKS, algo="ppo" if method == "ppo" else "rrl", direction="assembly",
             preset=self.preset, rules=RULES, seeds=len(self.seeds), seed0=self.seeds[0],
             assembly_update="bc" if method == "bc" else None,
             finetune=(64 if self.smoke else FINETUNE) if method == "rrl-finetune" else 0,
+            slip=self.slip, drag=self.drag,
         )  # fmt: skip
         cfg = resolve(cfg)
         assert cfg.ppo is not None
@@ -153,15 +153,6 @@ def cells(preset: Preset, seeds: Sequence[int], smoke: bool = False) -> list[Cel
 # --------------------------------------------------------------------------------------------
 
 
-def with_effects(trainer: Any, slip: float, drag: float) -> Any:
-    """``trainer`` in a world with the effects ``slip`` and ``drag``: numbers of its
-    (traced) environment parameters, so trainers of every cell share one program."""
-    import jax.numpy as jnp
-
-    params = trainer.env_params.replace(slip=jnp.float32(slip), drag=jnp.float32(drag))
-    return trainer.replace(env_params=params)
-
-
 def plan_evaluations(trainers: Any, disassembly_params: Any, keys: Any) -> Any:
     """The inverted plan of each run (batched ``[B]``): found or not ``[B]``, and its
     open-loop evaluation, fields ``[B, episodes]``."""
@@ -194,7 +185,7 @@ def run_program(group: Sequence[Cell], out: str) -> dict[str, float]:
     start = time.perf_counter()
     trained = [c for c in group if c.method != "plan"]
     seeds = trained[0].seeds
-    trainers = [with_effects(build_trainer(c.train_config()), c.slip, c.drag) for c in trained]
+    trainers = [build_trainer(c.train_config()) for c in trained]
     batched, runner = driver.start_runs(trainers, seeds)
     runner, metrics, finals = driver.run_to_end(batched, runner,
                                                 int(trainers[0].config.num_updates))  # fmt: skip

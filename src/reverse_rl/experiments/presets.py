@@ -50,6 +50,10 @@ FAST_BUDGETS = {"ppo": 60_000, "rrl": 10_000}
 after its first update there: a masked disassembly policy removes a brick every step,
 so every reversed step is a correct placement."""
 
+RANDOM_WORLD_EVAL_EPISODES = 20
+"""Final evaluation episodes per seed of every preset where slips or drag make the world
+random (``--slip``, ``--drag``); a deterministic world needs one."""
+
 _ENV_KEYS = ("mask", "rules")
 
 

@@ -38,7 +38,7 @@ AssemblyUpdate = Literal["ppo", "awr", "bc"]
 AssemblyHead = Literal["joint", "autoregressive", "factorized"]
 SideChannel = Literal["every_step", "removals"]
 RewardMode = Literal["per_step", "completion"]
-Target = Literal["all", "table1", "figure3", "updates"]
+Target = Literal["all", "table1", "figure3", "updates", "irreversible"]
 # The names above are the options' choices; tests/test_config.py checks that they are
 # exactly the names that the environment, the learners and the presets accept.
 
@@ -83,6 +83,13 @@ class TrainConfig:
     or removals (the committed simulator source)."""
     reward_mode: RewardMode = "per_step"
     """per_step: 0.1 per successful step (the reference's); completion: all on the last step."""
+    finetune: int = 0
+    """Reverse RL only: after its updates, the assembly learner acts in the assembly world
+    for this many env steps (whole rollouts) with PPO on its own rollouts; counted in the
+    run's steps. 0: no fine-tuning."""
+    finetune_reversed: bool = True
+    """With --finetune: follow each fine-tuning update by one on the last reversed
+    disassembly rollout (the reversed data as an auxiliary loss)."""
     slip: float = 0.0
     """Chance (0..1) that a placement which would be correct lands one position off; with
     it, assembly can also take a brick off again with the action (b, b, 0). 0: no slips."""
@@ -184,7 +191,8 @@ class ReproduceConfig:
     made with other settings are never overwritten without --force."""
 
     what: Positional[Target] = "all"
-    """all (Table 1 and figures), table1, figure3, or updates (RRL with ppo, awr and bc)."""
+    """all (Table 1 and figures), table1, figure3, updates (RRL with ppo, awr and bc), or
+    irreversible (10 bricks with slips and drag: every method, irreversible.csv and .png)."""
     preset: Preset = "fast"
     """fast: our quick setup; paper: the paper's exact setup."""
     seeds: int = 8
@@ -341,6 +349,12 @@ def _check_fields(cfg: TrainConfig) -> None:
             raise UsageError(f"{option_name(name)}: must be at least 1, got {value}")
     if cfg.force and cfg.resume:
         raise UsageError("--force and --resume exclude each other")
+    if cfg.finetune < 0:
+        raise UsageError(f"--finetune: must be 0 (none) or positive, got {cfg.finetune}")
+    if cfg.finetune and cfg.algo != "rrl":
+        raise UsageError("--finetune: fine-tunes Reverse RL's assembly learner; needs --algo rrl")
+    if cfg.finetune and cfg.reversal != "corrected":
+        raise UsageError("--finetune: needs the corrected reversal (--reversal corrected)")
     check_chances(cfg)
 
 
@@ -361,7 +375,12 @@ def _shortcuts(cfg: TrainConfig) -> dict[str, Any]:
 def _preset_ppo(cfg: TrainConfig) -> PPOConfig:
     """The preset's PPOConfig for the structure, algo and direction of ``cfg``."""
     structure = load(cfg.structure, rules=cfg.rules or presets.env_settings(cfg.preset)["rules"])
-    return presets.ppo_config(cfg.preset, structure.n_bricks, cfg.algo, cfg.direction)
+    ppo = presets.ppo_config(cfg.preset, structure.n_bricks, cfg.algo, cfg.direction)
+    if cfg.slip or cfg.drag:
+        # A random world: one greedy episode no longer says all about a policy.
+        episodes = max(ppo.eval_episodes, presets.RANDOM_WORLD_EVAL_EPISODES)
+        ppo = dataclasses.replace(ppo, eval_episodes=episodes)
+    return ppo
 
 
 def resolve(cfg: TrainConfig, ppo_overrides: Mapping[str, Any] | None = None) -> TrainConfig:

@@ -305,3 +305,27 @@ def test_face_matches_auto_reset_core_on_preset(direction, rules):
         assert reward == float(ts.reward[t])
         assert info["effective"] == bool(ts.extras["effective"][t])
         assert terminated == bool(ts.terminated[t]) and truncated == bool(ts.truncated[t])
+
+
+def test_constructing_a_face_leaves_jax_unstarted_so_vector_envs_fork_safely():
+    # In a fresh interpreter: Gymnasium's async vector env builds one environment in the
+    # parent to read its spaces, then forks its workers; with JAX's runtime started in
+    # the parent, the fork warns (and can hang). Warnings are errors here.
+    code = (
+        "import gymnasium as gym, reverse_rl\n"
+        "from jax._src import xla_bridge\n"
+        "gym.make('reverse_rl/BrickAssembly-v0', structure='5')\n"
+        "assert not xla_bridge._backends, 'gym.make started JAX'\n"
+        "make = lambda: gym.make('reverse_rl/BrickDisassembly-v0', structure='5')\n"
+        "envs = gym.vector.AsyncVectorEnv([make, make], context='fork')\n"
+        "assert not xla_bridge._backends, 'the vector env started JAX in the parent'\n"
+        "obs, _ = envs.reset(seed=0)\n"
+        "_, reward, *_ = envs.step(envs.action_space.sample())\n"
+        "envs.close()\n"
+        "assert obs.shape == (2, 15) and reward.shape == (2,)\n"
+    )
+    done = subprocess.run(
+        [sys.executable, "-W", "error::RuntimeWarning", "-c", code],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr[-2000:]

@@ -107,6 +107,37 @@ class BrickGymEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         self.render_mode = render_mode
         self.structure = load(structure, rules=rules)
         """The target structure."""
+        self._settings = (rules, mask, max_steps, slip, drag)
+        n = self.structure.n_bricks
+        self.action_space = spaces.MultiDiscrete([n, n, NUM_POSITIONS])
+        self.observation_space = spaces.Box(
+            low=-1.0, high=float(max(n - 1, NUM_POSITIONS - 1)), shape=(3 * n,), dtype=np.float32
+        )
+        self._seed = 0
+        self._key: jax.Array | None = None
+        self._effects = bool(slip > 0 or drag > 0)
+        self._episode = 0
+        self._episode_key: np.ndarray | None = None
+        self._upper = (n, n, NUM_POSITIONS)
+
+    # What needs JAX's runtime (the core's parameters and first state) is built on first
+    # use, not here: Gymnasium's vector envs construct one environment in the parent
+    # process to read its spaces and then fork, and a process forked after JAX's runtime
+    # started can hang. Constructing a face therefore never starts it.
+    _LAZY: ClassVar[frozenset[str]] = frozenset(
+        {"core", "params", "_host_params", "_initial", "_cache", "_cache_size", "_now",
+         "_steps", "_outcomes"}
+    )  # fmt: skip
+
+    def __getattr__(self, name: str) -> Any:
+        # Called only for attributes not set yet: the lazy ones start the core once.
+        if name in type(self)._LAZY and "core" not in self.__dict__:
+            self._start()
+            return getattr(self, name)
+        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+
+    def _start(self) -> None:
+        rules, mask, max_steps, slip, drag = self._settings
         self.core, self.params = make(
             self.direction, self.structure, rules=rules, mask=mask, max_steps=max_steps,
             slip=slip, drag=drag,
@@ -124,23 +155,19 @@ class BrickGymEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         # per step count (the gain of a drag adds a few more): memoized, it costs the
         # face a lookup a step.
         self._outcomes: dict[tuple[Any, Any, Any, int, int], tuple[bool, bool, float]] = {}
-        n = self.structure.n_bricks
-        self.action_space = spaces.MultiDiscrete([n, n, NUM_POSITIONS])
-        self.observation_space = spaces.Box(
-            low=-1.0, high=float(max(n - 1, NUM_POSITIONS - 1)), shape=(3 * n,), dtype=np.float32
-        )
-        self.key = jax.random.key(0)
-        """The JAX key made from the last seed given to :meth:`reset`.
+
+    @property
+    def key(self) -> jax.Array:
+        """The JAX key made from the last seed given to :meth:`reset` (0 before any).
 
         The episode that ``reset(seed=s)`` starts is the core's ``reset(key)``
         with this key, ``jax.random.key(s)``; the ``k``-th episode after it that
         ``reset()`` starts uses ``jax.random.fold_in(key, k)``. Only the effects
         (``slip``, ``drag``) draw from it, and the face derives an episode's key
         from it only when one of them may happen."""
-        self._effects = bool(slip > 0 or drag > 0)
-        self._episode = 0
-        self._episode_key: np.ndarray | None = None
-        self._upper = (n, n, NUM_POSITIONS)
+        if self._key is None:
+            self._key = jax.random.key(self._seed)
+        return self._key
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
@@ -148,7 +175,7 @@ class BrickGymEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         """Start an episode; ``seed`` also becomes :attr:`key`."""
         super().reset(seed=seed)
         if seed is not None:
-            self.key = jax.random.key(seed)
+            self._seed, self._key = seed, None
             self._episode = 0
         else:
             self._episode += 1

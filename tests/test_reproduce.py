@@ -72,6 +72,16 @@ def test_smoke_writes_figures_that_open(smoke):
     assert len(first) == 2 * 8  # two seeds of every experiment
 
 
+def test_each_program_reports_compilation_apart_from_training(smoke):
+    meta = json.loads((smoke / "table1.json").read_text())
+    assert set(meta["group_seconds"]) == set(meta["trained"])
+    for name, t in meta["group_seconds"].items():
+        assert t["compile"] > 0 and t["run"] > 0 and t["setup"] > 0
+        assert t["wall"] == pytest.approx(t["setup"] + t["compile"] + t["run"], abs=0.01)
+        summary = json.loads((smoke / "runs" / name / "summary.json").read_text())
+        assert summary["seconds_of_group"] == t
+
+
 def test_rerun_recomputes_nothing(smoke, capsys):
     marks = {p: p.stat().st_mtime_ns for p in smoke.glob("runs/*/summary.json")}
     assert len(marks) == 8

@@ -11,7 +11,7 @@ is initialized, scanned and batched over seeds is written once.
 from __future__ import annotations
 
 import abc
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any, Protocol, TypeVar
 
 import jax
@@ -229,3 +229,14 @@ def run_batched(
     ``[B, U]`` and the final evaluations by direction ``[B, episodes]``; one program is
     compiled per static configuration and ``num_updates``."""
     return _run_batched(trainers, runners, num_updates)
+
+
+def compile_batched(
+    trainers: Trainer, runners: Any, num_updates: int
+) -> Callable[[Trainer, Any], tuple[Any, dict[str, jax.Array], dict[str, EpisodeStats]]]:
+    """:func:`run_batched`'s program for the shapes of ``trainers`` and ``runners``,
+    compiled ahead of time: call the result with them (or others of the same shapes).
+
+    The same program as :func:`run_batched` runs, so the results are the same; what
+    this adds is that compiling and running can be timed apart."""
+    return _run_batched.lower(trainers, runners, num_updates).compile()  # type: ignore[no-any-return]

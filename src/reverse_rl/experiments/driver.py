@@ -25,6 +25,7 @@ are chosen by.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
@@ -33,7 +34,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from reverse_rl.agents.trainer import batch_trainer, run_batched, stack_trainers
+from reverse_rl.agents.trainer import batch_trainer, compile_batched, stack_trainers
 from reverse_rl.evaluation import EpisodeStats
 
 __all__ = [
@@ -75,7 +76,11 @@ def start_runs(trainers: Sequence[Any], seeds: Sequence[int]) -> tuple[Any, Any]
 
 
 def run_to_end(
-    trainers: Any, runner: Any, num_updates: int, report: Callable[[int, float], None] | None = None
+    trainers: Any,
+    runner: Any,
+    num_updates: int,
+    report: Callable[[int, float], None] | None = None,
+    times: dict[str, float] | None = None,
 ) -> tuple[Any, dict[str, np.ndarray], dict[str, EpisodeStats]]:
     """Every update of every run of :func:`start_runs` and the final evaluations, in one
     compiled program; returns the runners, the metrics ``[B, updates]`` and the
@@ -84,11 +89,18 @@ def run_to_end(
     With ``report``, the program also calls ``report(update, eval_return)`` on the
     host after every update of every run (``update`` counts from 1; ``eval_return``
     is :func:`reported_eval` of that update's metrics), so progress can be shown while
-    it runs. The updates are the same either way."""
+    it runs. The updates are the same either way. The program is compiled ahead of
+    time, so ``times``, if given, receives the seconds spent compiling (``compile``)
+    apart from those spent running (``run``)."""
+    start = time.perf_counter()
     if report is None:
-        runner, metrics, finals = run_batched(trainers, runner, num_updates)
+        program = compile_batched(trainers, runner, num_updates)
     else:
-        runner, metrics, finals = _run_reporting(trainers, runner, num_updates, report)
+        program = _run_reporting.lower(trainers, runner, num_updates, report).compile()
+    compiled = time.perf_counter()
+    runner, metrics, finals = jax.block_until_ready(program(trainers, runner))
+    if times is not None:
+        times.update(compile=compiled - start, run=time.perf_counter() - compiled)
     return runner, _host(metrics), _host(finals)
 
 

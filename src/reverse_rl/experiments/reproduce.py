@@ -62,10 +62,12 @@ __all__ = [
 # --------------------------------------------------------------------------------------------
 
 
-def run_group(group: Sequence[Experiment], out: str) -> dict[str, float]:
+def run_group(group: Sequence[Experiment], out: str) -> dict[str, dict[str, float]]:
     """Train every experiment of a group in one program and write their folders.
 
-    Returns wall seconds by experiment name (the group's time, shared)."""
+    Returns, by experiment name, the group's seconds (shared): ``setup`` (trainers and
+    initial parameters), ``compile`` (lowering and compiling the one program), ``run``
+    (training and the final evaluations) and ``wall`` (all of it)."""
     import jax
 
     from reverse_rl.experiments import driver
@@ -75,26 +77,29 @@ def run_group(group: Sequence[Experiment], out: str) -> dict[str, float]:
     trainers = [build_trainer(exp.train_config(), max_bricks=exp.max_bricks) for exp in group]
     n = len(group[0].seeds)
     batched, runner = driver.start_runs(trainers, group[0].seeds)
+    jax.block_until_ready(runner)
+    times = {"setup": time.perf_counter() - start}
     updates = int(trainers[0].config.num_updates)
     report = _Reporter(program_name(group), _REPORTS) if _REPORTS is not None else None
-    _, metrics, finals = driver.run_to_end(batched, runner, updates, report)
+    _, metrics, finals = driver.run_to_end(batched, runner, updates, report, times)
     if report is not None:
         report.end()
-    wall = time.perf_counter() - start
+    times["wall"] = time.perf_counter() - start
     for i, exp in enumerate(group):
         mine = slice(i * n, (i + 1) * n)
         write_experiment(
             exp, Path(out), {k: v[mine] for k, v in metrics.items()},
-            {d: jax.tree.map(lambda x, sl=mine: x[sl], s) for d, s in finals.items()}, wall,
+            {d: jax.tree.map(lambda x, sl=mine: x[sl], s) for d, s in finals.items()}, times,
         )  # fmt: skip
-    return {exp.name: wall for exp in group}
+    return {exp.name: times for exp in group}
 
 
 def write_experiment(
     exp: Experiment, out: Path, metrics: dict[str, np.ndarray], finals: dict[str, Any],
-    wall: float,
+    times: dict[str, float],
 ) -> None:  # fmt: skip
-    """Write one experiment's folder; ``summary.json`` last, as its completion mark."""
+    """Write one experiment's folder; ``summary.json`` last, as its completion mark.
+    ``times`` are its group's seconds (:func:`run_group`)."""
     folder = out / "runs" / exp.name
     names = sorted(metrics)
     rows = []
@@ -119,7 +124,8 @@ def write_experiment(
         "experiment": exp.name,
         "fingerprint": exp.fingerprint(),
         "settings": exp.settings(),
-        "wall_seconds_of_group": round(wall, 3),
+        "wall_seconds_of_group": round(times["wall"], 3),
+        "seconds_of_group": {k: round(v, 3) for k, v in times.items()},
         "versions": versions(),
     }
     atomic_write_text(folder / "summary.json", json.dumps(summary, indent=1) + "\n")
@@ -241,29 +247,30 @@ def run_experiments(
     if reused:
         log(f"reusing {reused} finished experiment(s) from {out}")
     start = time.perf_counter()
-    walls: dict[str, float] = {}
+    times: dict[str, dict[str, float]] = {}
     if groups:
         log(f"training {len(todo)} experiment(s) in {len(groups)} program(s) "
             f"on {min(workers, len(groups))} worker(s)")  # fmt: skip
-        walls = _dispatch(groups, out, workers, cache_dir, progress)
+        times = _dispatch(groups, out, workers, cache_dir, progress, log)
     return {
         "trained": [exp.name for exp in todo],
         "reused": reused,
         "programs": len(groups),
         "wall_seconds": round(time.perf_counter() - start, 3),
-        "group_wall_seconds": walls,
+        "group_wall_seconds": {name: round(t["wall"], 3) for name, t in times.items()},
+        "group_seconds": {n: {k: round(v, 3) for k, v in t.items()} for n, t in times.items()},
     }
 
 
 def _dispatch(
     groups: list[list[Experiment]], out: Path, workers: int, cache_dir: str | None,
-    progress: bool,
-) -> dict[str, float]:  # fmt: skip
+    progress: bool, log: Callable[[str], None],
+) -> dict[str, dict[str, float]]:  # fmt: skip
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
     ctx = mp.get_context("spawn")
     counter = ctx.Value("i", 0)
-    walls: dict[str, float] = {}
+    times: dict[str, dict[str, float]] = {}
     reports = ctx.Queue() if progress else None
     listener = _show_progress(groups, reports) if reports is not None else None
     # The biggest programs first, so that the last one to start is a short one.
@@ -275,12 +282,17 @@ def _dispatch(
         ) as pool:  # fmt: skip
             futures = [pool.submit(run_group, g, str(out)) for g in order]
             for fut in as_completed(futures):
-                walls.update(fut.result())
+                done = fut.result()
+                times.update(done)
+                t = next(iter(done.values()))
+                if reports is None:  # the progress lines are not to be interleaved
+                    log(f"{', '.join(done)}: compiled in {t['compile']:.1f} s, trained in "
+                        f"{t['run']:.1f} s ({t['setup']:.1f} s to set up)")  # fmt: skip
     finally:
         if reports is not None and listener is not None:
             reports.put(None)
             listener.join()
-    return walls
+    return times
 
 
 def _show_progress(groups: Sequence[Sequence[Experiment]], reports: Any) -> threading.Thread:

@@ -7,10 +7,13 @@ deterministic evaluation (10 episodes), then reports the wall-time ratio for
 all seeds and both learners' outcomes per seed.
 
 SB3 runs one seed per process (one core each, ``torch`` on one thread); ours
-runs every seed in one vmapped program on one core. Per-seed SB3 results are
-written as they finish, so an interrupted run resumes where it stopped::
+runs every seed in one vmapped program on one core, with its compilation timed
+apart from its run. ``--many K`` also trains K seeds of ours in one program, for
+the ratio per seed-run (SB3's mean seconds per seed over ours' seconds per seed at
+K seeds). Every pool spawns its workers. Per-seed SB3 results are written as they
+finish, so an interrupted run resumes where it stopped::
 
-    python benchmarks/sb3_compare.py --bricks 5 --steps 100000 --seeds 8 --workers 2
+    python benchmarks/sb3_compare.py --bricks 5 --steps 100000 --seeds 8 --many 64 --workers 2
 """
 
 from __future__ import annotations
@@ -27,7 +30,7 @@ from typing import Any
 
 import reverse_rl  # noqa: F401  (the safe XLA flag before any JAX import; registers the ids)
 
-SEEDS = [100 * (i + 1) for i in range(16)]
+SEEDS = [100 * (i + 1) for i in range(256)]
 SPAWN = multiprocessing.get_context("spawn")
 """Every pool starts fresh interpreters: a child forked after JAX or torch started can hang
 forever in XLA compilation."""
@@ -39,7 +42,8 @@ def _pin(core: int | None) -> None:
         os.sched_setaffinity(0, {cores[core % len(cores)]})
 
 
-def run_sb3(bricks: str, steps: int, seed: int, core: int | None) -> dict[str, Any]:
+def run_sb3(bricks: str, steps: int, seed: int, core: int | None, n_steps: int = 2048
+            ) -> dict[str, Any]:  # fmt: skip
     """One SB3 PPO run (defaults = the paper's) and its final deterministic evaluation."""
     _pin(core)
     import gymnasium as gym
@@ -50,7 +54,7 @@ def run_sb3(bricks: str, steps: int, seed: int, core: int | None) -> dict[str, A
     torch.set_num_threads(1)
     env = gym.make("reverse_rl/BrickAssembly-v0", structure=bricks)
     start = time.perf_counter()
-    model = PPO("MlpPolicy", env, seed=seed, device="cpu", verbose=0)
+    model = PPO("MlpPolicy", env, n_steps=n_steps, seed=seed, device="cpu", verbose=0)
     model.learn(total_timesteps=steps)
     wall = time.perf_counter() - start
     eval_env = gym.make("reverse_rl/BrickAssembly-v0", structure=bricks)
@@ -65,26 +69,38 @@ def run_sb3(bricks: str, steps: int, seed: int, core: int | None) -> dict[str, A
     }
 
 
-def run_ours(bricks: str, steps: int, seeds: list[int], core: int | None) -> dict[str, Any]:
-    """Our ``paper`` preset, every seed in one jitted, vmapped program (compile included)."""
+def run_ours(bricks: str, steps: int, seeds: list[int], core: int | None,
+             n_steps: int = 2048) -> dict[str, Any]:  # fmt: skip
+    """Our ``paper`` preset's learner (SB3's defaults), every seed in one jitted, vmapped
+    program; the seconds to set up, to compile and to run are reported apart."""
     _pin(core)
     import jax
     import numpy as np
 
     from reverse_rl.agents.config import PPOConfig
     from reverse_rl.agents.ppo import make_train
+    from reverse_rl.agents.trainer import batch_trainer, compile_batched
     from reverse_rl.env import make
 
     start = time.perf_counter()
     env, params = make("assembly", bricks)
-    trainer = make_train(PPOConfig(total_timesteps=steps), env, params)
-    keys = jax.numpy.stack([jax.random.key(s) for s in seeds])
-    _, _, finals = trainer(keys)
+    trainer = make_train(PPOConfig(total_timesteps=steps, num_steps=n_steps), env, params)
+    runner = trainer.init(jax.numpy.stack([jax.random.key(s) for s in seeds]))
+    trainers = batch_trainer(trainer, len(seeds))
+    jax.block_until_ready(runner)
+    compiling = time.perf_counter()
+    program = compile_batched(trainers, runner, trainer.config.num_updates)
+    running = time.perf_counter()
+    _, _, finals = program(trainers, runner)
     jax.block_until_ready(finals)
-    wall = time.perf_counter() - start
+    done = time.perf_counter()
     stats = jax.device_get(finals["assembly"])
     return {
-        "wall_seconds": wall,
+        "seeds": len(seeds),
+        "wall_seconds": done - start,
+        "setup_seconds": compiling - start,
+        "compile_seconds": running - compiling,
+        "run_seconds": done - running,
         "per_seed": [
             {"seed": s, "return_normalized": np.asarray(stats.return_normalized[i]).tolist(),
              "episode_length": np.asarray(stats.length[i]).astype(int).tolist()}
@@ -127,58 +143,114 @@ def machine() -> dict[str, Any]:
     return {**runs.versions(extra), **runs.machine()}
 
 
+def _mean(values: list[float]) -> float:
+    return sum(values) / len(values)
+
+
+def _ratio(sb3_per_seed: float | None, ours: dict[str, Any] | None) -> dict[str, Any] | None:
+    """SB3's seconds per seed-run over ours', with and without our compilation."""
+    if sb3_per_seed is None or ours is None:
+        return None
+    n = ours["seeds"]
+    return {
+        "seeds": n,
+        "ours_wall_seconds": round(ours["wall_seconds"], 2),
+        "ours_compile_seconds": round(ours["compile_seconds"], 2),
+        "ours_run_seconds": round(ours["run_seconds"], 2),
+        "sb3_seconds_for_as_many_seeds": round(sb3_per_seed * n, 1),
+        "ratio": round(sb3_per_seed * n / ours["wall_seconds"], 1),
+        "ratio_without_compilation": round(
+            sb3_per_seed * n / (ours["wall_seconds"] - ours["compile_seconds"]), 1
+        ),
+    }
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--bricks", default="5", choices=["5", "10"])
     parser.add_argument("--steps", type=int, default=100_000)
-    parser.add_argument("--seeds", type=int, default=8)
+    parser.add_argument("--seeds", type=int, default=8, help="seeds of SB3 and of ours")
+    parser.add_argument(
+        "--many",
+        type=int,
+        default=0,
+        help="also train this many seeds of ours in one program (0: no)",
+    )
+    parser.add_argument(
+        "--n-steps",
+        type=int,
+        default=2048,
+        help="steps per rollout of both learners (SB3's n_steps)",
+    )
     parser.add_argument("--workers", type=int, default=2, help="SB3 processes (one core each)")
     parser.add_argument("--out", default=None, help="JSON path (default benchmarks/results/)")
     parser.add_argument("--skip-sb3", action="store_true", help="reuse SB3 results in --out")
-    args = parser.parse_args(argv)
-    if not 1 <= args.seeds <= len(SEEDS):
-        parser.error(f"--seeds must be 1..{len(SEEDS)}")
+    parser.add_argument("--skip-fast", action="store_true", help="leave out the fast preset")
+    args = parser.parse_args(argv)  # fmt: skip
+    if not 1 <= args.seeds <= len(SEEDS) or not 0 <= args.many <= len(SEEDS):
+        parser.error(f"--seeds must be 1..{len(SEEDS)} and --many 0..{len(SEEDS)}")
+    if args.steps < 1 or args.workers < 1 or args.n_steps < 64 or args.n_steps % 64:
+        parser.error("--steps and --workers must be positive, --n-steps a multiple of 64")
     out = Path(args.out or f"benchmarks/results/sb3_compare_{args.bricks}.json")
     seeds = SEEDS[: args.seeds]
     from reverse_rl.io import atomic_write_text
 
+    config = {"bricks": args.bricks, "steps": args.steps, "n_steps": args.n_steps}
     data: dict[str, Any] = json.loads(out.read_text()) if out.is_file() else {}
-    if data.get("config") != {"bricks": args.bricks, "steps": args.steps}:
-        data = {"config": {"bricks": args.bricks, "steps": args.steps}, "sb3": {}}
-    data["command"] = "python benchmarks/sb3_compare.py " + " ".join(sys.argv[1:])
+    if data.get("config") != config:
+        data = {"config": config, "sb3": {}}
+    data["command"] = "python benchmarks/sb3_compare.py " + " ".join(
+        sys.argv[1:] if argv is None else argv
+    )
     data["machine"] = machine()
 
     todo = [s for s in seeds if str(s) not in data["sb3"]]
     if todo and not args.skip_sb3:
         with ProcessPoolExecutor(max_workers=args.workers, mp_context=SPAWN) as pool:
-            futures = {pool.submit(run_sb3, args.bricks, args.steps, s, i % args.workers): s
-                       for i, s in enumerate(todo)}  # fmt: skip
+            futures = {pool.submit(run_sb3, args.bricks, args.steps, s, i % args.workers,
+                                   args.n_steps): s for i, s in enumerate(todo)}  # fmt: skip
             for fut, seed in futures.items():
                 data["sb3"][str(seed)] = fut.result()
                 atomic_write_text(out, json.dumps(data, indent=1))
                 print(f"sb3 seed {seed}: {data['sb3'][str(seed)]['wall_seconds']:.1f} s",
                       flush=True)  # fmt: skip
-    with ProcessPoolExecutor(max_workers=1, mp_context=SPAWN) as pool:
-        data["ours"] = pool.submit(run_ours, args.bricks, args.steps, seeds, 0).result()
-    with ProcessPoolExecutor(max_workers=1, mp_context=SPAWN) as pool:
-        data["fast"] = pool.submit(run_fast, args.bricks, seeds, 0).result()
-    sb3_total = sum(data["sb3"][str(s)]["wall_seconds"] for s in seeds if str(s) in data["sb3"])
+    # Each of ours in a fresh process: nothing compiled by one is reused by the next.
+    ours_runs = [("ours", seeds)] + ([("ours_many", SEEDS[: args.many])] if args.many else [])
+    for name, run_seeds in ours_runs:
+        with ProcessPoolExecutor(max_workers=1, mp_context=SPAWN) as pool:
+            data[name] = pool.submit(run_ours, args.bricks, args.steps, run_seeds, 0,
+                                     args.n_steps).result()  # fmt: skip
+        ours = data[name]
+        print(
+            f"ours, {ours['seeds']} seeds: {ours['wall_seconds']:.1f} s (compile "
+            f"{ours['compile_seconds']:.1f} s, run {ours['run_seconds']:.1f} s)",
+            flush=True,
+        )
+    if not args.many:
+        data.pop("ours_many", None)  # from an earlier run with other seeds
+    if not args.skip_fast:
+        with ProcessPoolExecutor(max_workers=1, mp_context=SPAWN) as pool:
+            data["fast"] = pool.submit(run_fast, args.bricks, seeds, 0).result()
     done = [s for s in seeds if str(s) in data["sb3"]]
+    sb3_total = sum(data["sb3"][str(s)]["wall_seconds"] for s in done)
+    per_seed = sb3_total / len(done) if done else None
     data["summary"] = {
-        "seeds": len(done),
+        "sb3_seeds": len(done),
         "sb3_wall_seconds_one_core": round(sb3_total, 1),
-        "ours_wall_seconds_one_core": round(data["ours"]["wall_seconds"], 1),
-        "ratio": round(sb3_total / data["ours"]["wall_seconds"], 1) if done else None,
-        "fast_env_steps_per_second": round(data["fast"]["env_steps_per_second"]),
-        "fast_solved_seeds": data["fast"]["solved_seeds"],
+        "sb3_seconds_per_seed": round(per_seed, 2) if per_seed else None,
+        "at_seeds": _ratio(per_seed, data["ours"]),
+        "at_many": _ratio(per_seed, data.get("ours_many")),
     }
+    if "fast" in data and not args.skip_fast:
+        data["summary"]["fast_env_steps_per_second"] = round(data["fast"]["env_steps_per_second"])
+        data["summary"]["fast_solved_seeds"] = data["fast"]["solved_seeds"]
     atomic_write_text(out, json.dumps(data, indent=1))
-    print(json.dumps(data["summary"]))
+    print(json.dumps(data["summary"], indent=1))
     for s in seeds:
         ours = next(p for p in data["ours"]["per_seed"] if p["seed"] == s)
         theirs = data["sb3"].get(str(s))
-        sb3_ret = f"{sum(theirs['return_normalized']) / 10:.2f}" if theirs else "-"
-        print(f"seed {s}: sb3 {sb3_ret}  ours {sum(ours['return_normalized']) / 10:.2f}")
+        sb3_ret = f"{_mean(theirs['return_normalized']):.2f}" if theirs else "-"
+        print(f"seed {s}: sb3 {sb3_ret}  ours {_mean(ours['return_normalized']):.2f}")
     return 0
 
 

@@ -14,6 +14,7 @@ pytest.importorskip("stable_baselines3")
 ROOT = Path(__file__).resolve().parents[1]
 
 
+@pytest.mark.slow  # about 50 CPU seconds: three fresh interpreters, two compilations
 def test_sb3_compare_runs_both_learners_in_spawned_pools(tmp_path):
     # A worker forked after JAX started once hung in XLA compilation here; every pool
     # of the script spawns, and its command line is the one a user types.

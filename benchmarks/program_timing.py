@@ -1,0 +1,120 @@
+"""Each program of ``rrl reproduce``: seconds to set up, lower, compile and run, apart.
+
+For every group of experiments that shares a compiled program (as ``rrl reproduce``
+groups them), the trainers are built and their parameters initialized (``setup``),
+the program is lowered to StableHLO (``lower``) and compiled by XLA (``compile``),
+then run to the end with the final evaluations (``run``). Each phase is reported in
+wall seconds and in this process's CPU seconds: on a machine that other jobs share,
+wall times grow with their load while CPU seconds mostly do not. Programs run one
+after another in this one process, on one core (``--core``), with no compilation
+cache; the StableHLO text's line count says how big each program is::
+
+    python benchmarks/program_timing.py --preset fast
+    python benchmarks/program_timing.py --preset paper --only ppo-10
+
+``rrl reproduce`` prints the same phases per program as it trains (on two workers).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import reverse_rl  # noqa: F401  (the safe XLA flag before any JAX import)
+
+TARGETS = ("table1", "updates")
+
+
+def _clock() -> tuple[float, float]:
+    return time.perf_counter(), time.process_time()
+
+
+def time_group(group: list[Any]) -> dict[str, Any]:
+    """The phases of one group's program, in wall and CPU seconds."""
+    import jax
+
+    from reverse_rl.agents.trainer import _run_batched
+    from reverse_rl.experiments import driver
+    from reverse_rl.experiments.factory import build_trainer
+
+    marks = [_clock()]
+    trainers = [build_trainer(exp.train_config(), max_bricks=exp.max_bricks) for exp in group]
+    batched, runner = driver.start_runs(trainers, group[0].seeds)
+    jax.block_until_ready(runner)
+    marks.append(_clock())
+    lowered = _run_batched.lower(batched, runner, int(trainers[0].config.num_updates))
+    marks.append(_clock())
+    program = lowered.compile()
+    marks.append(_clock())
+    jax.block_until_ready(program(batched, runner))
+    marks.append(_clock())
+    phases = ("setup", "lower", "compile", "run")
+    return {
+        "experiments": [exp.name for exp in group],
+        "runs": len(group) * len(group[0].seeds),
+        "updates": int(trainers[0].config.num_updates),
+        "wall_seconds": {p: round(marks[i + 1][0] - marks[i][0], 2) for i, p in enumerate(phases)},
+        "cpu_seconds": {p: round(marks[i + 1][1] - marks[i][1], 2) for i, p in enumerate(phases)},
+        "stablehlo_lines": lowered.as_text().count("\n"),
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--preset", default="fast", choices=["fast", "paper"])
+    parser.add_argument("--what", default="table1", choices=TARGETS)
+    parser.add_argument("--seeds", type=int, default=8)
+    parser.add_argument("--only", default="", help="only groups with an experiment of this name")
+    parser.add_argument("--core", type=int, default=0, help="the core to pin to (-1: none)")
+    parser.add_argument("--out", default=None, help="also write the rows to this JSON file")
+    args = parser.parse_args(argv)
+    if args.seeds < 1:
+        parser.error(f"--seeds must be at least 1, got {args.seeds}")
+    from reverse_rl.experiments.experiment import (
+        group_experiments,
+        seed_values,
+        table1_experiments,
+        update_experiments,
+    )
+
+    make = table1_experiments if args.what == "table1" else update_experiments
+    groups = group_experiments(make(args.preset, seed_values(args.seeds)))
+    groups = [g for g in groups if not args.only or any(e.name == args.only for e in g)]
+    if not groups:
+        parser.error(f"--only {args.only}: no experiment of that name")
+    if args.core >= 0 and hasattr(os, "sched_setaffinity"):
+        cores = sorted(os.sched_getaffinity(0))
+        os.sched_setaffinity(0, {cores[args.core % len(cores)]})
+    from reverse_rl.experiments.reproduce import versions
+
+    rows = []
+    for group in groups:
+        row = time_group(group)
+        rows.append(row)
+        w, c = row["wall_seconds"], row["cpu_seconds"]
+        print(f"{', '.join(row['experiments'])}: compile {w['compile']:.1f} s "
+              f"(cpu {c['lower'] + c['compile']:.1f} s with lowering), run {w['run']:.1f} s "
+              f"(cpu {c['run']:.1f} s), setup {w['setup']:.1f} s; "
+              f"{row['stablehlo_lines']} StableHLO lines", flush=True)  # fmt: skip
+    if args.out:
+        from reverse_rl.io import atomic_write_text
+
+        load = os.getloadavg()[0] if hasattr(os, "getloadavg") else None
+        summary = {
+            "command": "python benchmarks/program_timing.py " + " ".join(
+                sys.argv[1:] if argv is None else argv),
+            "load_average_at_end": load,
+            "programs": rows,
+            "versions": versions(),
+        }  # fmt: skip
+        atomic_write_text(Path(args.out), json.dumps(summary, indent=1) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -149,7 +149,11 @@ def _total(
     config: PPOConfig,
 ) -> tuple[jax.Array, dict[str, jax.Array]]:
     """The weighted sum of the three terms, and the metrics every loss reports."""
-    loss = policy_loss + config.vf_coef * value_loss - config.ent_coef * entropy
+    loss = policy_loss + config.vf_coef * value_loss
+    # Without a bonus the entropy is only reported: leaving it out of the loss spares
+    # the gradient its backward pass (a zero times it added nothing to any gradient).
+    if config.ent_coef:
+        loss = loss - config.ent_coef * entropy
     return loss, {
         "losses/policy_loss": policy_loss,
         "losses/value_loss": value_loss,

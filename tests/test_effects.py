@@ -351,8 +351,9 @@ def test_without_effects_the_key_changes_nothing():
     rng = np.random.default_rng(0)
     for direction in ("assembly", "disassembly"):
         env, step, params = task(direction, structure, "physical")
-        (s1, t1), (s2, _) = (env.reset(jax.random.key(k), params) for k in (1, 2))
-        assert not (np.asarray(s1.key) == np.asarray(s2.key)).all()
+        s1, t1 = env.reset(jax.random.key(1), params)
+        assert not np.asarray(s1.key).any(), "nothing draws from the key: it is left zero"
+        s2 = s1.replace(key=jax.random.key_data(jax.random.key(2)))  # as if it were random
         for _ in range(25):
             allowed = np.argwhere(np.asarray(t1.observation.action_mask))
             action = jnp.asarray(allowed[rng.integers(len(allowed))], dtype=jnp.int32)

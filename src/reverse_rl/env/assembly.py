@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-import jax
+import dataclasses
+
 import jax.numpy as jnp
 
 from reverse_rl.env import rules as R
@@ -57,12 +58,15 @@ class AssemblyEnv(BrickEnv):
         brick, target, position = action[0], action[1], action[2]
         repair = (brick == target) & (position == 0)
         if draws is None:
-            lands, where = True, position
+            lands, where = xp.asarray(True), position
         else:
             lands, where = R.slip_outcome(state, params, target, position, draws, self.rules)
-        placed = R.place(state, brick, target, where)
-        taken = R.remove(state, brick)
-        nxt = jax.tree.map(lambda a, b: xp.where(repair, a, b), taken, placed)
+        # A repair is never a placement (a brick is never its own target): one or the other.
+        nxt = dataclasses.replace(
+            state,
+            parent=R._set(state.parent, brick, xp.where(repair, -1, target)),
+            position=R._set(state.position, brick, xp.where(repair, -1, where)),
+        )
         gain = xp.where(
             repair, -R.at_goal(state, params)[brick].astype(xp.int32), (where == position) * 1
         ).astype(xp.int32)

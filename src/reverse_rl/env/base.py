@@ -151,8 +151,11 @@ class BrickEnv:
 
     def start(self, params: EnvParams, key: Array) -> State:
         """The initial state of an episode reset with ``key``: its ``State.key`` is
-        :func:`rules.episode_key` of it (what ``reset`` and ``AutoReset`` use)."""
-        return dataclasses.replace(self.initial_state(params), key=R.episode_key(key))
+        :func:`rules.episode_key` of it where the world has effects, zeros (nothing
+        draws from it) where it has none (what ``reset`` and ``AutoReset`` use)."""
+        state = self.initial_state(params)
+        key = R.when(R.effects_on(params), lambda: R.episode_key(key), lambda: state.key)
+        return dataclasses.replace(state, key=key)
 
     def reset(self, key: Array, params: EnvParams) -> tuple[State, TimeStep]:
         """Start an episode. The episode's effects draw from ``key`` (see
@@ -198,8 +201,13 @@ class BrickEnv:
         upper = jnp.array(self.action_shape, dtype=jnp.int32)
         in_range = ((action >= 0) & (action < upper)).all()
         safe = jnp.clip(action, 0, upper - 1)
-        draws = R.effect_draws(state.key, state.step_count)
-        moved, lands, removed, gain = self.act(state, safe, params, draws)
+        # Without effects (parameters shared by every environment, as in training) the
+        # branch skips the draws and the effects' rules altogether.
+        moved, lands, removed, gain = R.when(
+            R.effects_on(params),
+            lambda: self.act(state, safe, params, R.effect_draws(state.key, state.step_count)),
+            lambda: self.act(state, safe, params),
+        )
         effective = self.can_act(state, safe, params) & in_range & lands
         next_state = jax.tree.map(lambda a, b: jnp.where(effective, a, b), moved, state)
         next_state = next_state.replace(step_count=state.step_count + 1)

@@ -54,14 +54,13 @@ class DisassemblyEnv(BrickEnv):
         everything resting on it (:func:`rules.sub_assembly`)."""
         xp = R.array_namespace(state.parent)
         brick = action[0]
-        if draws is None:
-            taken, lands = xp.arange(self.max_bricks) == brick, True
-        else:
-            taken = R.sub_assembly(state, params, brick, self.rules)
-            dragged = R.carried(state, params, self.rules)[brick]
-            lands = ~dragged | (draws[0] < params.drag)
-        gain = taken.sum().astype(xp.int32)
-        return R.remove_all(state, taken), lands, taken, gain
+        if draws is None:  # a plain removal
+            taken = xp.arange(self.max_bricks) == brick
+            return R.remove(state, brick), xp.asarray(True), taken, xp.asarray(1, dtype=xp.int32)
+        taken = R.sub_assembly(state, params, brick, self.rules)
+        dragged = taken.sum() > 1
+        lands = ~dragged | (draws[0] < params.drag)
+        return R.remove_all(state, taken), lands, taken, taken.sum().astype(xp.int32)
 
     def feasible_mask(self, state: State, params: EnvParams) -> Array:
         """Removable bricks at their current connection (see :func:`rules.removal_mask`)."""

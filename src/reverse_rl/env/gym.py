@@ -167,8 +167,13 @@ class BrickGymEnv(gymnasium.Env[np.ndarray, np.ndarray]):
     def _state_key(self) -> np.ndarray:
         """``State.key`` of this episode, as the core's ``reset`` sets it."""
         if self._episode_key is None:
-            key = self.key if self._episode == 0 else jax.random.fold_in(self.key, self._episode)
-            self._episode_key = np.asarray(R.episode_key(key))
+            if not self._effects:  # nothing draws from it, and the core leaves it zero
+                self._episode_key = self._initial.key
+            else:
+                key = (
+                    self.key if self._episode == 0 else jax.random.fold_in(self.key, self._episode)
+                )
+                self._episode_key = np.asarray(R.episode_key(key))
         return self._episode_key
 
     def _facts(self, board: State) -> _Facts:
@@ -198,7 +203,7 @@ class BrickGymEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         effective, gain = before.effective[action], 1
         if effective:
             draws = None
-            if core.chancy(before.board, action, params):  # never without effects
+            if self._effects and core.chancy(before.board, action, params):
                 draws = np.asarray(_effect_draws(self._state_key(), self._steps))
             board, lands, removed, gain = core.act(before.board, action, params, draws)
             effective, gain = bool(lands), int(gain)

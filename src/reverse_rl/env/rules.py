@@ -36,13 +36,47 @@ from reverse_rl.geometry import overlap, stud_x
 from reverse_rl.rulesets import PHYSICAL, REFERENCE, RULE_SETS, RuleSet, rule_set
 
 __all__ = [
-    "MASKS", "PHYSICAL", "REFERENCE", "RULE_SETS", "RuleSet", "array_namespace", "at_goal",
-    "brick_rows", "brick_x", "can_drag", "can_place", "can_remove", "can_repair", "carried",
-    "carries", "effect_draws", "episode_key", "features", "has_children", "in_structure",
-    "is_complete", "is_disassembled", "movable", "movable_bricks", "never_empty", "no_draws",
-    "occupied_slots", "place", "placement_mask", "real_bricks", "removal_mask", "remove",
-    "remove_all", "resting", "rule_set", "slip_outcome", "slot_free", "state_from_features",
-    "step_reward", "sub_assembly",
+    "MASKS",
+    "PHYSICAL",
+    "REFERENCE",
+    "RULE_SETS",
+    "RuleSet",
+    "array_namespace",
+    "at_goal",
+    "brick_rows",
+    "brick_x",
+    "can_drag",
+    "can_place",
+    "can_remove",
+    "can_repair",
+    "carried",
+    "carries",
+    "effect_draws",
+    "effects_on",
+    "episode_key",
+    "features",
+    "has_children",
+    "in_structure",
+    "is_complete",
+    "is_disassembled",
+    "movable",
+    "movable_bricks",
+    "never_empty",
+    "occupied_slots",
+    "place",
+    "placement_mask",
+    "real_bricks",
+    "removal_mask",
+    "remove",
+    "remove_all",
+    "resting",
+    "rule_set",
+    "slip_outcome",
+    "slot_free",
+    "state_from_features",
+    "step_reward",
+    "sub_assembly",
+    "when",
 ]  # fmt: skip
 
 MASKS = ("none", "brick", "feasible")
@@ -55,6 +89,32 @@ def array_namespace(array: Any) -> Any:
     """The array module of ``array``: numpy for numpy arrays (the face's host
     path), ``jax.numpy`` for everything else (JAX arrays and tracers)."""
     return np if isinstance(array, np.ndarray) else jnp
+
+
+def _repeat(times: int, body: Any, init: Any) -> Any:
+    """``body`` applied ``times`` times to ``init``: a Python loop on the host, a
+    ``lax.fori_loop`` in the core (one small loop in the program, not ``times``
+    copies of its body)."""
+    if isinstance(init, np.ndarray):
+        for _ in range(times):
+            init = body(init)
+        return init
+    return jax.lax.fori_loop(0, times, lambda _, value: body(value), init)
+
+
+def when(condition: Any, then: Any, otherwise: Any) -> Any:
+    """``then()`` where ``condition`` (a bool []) holds, else ``otherwise()``: a Python
+    branch on the host, ``lax.cond`` in the core, which stays a branch (computing one
+    side only) under ``vmap`` as long as ``condition`` is not batched, as with
+    parameters shared by every environment."""
+    if isinstance(condition, (bool, np.bool_, np.ndarray)):
+        return then() if bool(condition) else otherwise()
+    return jax.lax.cond(condition, then, otherwise)
+
+
+def effects_on(params: EnvParams) -> Array:
+    """bool []: the world has a non-reversible effect (``slip`` or ``drag`` above 0)."""
+    return (params.slip > 0) | (params.drag > 0)
 
 
 def _set(array: Any, index: Any, value: Any) -> Any:
@@ -147,14 +207,21 @@ def brick_x(state: State, params: EnvParams) -> Array:
     """
     xp = array_namespace(state.parent)
     size = state.parent.shape[0]
-    error = xp.where(state.connected, state.position - params.goal_position, 0)
-    shift = error
-    below = xp.maximum(state.parent, 0)  # the base (and loose bricks) add nothing
-    # A chain of parents holds at most N - 1 bricks above the base: N - 2 passes
-    # carry every error to the top.
-    for _ in range(max(size - 2, 0)):
-        shift = error + xp.where(state.connected, shift[below], 0)
-    return (params.goal_x + shift).astype(xp.int32)
+
+    def slipped() -> Array:
+        error = xp.where(state.connected, state.position - params.goal_position, 0)
+        below = xp.maximum(state.parent, 0)  # the base (and loose bricks) add nothing
+        # A chain of parents holds at most N - 1 bricks above the base: N - 2 passes
+        # carry every error to the top.
+        shift = _repeat(
+            max(size - 2, 0),
+            lambda shift: error + xp.where(state.connected, shift[below], 0),
+            error.astype(xp.int32),
+        )
+        return (params.goal_x + shift).astype(xp.int32)
+
+    # Only slips move a brick off its goal's geometry.
+    return when(params.slip > 0, slipped, lambda: params.goal_x.astype(xp.int32))
 
 
 def resting(state: State, params: EnvParams, rules: RuleSet) -> Array:
@@ -192,11 +259,12 @@ def sub_assembly(state: State, params: EnvParams, brick: Array, rules: RuleSet) 
     xp = array_namespace(state.parent)
     size = state.parent.shape[0]
     rests = resting(state, params, rules)
-    taken = xp.arange(size) == brick
     # Every pass reaches one layer higher; N - 1 passes reach the top of any chain.
-    for _ in range(size - 1):
-        taken = taken | (rests & taken[None, :]).any(axis=1)
-    return taken
+    return _repeat(
+        size - 1,
+        lambda taken: taken | (rests & taken[None, :]).any(axis=1),
+        xp.asarray(xp.arange(size) == brick),
+    )
 
 
 def _in_the_way(state: State, params: EnvParams, layer: Array, x: Array, rules: RuleSet) -> Array:
@@ -286,11 +354,6 @@ def effect_draws(key: Array, step_count: Array) -> jax.Array:
     return jax.random.uniform(jax.random.fold_in(base, step_count), (2,), dtype=jnp.float32)
 
 
-def no_draws() -> Array:
-    """float32 [2]: draws under which no effect happens (for a step that reads none)."""
-    return np.ones(2, dtype=np.float32)
-
-
 def episode_key(key: Array) -> jax.Array:
     """uint32 [2]: ``State.key`` of an episode reset with ``key`` (typed or raw): a
     stream of its own, so that a caller who keeps using ``key`` draws other numbers."""
@@ -338,12 +401,8 @@ def can_remove(state: State, params: EnvParams, brick: Array, rules: RuleSet = R
 def can_drag(state: State, params: EnvParams, brick: Array, rules: RuleSet) -> Array:
     """bool []: ``brick`` is connected with bricks resting on it, in a world with drag:
     pulling it takes it off, with everything on it, with chance ``params.drag``."""
-    return (
-        (params.drag > 0)
-        & movable(brick, params)
-        & state.connected[brick]
-        & carried(state, params, rules)[brick]
-    )
+    held = carried(state, params, rules)[brick] if rules.held_by_studs else carries(state, brick)
+    return (params.drag > 0) & movable(brick, params) & state.connected[brick] & held
 
 
 def remove(state: State, brick: Array) -> State:

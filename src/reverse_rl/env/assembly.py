@@ -40,9 +40,12 @@ class AssemblyEnv(BrickEnv):
     def can_act(self, state: State, action: Array, params: EnvParams) -> Array:
         """The placement is the goal's (see :func:`rules.can_place`), or a repair
         (:func:`rules.can_repair`)."""
-        return R.can_place(
-            state, params, action[0], action[1], action[2], self.rules
-        ) | R.can_repair(state, params, action, self.rules)
+        places = R.can_place(state, params, action[0], action[1], action[2], self.rules)
+        return places | R.when(
+            params.slip > 0,
+            lambda: R.can_repair(state, params, action, self.rules),
+            lambda: R.array_namespace(state.parent).zeros_like(places),
+        )
 
     def chancy(self, state: State, action: Array, params: EnvParams) -> Array:
         """A correct placement in a world with slips."""
@@ -80,9 +83,14 @@ class AssemblyEnv(BrickEnv):
     def brick_mask(self, state: State, params: EnvParams) -> Array:
         """Loose bricks (the reference's assembly mask), and with slips the bricks that
         a repair can take off."""
-        ids = R.array_namespace(state.parent).arange(self.max_bricks)
-        repairable = (params.slip > 0) & R.can_remove(state, params, ids, self.rules)
-        return (R.movable_bricks(params, self.max_bricks) & ~state.connected) | repairable
+        xp = R.array_namespace(state.parent)
+        loose = R.movable_bricks(params, self.max_bricks) & ~state.connected
+        repairable = R.when(
+            params.slip > 0,
+            lambda: R.can_remove(state, params, xp.arange(self.max_bricks), self.rules),
+            lambda: xp.zeros_like(loose),
+        )
+        return loose | repairable
 
     def is_done_state(self, state: State, params: EnvParams) -> Array:
         """The structure is complete."""

@@ -102,7 +102,7 @@ class BrickEnv:
         placed = next_state.connected[brick]
         parent = xp.where(placed, next_state.parent[brick], state.parent[brick])
         position = xp.where(placed, next_state.position[brick], state.position[brick])
-        return xp.stack([xp.asarray(brick), parent, position]).astype(xp.int32)
+        return xp.asarray([brick, parent, position], dtype=xp.int32)
 
     def feasible_mask(self, state: State, params: EnvParams) -> Array:
         """bool [N, N, P]: the joint mask of physically possible actions."""

@@ -39,8 +39,11 @@ class DisassemblyEnv(BrickEnv):
     def can_act(self, state: State, action: Array, params: EnvParams) -> Array:
         """Nothing rests on the brick (see :func:`rules.can_remove`), or, with drag,
         something does (:func:`rules.can_drag`)."""
-        return R.can_remove(state, params, action[0], self.rules) | R.can_drag(
-            state, params, action[0], self.rules
+        removes = R.can_remove(state, params, action[0], self.rules)
+        return removes | R.when(
+            params.drag > 0,
+            lambda: R.can_drag(state, params, action[0], self.rules),
+            lambda: R.array_namespace(state.parent).zeros_like(removes),
         )
 
     def chancy(self, state: State, action: Array, params: EnvParams) -> Array:

@@ -454,9 +454,13 @@ def placement_mask(state: State, params: EnvParams, rules: RuleSet) -> Array:
         & not_self[:, :, None]
         & slot_ok[None, :, :]
     )
-    repairable = (params.slip > 0) & can_remove(state, params, xp.arange(size), rules)
-    first = xp.arange(NUM_POSITIONS) == 0
-    return mask | (repairable[:, None, None] & ~not_self[:, :, None] & first[None, None, :])
+
+    def with_repairs() -> Array:
+        repairable = can_remove(state, params, xp.arange(size), rules)
+        first = xp.arange(NUM_POSITIONS) == 0
+        return mask | (repairable[:, None, None] & ~not_self[:, :, None] & first[None, None, :])
+
+    return when(params.slip > 0, with_repairs, lambda: mask)
 
 
 def removal_mask(state: State, params: EnvParams, rules: RuleSet = REFERENCE) -> Array:

@@ -127,9 +127,12 @@ def restart(
     evaluation run on them leaves them; the cut episodes are not counted as finished."""
 
     def one(state: AutoResetState, hit: jax.Array) -> AutoResetState:
+        # The fresh episode starts as the wrapper's own auto-reset would start it, so
+        # that a world with effects draws new chances; the key advances per episode.
         fresh = dataclasses.replace(
-            state, env_state=env.initial_state(env_params),
+            state, env_state=env.env.start(env_params, state.key),
             episode_return=jnp.float32(0.0), episode_length=jnp.int32(0),
+            key=jax.random.split(state.key)[0],
         )  # fmt: skip
         return jax.tree.map(lambda a, b: jnp.where(hit, a, b), fresh, state)
 

@@ -15,6 +15,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from reverse_rl.env.bank import StructureBank
 from reverse_rl.env.base import BrickEnv
 from reverse_rl.env.types import EnvParams, Observation
 
@@ -42,8 +43,14 @@ def normalized(total_reward: jax.Array, params: EnvParams) -> jax.Array:
     return total_reward / (params.reward * (params.n_bricks - 1).astype(jnp.float32))
 
 
-def run_episode(env: BrickEnv, params: EnvParams, policy: Policy, key: jax.Array) -> EpisodeStats:
-    """Play one episode to its end (at most ``params.max_steps`` decisions)."""
+def run_episode(
+    env: BrickEnv, params: EnvParams | StructureBank, policy: Policy, key: jax.Array
+) -> EpisodeStats:
+    """Play one episode to its end (at most ``params.max_steps`` decisions); given a
+    bank, on a structure drawn from it."""
+    if isinstance(params, StructureBank):
+        key, draw_key = jax.random.split(key)
+        params = params.draw(draw_key)
     reset_key, key = jax.random.split(key)
     state, ts = env.reset(reset_key, params)
 
@@ -68,9 +75,10 @@ def run_episode(env: BrickEnv, params: EnvParams, policy: Policy, key: jax.Array
 
 
 def evaluate(
-    env: BrickEnv, params: EnvParams, policy: Policy, key: jax.Array, episodes: int
+    env: BrickEnv, params: EnvParams | StructureBank, policy: Policy, key: jax.Array, episodes: int
 ) -> EpisodeStats:
-    """``episodes`` episodes in parallel; fields have shape ``[episodes]``."""
+    """``episodes`` episodes in parallel (each on its own draw from a bank); fields have
+    shape ``[episodes]``."""
     keys = jax.random.split(key, episodes)
     return jax.vmap(lambda k: run_episode(env, params, policy, k))(keys)
 

@@ -17,6 +17,8 @@ REVERSALS = ("corrected", "reference")
 """Reverse RL's reversal: the corrected one, or the published one (an ablation)."""
 SIDE_CHANNELS = ("every_step", "removals")
 """What the published reversal's side channel reported (:attr:`RRLConfig.side_channel`)."""
+NETWORKS = ("mlp", "entity", "entity-state")
+"""Actor-critic networks (see :class:`reverse_rl.agents.networks.PolicySpec`)."""
 TIMEOUTS = ("bootstrap", "terminal")
 """What a learner makes of an episode cut by the step limit (:attr:`PPOConfig.timeouts`)."""
 
@@ -74,6 +76,11 @@ class PPOConfig:
     """Hidden activation: ``tanh`` or ``relu``."""
     head: str = "factorized"
     """Action head: ``factorized`` (SB3 MultiDiscrete), ``joint``, ``autoregressive``, ``brick``."""
+    network: str = "mlp"
+    """Actor-critic: ``mlp`` (SB3's layout, over the flat observation) or ``entity`` (a
+    graph network over one token per brick with pointer heads, reading the goal in the
+    observation, for any number of bricks; heads ``autoregressive`` or ``brick``).
+    ``entity-state`` is the entity network blind to the goal."""
     eval_episodes: int = 10
     """Deterministic episodes of the final evaluation."""
 
@@ -118,6 +125,13 @@ class PPOConfig:
             raise ValueError(f"activation must be tanh or relu, got {self.activation!r}")
         if self.head not in HEADS:
             raise ValueError(f"unknown head kind {self.head!r}; expected one of {sorted(HEADS)}")
+        if self.network not in NETWORKS:
+            raise ValueError(f"network must be one of {', '.join(NETWORKS)}, got {self.network!r}")
+        if self.network != "mlp" and self.head not in ("autoregressive", "brick"):
+            raise ValueError(
+                f"the {self.network} network's pointer heads are autoregressive or brick, "
+                f"got head {self.head!r}"
+            )
         if self.eval_on_train_env < 0:
             raise ValueError(
                 f"eval_on_train_env must be 0 (never) or positive, got {self.eval_on_train_env}"
@@ -172,11 +186,17 @@ class RRLConfig:
     def learner_config(self, direction: str) -> PPOConfig:
         """The PPO config of one learner: the shared one with its head."""
         head = self.disassembly_head if direction == "disassembly" else self.assembly_head
-        return dataclasses.replace(self.ppo, head=head)
+        network = self.ppo.network
+        if network == "entity" and direction == "disassembly":
+            network = "entity-state"  # taking apart needs no target: the same encoder, blind
+        return dataclasses.replace(self.ppo, head=head, network=network)
 
     def validate(self) -> None:
         """Raise ``ValueError`` naming the first field whose value cannot work."""
         self.ppo.validate()
+        if self.ppo.network != "mlp":
+            for direction in ("disassembly", "assembly"):
+                self.learner_config(direction).validate()
         if self.disassembly_head not in ("factorized", "brick", "joint", "autoregressive"):
             raise ValueError(f"unknown disassembly_head {self.disassembly_head!r}")
         if self.assembly_head not in ("factorized", "joint", "autoregressive"):

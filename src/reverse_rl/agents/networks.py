@@ -149,13 +149,48 @@ class PolicySpec:
     """Hidden widths."""
     activation: str
     """Hidden activation."""
+    network: str = "mlp"
+    """``mlp`` (:class:`ActorCritic`), ``entity`` (the per-brick graph network of
+    :mod:`reverse_rl.agents.entity`, reading the goal-conditioned observation) or
+    ``entity-state`` (the same, blind to the goal columns)."""
 
     @classmethod
     def of(cls, config: PPOConfig, max_bricks: int) -> PolicySpec:
         """The spec of a learner trained with ``config`` on ``max_bricks`` bricks."""
-        return cls(config.head, max_bricks, tuple(config.hidden), config.activation)
+        return cls(config.head, max_bricks, tuple(config.hidden), config.activation,
+                   config.network)  # fmt: skip
+
+    @property
+    def any_size(self) -> bool:
+        """Whether the parameters fit every number of bricks (the entity networks')."""
+        return self.network != "mlp"
+
+    @property
+    def feature_size(self) -> int:
+        """Length of the observation the network reads: 3 numbers per brick, 6 with the
+        goal (the entity networks read the goal-conditioned observation)."""
+        from reverse_rl.env.rules import GOAL_FEATURES
+
+        return (GOAL_FEATURES if self.any_size else 3) * self.max_bricks
+
+    def resized(self, max_bricks: int) -> PolicySpec:
+        """The same policy at another size (for networks of :attr:`any_size`)."""
+        if not self.any_size and max_bricks != self.max_bricks:
+            raise ValueError(f"an {self.network} policy is built for {self.max_bricks} bricks")
+        return dataclasses.replace(self, max_bricks=max_bricks)
 
     def build(self) -> tuple[ActorCritic, ActionHead]:
         """The network and head."""
         head = make_head(self.head, self.max_bricks)
+        if self.network in ("entity", "entity-state"):
+            from reverse_rl.agents.entity import EntityActorCritic
+
+            use_goal = self.network == "entity"
+            entity = EntityActorCritic(
+                head.num_logits, self.hidden, self.activation, head=self.head, use_goal=use_goal
+            )
+            return entity, head
+        if self.network != "mlp":
+            raise ValueError(f"unknown network {self.network!r}; choose mlp, entity or "
+                             "entity-state")  # fmt: skip
         return ActorCritic(head.num_logits, self.hidden, self.activation), head

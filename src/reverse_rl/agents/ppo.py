@@ -41,8 +41,8 @@ from reverse_rl.agents.rollout import (
     rollout_metrics,
 )
 from reverse_rl.agents.trainer import LearnerInit, RunnerBase, TrainerBase
+from reverse_rl.env.bank import Tasks
 from reverse_rl.env.base import BrickEnv
-from reverse_rl.env.types import EnvParams
 from reverse_rl.env.wrappers import AutoReset
 from reverse_rl.evaluation import EpisodeStats, Policy, eval_metrics, evaluate, run_episode
 
@@ -178,7 +178,7 @@ class Learner:
     def init(self, keys: jax.Array) -> LearnerState:
         """Initial states for keys ``[S]``, stacked ``[S]``: parameters made eagerly,
         one seed at a time (never inside a vmapped jit)."""
-        params = init_params_batched(self.network, keys, 3 * self.max_bricks)
+        params = init_params_batched(self.network, keys, self.spec.feature_size)
         opt_state = jax.vmap(lambda p: init_opt_state(self.optimizer, p))(params)
         return LearnerState(params, opt_state)
 
@@ -187,7 +187,7 @@ class Learner:
         return greedy_policy(self.network, self.head, params)
 
     def evaluate(
-        self, params: Any, env: BrickEnv, env_params: EnvParams, key: jax.Array, episodes: int
+        self, params: Any, env: BrickEnv, env_params: Tasks, key: jax.Array, episodes: int
     ) -> EpisodeStats:
         """``episodes`` deterministic episodes of the greedy policy on ``env``."""
         return evaluate(env, env_params, self.policy(params), key, episodes)
@@ -232,7 +232,7 @@ class Learner:
         state: LearnerState,
         runner: RunnerT,
         env: AutoReset,
-        env_params: EnvParams,
+        env_params: Tasks,
         rollout_key: jax.Array,
         update_key: jax.Array,
         relabel: Callable[[Transition], jax.Array] | None = None,
@@ -284,8 +284,9 @@ class PPOTrainer(TrainerBase):
 
     config: PPOConfig = struct.field(pytree_node=False)
     env: BrickEnv = struct.field(pytree_node=False)
-    env_params: EnvParams
-    """Traced: trainers of one shape share a compiled program and can be vmapped."""
+    env_params: Tasks
+    """Traced: trainers of one shape share a compiled program and can be vmapped. A
+    bank makes every episode start on a structure drawn from it."""
 
     @property
     def learner(self) -> Learner:
@@ -340,7 +341,10 @@ class PPOTrainer(TrainerBase):
         return {self.env.direction: self.learner.spec}
 
 
-def make_train(config: PPOConfig, env: BrickEnv, env_params: EnvParams) -> PPOTrainer:
+def make_train(config: PPOConfig, env: BrickEnv, env_params: Tasks) -> PPOTrainer:
     """The training run for ``config`` on ``env``: call the result with a key."""
     config.validate()
+    if config.network != "mlp" and not env.goal_in_obs:
+        raise ValueError(f"the {config.network} network reads the goal: the environment needs "
+                         "goal_in_obs")  # fmt: skip
     return PPOTrainer(config, env, env_params)

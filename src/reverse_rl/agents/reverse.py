@@ -36,6 +36,7 @@ from reverse_rl.agents.rollout import EpisodeWindow, Transition, reset_envs
 from reverse_rl.agents.trainer import LearnerInit, RunnerBase, TrainerBase
 from reverse_rl.env import rules as R
 from reverse_rl.env.assembly import AssemblyEnv
+from reverse_rl.env.bank import StructureBank, Tasks
 from reverse_rl.env.base import BrickEnv
 from reverse_rl.env.disassembly import DisassemblyEnv
 from reverse_rl.env.types import EnvParams, Observation, State
@@ -101,9 +102,7 @@ def first_allowed(mask: jax.Array) -> jax.Array:
     return jnp.stack(jnp.unravel_index(flat, mask.shape)).astype(jnp.int32)
 
 
-def reverse_rollout(
-    traj: Transition, assembly_env: AssemblyEnv, params: EnvParams
-) -> ReversedSteps:
+def reverse_rollout(traj: Transition, assembly_env: AssemblyEnv, params: Tasks) -> ReversedSteps:
     """Assembly experience from one column ``[T]`` of a disassembly rollout.
 
     Each episode segment is reversed in time on its own. A removal that took
@@ -115,11 +114,16 @@ def reverse_rollout(
     mode: per placement, or all of it on completion. The reference rules' extra
     final disassembly step did nothing and so carries no weight. The states are
     the transitions' own (``next_state`` before the placement, ``state`` after).
+    Where the rollout stored each step's task (structures drawn from a bank), each
+    step is read under it and ``params`` is unused.
     """
     before, after = traj.next_state, traj.state
-    obs = jax.vmap(assembly_env.observe, in_axes=(0, None))(before, params)
+    # Structures drawn from a bank: each step is read under its own episode's task.
+    task: Any = params if traj.task is None else traj.task
+    axis = None if traj.task is None else 0
+    obs = jax.vmap(assembly_env.observe, in_axes=(0, axis))(before, task)
     effective = traj.effective
-    completes = effective & jax.vmap(R.is_complete, in_axes=(0, None))(after, params)
+    completes = effective & jax.vmap(R.is_complete, in_axes=(0, axis))(after, task)
     if assembly_env.mask == "none":
         # Everything is allowed. (Searching the constant all-True mask instead makes
         # XLA constant-fold an argmax over [T, N, N, P] for seconds.)
@@ -131,7 +135,7 @@ def reverse_rollout(
         state=before,
         obs=obs,
         action=jnp.where(effective[:, None], traj.augmented_action, placeholder),
-        reward=jax.vmap(R.step_reward, in_axes=(0, 0, None))(effective, completes, params),
+        reward=jax.vmap(R.step_reward, in_axes=(0, 0, axis))(effective, completes, task),
         next_state=after,
         next_features=traj.features,
         terminated=completes,
@@ -224,7 +228,7 @@ def reverse_rollout_reference(
 
 
 def corrected_batch(
-    traj: Transition, learner: Learner, params: Any, env: AssemblyEnv, env_params: EnvParams
+    traj: Transition, learner: Learner, params: Any, env: AssemblyEnv, env_params: Tasks
 ) -> tuple[Batch, jax.Array]:
     """The assembly batch of a disassembly rollout ``[T, E]``, reversed per episode
     (:func:`reverse_rollout`), with the assembly learner's own log-probabilities and
@@ -349,8 +353,9 @@ class RRLTrainer(TrainerBase):
     config: RRLConfig = struct.field(pytree_node=False)
     disassembly_env: DisassemblyEnv = struct.field(pytree_node=False)
     assembly_env: AssemblyEnv = struct.field(pytree_node=False)
-    env_params: EnvParams
-    """Shared by both directions: the same structure and limits."""
+    env_params: Tasks
+    """Shared by both directions: the same structure and limits, or the same bank of
+    structures (each episode's drawn at its reset, the reversal reading it back)."""
 
     def learner(self, direction: str) -> Learner:
         """The learner of ``direction``: the shared PPO config with its head."""
@@ -404,6 +409,7 @@ class RRLTrainer(TrainerBase):
             dis = self.learner("disassembly")
             _, last_value = forward(dis.network, runner.disassembly.params,
                                     traj.next_features[-1])  # fmt: skip
+            assert isinstance(self.env_params, EnvParams)  # make_rrl_train refuses a bank
             batch, weight = reference_batch(traj, actions, learner, params, self.assembly_env,
                                             self.env_params, key, last_value)  # fmt: skip
         return batch.flatten(), jnp.mean(weight)
@@ -480,11 +486,21 @@ class RRLTrainer(TrainerBase):
         }  # fmt: skip
 
 
-def make_rrl_train(config: RRLConfig, env: BrickEnv, env_params: EnvParams) -> RRLTrainer:
-    """Reverse RL on the disassembly task ``env`` with ``env_params``: call the result with
-    a key. The assembly learner's environment has the same size, rules and mask."""
+def make_rrl_train(config: RRLConfig, env: BrickEnv, env_params: Tasks) -> RRLTrainer:
+    """Reverse RL on the disassembly task ``env`` with ``env_params`` (one task or a bank):
+    call the result with a key. The assembly learner's environment has the same size,
+    rules, mask and observation."""
     config.validate()
     if not isinstance(env, DisassemblyEnv):
         raise ValueError(f"Reverse RL learns from disassembly; got a {env.direction} environment")
-    asm_env = AssemblyEnv(max_bricks=env.max_bricks, rules=env.rules, mask=env.mask)
+    if config.ppo.network != "mlp" and not env.goal_in_obs:
+        raise ValueError(f"the {config.ppo.network} network reads the goal: the environment "
+                         "needs goal_in_obs")  # fmt: skip
+    if isinstance(env_params, StructureBank) and config.reversal != "corrected":
+        raise ValueError(
+            "a structure distribution needs the corrected reversal (the published one flips "
+            "whole buffers across episodes of different structures)"
+        )
+    asm_env = AssemblyEnv(max_bricks=env.max_bricks, rules=env.rules, mask=env.mask,
+                          goal_in_obs=env.goal_in_obs)  # fmt: skip
     return RRLTrainer(config, env, asm_env, env_params)

@@ -20,6 +20,7 @@ from flax import struct
 from reverse_rl.agents.distributions import ActionHead
 from reverse_rl.agents.losses import weighted_mean
 from reverse_rl.agents.networks import ActorCritic, forward
+from reverse_rl.env.bank import Tasks
 from reverse_rl.env.types import EnvParams, Observation, State, TimeStep
 from reverse_rl.env.wrappers import AutoReset, AutoResetState
 from reverse_rl.evaluation import normalized
@@ -68,6 +69,9 @@ class Transition:
     restarted: jax.Array
     """bool [E]: an evaluation on the training environment reset it after this step
     (``PPOConfig.eval_on_train_env``); the next step acts on this step's observation."""
+    task: EnvParams | None = None
+    """[E]: the task of each step's episode where the environments draw their structures
+    from a :class:`~reverse_rl.env.bank.StructureBank`; None where all share one."""
 
 
 def make_transition(
@@ -78,12 +82,15 @@ def make_transition(
     log_prob: jax.Array,
     value: jax.Array,
     ts: TimeStep,
-    env_params: EnvParams,
+    env_params: Tasks,
     restarted: jax.Array,
 ) -> Transition:
     """The stored step: the state acted in and its observation ``obs``, with ``mask``
     (as the head reads it), and what the auto-reset environment's timestep ``ts``
-    says the action did and where it really led."""
+    says the action did and where it really led. Where the environments draw their
+    structures from a bank, ``ts.extras["env_params"]`` is each step's own task."""
+    task = ts.extras.get("env_params")
+    episode_params: EnvParams = task if task is not None else env_params  # type: ignore[assignment]
     return Transition(
         state=state,
         features=obs.features,
@@ -98,9 +105,12 @@ def make_transition(
         next_features=ts.extras["final_observation"].features,
         effective=ts.extras["effective"],
         augmented_action=ts.extras["augmented_action"],
-        episode_return=jnp.where(ts.done, normalized(ts.extras["episode_return"], env_params), 0.0),
+        episode_return=jnp.where(
+            ts.done, normalized(ts.extras["episode_return"], episode_params), 0.0
+        ),
         episode_length=ts.extras["episode_length"],
         restarted=restarted,
+        task=task,
     )
 
 
@@ -110,7 +120,7 @@ def make_transition(
 
 
 def reset_envs(
-    env: AutoReset, env_params: EnvParams, num_envs: int, key: jax.Array
+    env: AutoReset, env_params: Tasks, num_envs: int, key: jax.Array
 ) -> tuple[jax.Array, AutoResetState, Observation]:
     """``num_envs`` fresh environments: ``(key, states [E], observations [E])``, where
     ``key`` is what remains of ``key`` after the resets took theirs."""
@@ -121,14 +131,15 @@ def reset_envs(
 
 
 def restart(
-    env: AutoReset, env_params: EnvParams, state: AutoResetState, where: jax.Array
+    env: AutoReset, env_params: Tasks, state: AutoResetState, where: jax.Array
 ) -> AutoResetState:
     """The environments ``[E]`` with a fresh episode where ``where`` [E] holds, as an
     evaluation run on them leaves them; the cut episodes are not counted as finished."""
 
     def one(state: AutoResetState, hit: jax.Array) -> AutoResetState:
+        task = env_params if state.params is None else state.params
         fresh = dataclasses.replace(
-            state, env_state=env.initial_state(env_params),
+            state, env_state=env.initial_state(task),
             episode_return=jnp.float32(0.0), episode_length=jnp.int32(0),
         )  # fmt: skip
         return jax.tree.map(lambda a, b: jnp.where(hit, a, b), fresh, state)
@@ -142,7 +153,7 @@ def collect_rollout(
     obs: Observation,
     key: jax.Array,
     env: AutoReset,
-    env_params: EnvParams,
+    env_params: Tasks,
     network: ActorCritic,
     head: ActionHead,
     num_steps: int,

@@ -59,9 +59,13 @@ def _locate(text: str, direction: str | None) -> _Source:
     raise UsageError(f"--checkpoint: {path.with_suffix('.json')} describes no policy")
 
 
-def _structure(spec: str | None, saved: Any, rules: str) -> Structure:
+def _structure(spec: str | None, saved: Any, rules: str, distribution: Any = None) -> Structure:
     if spec is not None:
         return load(spec, rules=rules)
+    if distribution:
+        raise UsageError(
+            f"the policy was trained on the distribution {distribution}; give --structure"
+        )
     if not isinstance(saved, dict) or "goal" not in saved:
         raise UsageError("the saved policy names no structure; give --structure")
     return dataclasses.replace(load(saved["goal"], rules=rules), name=str(saved.get("name", "")))
@@ -80,9 +84,10 @@ def evaluate_command(cfg: EvaluateConfig, argv: Sequence[str] = ()) -> int:
         # A model's description is plain JSON: check the task fits before loading JAX.
         info = json.loads(source.path.with_suffix(".json").read_text())
         rules = cfg.rules or str(info.get("rules", "reference"))
-        structure = _structure(cfg.structure, info.get("structure"), rules)
+        structure = _structure(cfg.structure, info.get("structure"), rules, info.get("structures"))
         max_bricks = int(info.get("spec", {}).get("max_bricks", structure.n_bricks))
-        if structure.n_bricks > max_bricks:
+        any_size = str(info.get("spec", {}).get("network", "mlp")) != "mlp"
+        if structure.n_bricks > max_bricks and not any_size:
             raise UsageError(
                 f"the policy was trained for {max_bricks} bricks; the structure "
                 f"has {structure.n_bricks}"
@@ -97,7 +102,7 @@ def evaluate_command(cfg: EvaluateConfig, argv: Sequence[str] = ()) -> int:
     else:
         spec, params, trained_on, seeds, info = _from_checkpoint(source.path, cfg.direction)
         rules = cfg.rules or str(info["rules"])
-        structure = _structure(cfg.structure, info["structure"], rules)
+        structure = _structure(cfg.structure, info["structure"], rules, info.get("structures"))
     if cfg.seed is not None:
         if cfg.seed not in seeds:
             raise UsageError(
@@ -159,6 +164,7 @@ def _from_checkpoint(path: Path, direction: str | None) -> tuple[Any, ...]:
             f"the checkpoint has policies for {', '.join(policies)}; choose one with --direction"
         )
     task = {
+        "structures": cfg.structures,
         "structure": runs.load_structure(cfg).to_dict(),
         "rules": cfg.rules,
         "mask": cfg.mask,

@@ -33,12 +33,18 @@ __all__ = [
 
 
 def make_env(
-    direction: str, max_bricks: int, rules: str | RuleSet = "reference", mask: str = "none"
+    direction: str,
+    max_bricks: int,
+    rules: str | RuleSet = "reference",
+    mask: str = "none",
+    goal_in_obs: bool = False,
 ) -> BrickEnv:
     """The environment object for ``direction`` (``assembly`` or ``disassembly``)."""
     if direction not in DIRECTIONS:
         raise ValueError(f"unknown direction {direction!r}; choose assembly or disassembly")
-    return DIRECTIONS[direction](max_bricks=max_bricks, rules=rule_set(rules), mask=mask)
+    return DIRECTIONS[direction](
+        max_bricks=max_bricks, rules=rule_set(rules), mask=mask, goal_in_obs=goal_in_obs
+    )
 
 
 def make(
@@ -51,6 +57,7 @@ def make(
     reward_mode: str = "per_step",
     slip: float = 0.0,
     drag: float = 0.0,
+    goal_in_obs: bool = False,
 ) -> tuple[BrickEnv, EnvParams]:
     """An environment and its parameters for a structure (preset, path, array or Structure);
     ``slip`` and ``drag`` are the chances of the non-reversible effects (0: none)."""
@@ -58,7 +65,7 @@ def make(
 
     struct_ = load(structure, rules=rules)
     size = struct_.n_bricks if max_bricks is None else max_bricks
-    env = make_env(direction, size, rules=rules, mask=mask)
+    env = make_env(direction, size, rules=rules, mask=mask, goal_in_obs=goal_in_obs)
     params = make_params(
         struct_, max_bricks=size, max_steps=max_steps, reward_mode=reward_mode,
         slip=slip, drag=drag,

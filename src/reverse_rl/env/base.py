@@ -39,6 +39,9 @@ class BrickEnv:
     turned into the :class:`~reverse_rl.rulesets.RuleSet` on construction."""
     mask: str = "none"
     """``none``, ``brick`` (the reference's per-brick mask) or ``feasible`` (joint)."""
+    goal_in_obs: bool = False
+    """Observe the target too: 6 numbers per brick (:func:`rules.goal_features`) instead
+    of the reference's 3, so one policy can be handed any structure."""
 
     direction: ClassVar[str] = ""
 
@@ -64,8 +67,8 @@ class BrickEnv:
 
     @property
     def feature_size(self) -> int:
-        """Length of ``Observation.features``: 3 numbers per brick."""
-        return 3 * self.max_bricks
+        """Length of ``Observation.features``: 3 numbers per brick, 6 with the goal."""
+        return (R.GOAL_FEATURES if self.goal_in_obs else 3) * self.max_bricks
 
     # -- what a direction supplies -----------------------------------------------------------
 
@@ -145,9 +148,16 @@ class BrickEnv:
         mask = R.brick_rows(allowed) if self.mask == "brick" else allowed
         return R.never_empty(mask)
 
+    def observe_features(self, state: State, params: EnvParams) -> Array:
+        """``Observation.features`` of ``state``: with the goal or without."""
+        return R.goal_features(state, params) if self.goal_in_obs else R.features(state)
+
     def observe(self, state: State, params: EnvParams) -> Observation:
         """The observation of ``state``, with its action mask."""
-        return Observation(features=R.features(state), action_mask=self.action_mask(state, params))
+        return Observation(
+            features=self.observe_features(state, params),
+            action_mask=self.action_mask(state, params),
+        )
 
     def start(self, params: EnvParams, key: Array) -> State:
         """The initial state of an episode reset with ``key``: its ``State.key`` is

@@ -76,11 +76,15 @@ class _Facts:
     """Per-branch marginals of ``mask`` (sb3-contrib's format), once asked for."""
 
 
-class BrickGymEnv(gymnasium.Env[np.ndarray, np.ndarray]):
+class BrickGymEnv(gymnasium.Env[Any, np.ndarray]):
     """One brick environment behind Gymnasium's API; see the module docstring.
 
     Observation: float32 ``[3N]``, per brick ``[is_connected, connected_to,
-    position]`` with -1 for none (the reference's). Action: ``MultiDiscrete([N,
+    position]`` with -1 for none (the reference's). With ``goal_in_obs=True`` float32
+    ``[6N]``, per brick those three, its goal ``(parent, position)`` and 1 for a real
+    brick (the core's :func:`~reverse_rl.env.rules.goal_features`); with
+    ``dict_obs=True`` besides, a ``Dict`` of ``current`` ``[N, 3]``, ``goal`` ``[N, 2]``
+    and ``real`` ``[N]`` holding the same numbers. Action: ``MultiDiscrete([N,
     N, 7])``, ``(brick, target, position)``. ``info["effective"]`` says whether
     the action changed the structure; in disassembly a successful removal also
     reports ``info["augmented_action"] = (brick, parent, position)``.
@@ -100,7 +104,11 @@ class BrickGymEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         render_mode: str | None = None,
         slip: float = 0.0,
         drag: float = 0.0,
+        goal_in_obs: bool = False,
+        dict_obs: bool = False,
     ):
+        if dict_obs and not goal_in_obs:
+            raise ValueError("dict_obs splits the goal-conditioned observation: set goal_in_obs")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             modes = ", ".join(self.metadata["render_modes"])
             raise ValueError(f"unknown render_mode {render_mode!r}; choose None, {modes}")
@@ -109,8 +117,9 @@ class BrickGymEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         """The target structure."""
         self.core, self.params = make(
             self.direction, self.structure, rules=rules, mask=mask, max_steps=max_steps,
-            slip=slip, drag=drag,
+            slip=slip, drag=drag, goal_in_obs=goal_in_obs,
         )  # fmt: skip
+        self.dict_obs = dict_obs
         """The functional core's environment (unpadded) and its ``EnvParams``."""
         self._host_params = _on_host(self.params)
         self._initial = _on_host(self.core.initial_state(self.params))
@@ -126,9 +135,18 @@ class BrickGymEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         self._outcomes: dict[tuple[Any, Any, Any, int, int], tuple[bool, bool, float]] = {}
         n = self.structure.n_bricks
         self.action_space = spaces.MultiDiscrete([n, n, NUM_POSITIONS])
-        self.observation_space = spaces.Box(
-            low=-1.0, high=float(max(n - 1, NUM_POSITIONS - 1)), shape=(3 * n,), dtype=np.float32
+        high = float(max(n - 1, NUM_POSITIONS - 1))
+        self.observation_space: spaces.Space[Any] = spaces.Box(
+            low=-1.0, high=high, shape=(self.core.feature_size,), dtype=np.float32
         )
+        if dict_obs:
+            self.observation_space = spaces.Dict(
+                {
+                    "current": spaces.Box(-1.0, high, (n, 3), np.float32),
+                    "goal": spaces.Box(-1.0, high, (n, 2), np.float32),
+                    "real": spaces.Box(0.0, 1.0, (n,), np.float32),
+                }
+            )
         self.key = jax.random.key(0)
         """The JAX key made from the last seed given to :meth:`reset`.
 
@@ -144,7 +162,7 @@ class BrickGymEnv(gymnasium.Env[np.ndarray, np.ndarray]):
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
-    ) -> tuple[np.ndarray, dict[str, Any]]:
+    ) -> tuple[Any, dict[str, Any]]:
         """Start an episode; ``seed`` also becomes :attr:`key`."""
         super().reset(seed=seed)
         if seed is not None:
@@ -155,7 +173,14 @@ class BrickGymEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         self._episode_key = None  # derived when first needed
         self._now = self._facts(self._initial)
         self._steps = 0
-        return self._now.features.copy(), {}
+        return self._observation(), {}
+
+    def _observation(self) -> Any:
+        feats = self._now.features.copy()
+        if not self.dict_obs:
+            return feats
+        table = feats.reshape(-1, R.GOAL_FEATURES)
+        return {"current": table[:, :3], "goal": table[:, 3:5], "real": table[:, 5].copy()}
 
     @property
     def state(self) -> State:
@@ -180,13 +205,13 @@ class BrickGymEnv(gymnasium.Env[np.ndarray, np.ndarray]):
             params = self._host_params
             facts = self._cache[key] = _Facts(
                 board=board,
-                features=R.features(board),
+                features=self.core.observe_features(board, params),
                 done=self.core.is_done_state(board, params),
                 effective=self.core.effective_actions(board, params),
             )
         return facts
 
-    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
         """Take ``action = (brick, target, position)``.
 
         Raises ``ValueError`` for a wrongly shaped, non-integer or out-of-range
@@ -217,7 +242,7 @@ class BrickGymEnv(gymnasium.Env[np.ndarray, np.ndarray]):
             terminated, truncated, reward = core.outcome(*step[:4], params, step[4])
             outcome = self._outcomes[step] = (bool(terminated), bool(truncated), float(reward))
         terminated, truncated, reward = outcome
-        return self._now.features.copy(), reward, terminated, truncated, info
+        return self._observation(), reward, terminated, truncated, info
 
     def _check_action(self, action: Any) -> tuple[int, int, int]:
         a = action if type(action) is np.ndarray else np.asarray(action)

@@ -36,13 +36,13 @@ from reverse_rl.geometry import overlap, stud_x
 from reverse_rl.rulesets import PHYSICAL, REFERENCE, RULE_SETS, RuleSet, rule_set
 
 __all__ = [
-    "MASKS", "PHYSICAL", "REFERENCE", "RULE_SETS", "RuleSet", "array_namespace", "at_goal",
-    "brick_rows", "brick_x", "can_drag", "can_place", "can_remove", "can_repair", "carried",
-    "carries", "effect_draws", "episode_key", "features", "has_children", "in_structure",
-    "is_complete", "is_disassembled", "movable", "movable_bricks", "never_empty", "no_draws",
-    "occupied_slots", "place", "placement_mask", "real_bricks", "removal_mask", "remove",
-    "remove_all", "resting", "rule_set", "slip_outcome", "slot_free", "state_from_features",
-    "step_reward", "sub_assembly",
+    "GOAL_FEATURES", "MASKS", "PHYSICAL", "REFERENCE", "RULE_SETS", "RuleSet", "array_namespace",
+    "at_goal", "brick_rows", "brick_x", "can_drag", "can_place", "can_remove", "can_repair",
+    "carried", "carries", "effect_draws", "episode_key", "features", "goal_features",
+    "has_children", "in_structure", "is_complete", "is_disassembled", "movable", "movable_bricks",
+    "never_empty", "no_draws", "occupied_slots", "place", "placement_mask", "real_bricks",
+    "removal_mask", "remove", "remove_all", "resting", "rule_set", "slip_outcome", "slot_free",
+    "state_from_features", "step_reward", "sub_assembly",
 ]  # fmt: skip
 
 MASKS = ("none", "brick", "feasible")
@@ -461,6 +461,31 @@ def features(state: State) -> Array:
         .reshape(-1)
         .astype(xp.float32)
     )
+
+
+GOAL_FEATURES = 6
+"""Numbers per brick of the goal-conditioned observation (:func:`goal_features`)."""
+
+
+def goal_features(state: State, params: EnvParams) -> Array:
+    """float32 [6N]: per brick ``[is_connected, connected_to, position, goal_parent,
+    goal_position, is_real]``: the reference's three numbers, the brick's connection in
+    the target (-1 for the base and padding) and 1 for a brick of the structure, 0 for
+    padding. The goal is read only into the observation, never into a mask."""
+    xp = array_namespace(state.parent)
+    size = state.parent.shape[0]
+    table = xp.stack(
+        [
+            state.connected.astype(xp.int32),
+            state.parent,
+            state.position,
+            params.goal_parent,
+            params.goal_position,
+            real_bricks(params, size).astype(xp.int32),
+        ],
+        axis=1,
+    )
+    return table.reshape(-1).astype(xp.float32)
 
 
 def state_from_features(feats: Array, key: Array | None = None) -> State:

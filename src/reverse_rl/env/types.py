@@ -100,7 +100,8 @@ class Observation:
     """float32 [3N]: per brick ``[is_connected, connected_to, position]``, -1 for none.
 
     Exactly the reference environment's observation when ``N`` equals the
-    structure's size."""
+    structure's size. With ``goal_in_obs`` float32 [6N]: per brick those three, then
+    ``[goal_parent, goal_position, is_real]`` (see :func:`rules.goal_features`)."""
     action_mask: jax.Array
     """bool [N, N, P]: allowed ``(brick, target, position)`` triples.
 

@@ -283,6 +283,7 @@ def policy_spec(info: Mapping[str, Any]) -> PolicySpec:
             max_bricks=int(spec["max_bricks"]),
             hidden=tuple(int(h) for h in spec["hidden"]),
             activation=str(spec["activation"]),
+            network=str(spec.get("network", "mlp")),
         )
     except (KeyError, TypeError, ValueError) as exc:
         raise UsageError(f"bad policy spec {spec!r}: {_reason(exc)}") from None
@@ -296,7 +297,7 @@ def load_policy(path: str | Path) -> tuple[PolicySpec, Any, dict[str, Any]]:
     info = policy_info(path)
     spec = policy_spec(info)
     network, _ = spec.build()
-    one = jax.eval_shape(lambda k: init_params(network, k, 3 * spec.max_bricks), jax.random.key(0))
+    one = jax.eval_shape(lambda k: init_params(network, k, spec.feature_size), jax.random.key(0))
     seeds = len(info["seeds"])
     template = jax.tree.map(lambda s: jax.ShapeDtypeStruct((seeds, *s.shape), s.dtype), one)
     params = _restore(template, _read_msgpack(path, "policy"), f"policy {path}")

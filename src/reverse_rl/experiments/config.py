@@ -13,6 +13,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import re
 import types
 import typing
 from collections.abc import Mapping
@@ -57,6 +58,10 @@ class TrainConfig:
 
     structure: StructureSpec = "5"
     """Target structure: a preset name (5, 10, 25) or a .json/.toml file."""
+    structures: Annotated[str | None, arg(metavar="DISTRIBUTION")] = None
+    """Train on a structure distribution instead, one structure drawn at every reset:
+    random:MIN-MAX (generated), a comma-separated list of presets and files, or a folder
+    of .json/.toml files. The fast preset then uses the entity network (any size)."""
     direction: Direction = "assembly"
     """Task PPO learns (algo ppo; Reverse RL always learns both)."""
     algo: Algo = "ppo"
@@ -136,6 +141,8 @@ class TrainConfig:
         name = (
             Path(self.structure).stem if self.structure not in STRUCTURE_PRESETS else self.structure
         )
+        if self.structures is not None:
+            name = re.sub(r"[^A-Za-z0-9._-]+", "_", Path(self.structures.rstrip("/")).name)
         task = self.algo if self.algo == "rrl" else f"{self.algo}-{self.direction}"
         return Path("runs") / f"{task}-{name}-{self.preset}"
 
@@ -150,7 +157,8 @@ class EvaluateConfig:
     """Evaluate the policies of every seed saved in a run folder, a model file
     (models/last|best/<direction>.msgpack) or a checkpoint (checkpoints/latest.msgpack)
     with the greedy policy, on the task they were trained on or on any direction and
-    structure of at most as many bricks."""
+    structure of at most as many bricks (of any size for a policy trained on a
+    distribution: its entity network fits every size)."""
 
     checkpoint: Annotated[str, arg(metavar="PATH")]
     """Run folder (uses models/last), model .msgpack or checkpoints/latest.msgpack."""
@@ -359,7 +367,13 @@ def _shortcuts(cfg: TrainConfig) -> dict[str, Any]:
 
 
 def _preset_ppo(cfg: TrainConfig) -> PPOConfig:
-    """The preset's PPOConfig for the structure, algo and direction of ``cfg``."""
+    """The preset's PPOConfig for the structure (or distribution), algo and direction of
+    ``cfg``."""
+    if cfg.structures is not None:
+        try:
+            return presets.distribution_ppo_config(cfg.preset, cfg.algo)
+        except ValueError as exc:
+            raise UsageError(f"--structures: {exc}") from None
     structure = load(cfg.structure, rules=cfg.rules or presets.env_settings(cfg.preset)["rules"])
     return presets.ppo_config(cfg.preset, structure.n_bricks, cfg.algo, cfg.direction)
 
@@ -395,7 +409,12 @@ def resolve(cfg: TrainConfig, ppo_overrides: Mapping[str, Any] | None = None) ->
         ppo.validate()
     except ValueError as exc:
         raise UsageError(_ppo_option(str(exc))) from None
-    steps = cfg.max_steps if cfg.max_steps is not None else default_max_steps(structure.n_bricks)
+    steps: int | None = cfg.max_steps
+    if steps is None:
+        steps = default_max_steps(structure.n_bricks)
+    if cfg.structures is not None:
+        _check_distribution(cfg, ppo, rules)
+        steps = cfg.max_steps  # None: each structure of the distribution keeps its own limit
     return dataclasses.replace(
         cfg,
         rules=typing.cast(Rules, rules),  # a preset's, or checked above
@@ -406,6 +425,20 @@ def resolve(cfg: TrainConfig, ppo_overrides: Mapping[str, Any] | None = None) ->
         out=str(cfg.run_dir),
         ppo=ppo,
     )
+
+
+def _check_distribution(cfg: TrainConfig, ppo: PPOConfig, rules: str) -> None:
+    """The checks of a run on a structure distribution: its structures load and validate,
+    and its learners can read any of them (an entity network, the corrected reversal)."""
+    from reverse_rl.distributions import parse
+
+    parse(cfg.structures or "", rules=rules)
+    if ppo.network == "mlp":
+        raise UsageError(
+            "--structures: the mlp network is built for one size; use --ppo.network entity"
+        )
+    if cfg.algo == "rrl" and cfg.reversal != "corrected":
+        raise UsageError("--structures: needs the corrected reversal (--reversal corrected)")
 
 
 def command_line_base(given: TrainConfig) -> TrainConfig:

@@ -47,7 +47,8 @@ def evaluate_policies(
     drag: float = 0.0,
 ) -> EpisodeStats:
     """Greedy evaluation of each seed's policy (``params`` [S]) on a task; fields
-    ``[S, episodes]``. The structure may have fewer bricks than the policy was built for."""
+    ``[S, episodes]``. The structure may have fewer bricks than the policy was built for,
+    or any number where its network fits every size (the entity network's)."""
     import jax
 
     from reverse_rl.agents.ppo import greedy_policy
@@ -55,6 +56,8 @@ def evaluate_policies(
     from reverse_rl.evaluation import evaluate
     from reverse_rl.experiments.driver import seed_keys
 
+    if spec.any_size:
+        spec = spec.resized(structure.n_bricks)
     if structure.n_bricks > spec.max_bricks:
         raise UsageError(
             f"the policy was trained for {spec.max_bricks} bricks; the structure has "
@@ -70,6 +73,7 @@ def evaluate_policies(
             max_steps=max_steps,
             slip=slip,
             drag=drag,
+            goal_in_obs=spec.any_size,
         )
     except ValueError as exc:  # an unknown mask or rule set
         raise UsageError(str(exc)) from None
@@ -114,3 +118,95 @@ def evaluation_table(rows: Sequence[Sequence[Any]]) -> str:
     return "\n".join(
         "  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)).rstrip() for r in text
     )
+
+
+ZERO_SHOT_COLUMNS = ("structure", "n_bricks", *EVALUATION_COLUMNS)
+"""Keys of :func:`zero_shot`'s rows: the structure, its size, then ``evaluation.csv``'s."""
+
+
+def zero_shot(
+    run: str | Path,
+    structures: Sequence[Structure | str],
+    rules: str | None = None,
+    episodes: int = 1,
+    mask: str | None = None,
+    which: str = "last",
+) -> list[dict[str, Any]]:
+    """The saved assembly policy of a run (``models/<which>/assembly.msgpack``) on each of
+    ``structures`` (presets, files or :class:`Structure` objects), every seed, greedily.
+
+    The run's rules and mask unless given. Structures of one size are evaluated by
+    one compiled program. Returns one row per structure and seed, in order, with the
+    keys :data:`ZERO_SHOT_COLUMNS` (``evaluated_on`` is ``assembly``). A policy whose
+    network is built for one size (the MLP) can only be handed structures of at most
+    that many bricks."""
+    from reverse_rl.experiments.checkpoint import load_policy
+    from reverse_rl.structures import load
+
+    path = Path(run) / "models" / which / "assembly.msgpack"
+    if not path.is_file():
+        raise UsageError(f"no assembly policy in {Path(run)} (looked for {path})")
+    if episodes < 1:
+        raise UsageError(f"episodes must be at least 1, got {episodes}")
+    spec, params, info = load_policy(path)
+    rules = rules or str(info["rules"])
+    mask = mask or str(info["mask"])
+    seeds = [int(s) for s in info["seeds"]]
+    loaded = [load(s, rules=rules) for s in structures]
+    by_size: dict[int, list[int]] = {}
+    for i, s in enumerate(loaded):
+        by_size.setdefault(s.n_bricks, []).append(i)
+    stats: dict[int, Any] = {}
+    for members in by_size.values():
+        group = _evaluate_group(spec, params, seeds, [loaded[i] for i in members], rules, mask,
+                                episodes)  # fmt: skip
+        for j, i in enumerate(members):
+            stats[i] = group[j]
+    rows = []
+    for i, s in enumerate(loaded):
+        for row in evaluation_rows(seeds, {"assembly": stats[i]}):
+            rows.append(dict(zip(ZERO_SHOT_COLUMNS, [s.name, s.n_bricks, *row], strict=True)))
+    return rows
+
+
+def _evaluate_group(
+    spec: PolicySpec,
+    params: Any,
+    seeds: Sequence[int],
+    structures: Sequence[Structure],
+    rules: str,
+    mask: str,
+    episodes: int,
+) -> list[EpisodeStats]:
+    """:func:`evaluate_policies` of structures of one size, in one vmapped program; one
+    :class:`EpisodeStats` ``[S, episodes]`` per structure."""
+    import jax
+
+    from reverse_rl.agents.ppo import greedy_policy
+    from reverse_rl.env import make_env
+    from reverse_rl.env.bank import make_bank
+    from reverse_rl.evaluation import evaluate
+    from reverse_rl.experiments.driver import seed_keys
+
+    n = structures[0].n_bricks
+    if spec.any_size:
+        spec = spec.resized(n)
+    if n > spec.max_bricks:
+        raise UsageError(
+            f"the policy was trained for {spec.max_bricks} bricks; a structure has {n}"
+        )
+    try:
+        env = make_env("assembly", spec.max_bricks, rules=rules, mask=mask,
+                       goal_in_obs=spec.any_size)  # fmt: skip
+    except ValueError as exc:  # an unknown mask or rule set
+        raise UsageError(str(exc)) from None
+    tasks = make_bank(structures, spec.max_bricks).params
+    network, head = spec.build()
+
+    def one(task: Any, p: Any, key: jax.Array) -> EpisodeStats:
+        return evaluate(env, task, greedy_policy(network, head, p), key, episodes)
+
+    per_seed = jax.vmap(one, in_axes=(None, 0, 0))
+    per_task = jax.vmap(per_seed, in_axes=(0, None, None))
+    out = jax.device_get(jax.jit(per_task)(tasks, params, seed_keys(seeds)))
+    return [jax.tree.map(lambda x, i=i: x[i], out) for i in range(len(structures))]

@@ -27,10 +27,14 @@ def build_trainer(cfg: TrainConfig, max_bricks: int | None = None) -> Any:
 
     direction = "disassembly" if cfg.algo == "rrl" else cfg.direction
     try:
-        env, env_params = make(
-            direction, structure, rules=cfg.rules, mask=cfg.mask, max_bricks=max_bricks,
-            max_steps=cfg.max_steps, reward_mode=cfg.reward_mode, slip=cfg.slip, drag=cfg.drag,
-        )  # fmt: skip
+        if cfg.structures is not None:
+            env, env_params = _distribution(cfg, direction, max_bricks)
+        else:
+            env, env_params = make(
+                direction, structure, rules=cfg.rules, mask=cfg.mask, max_bricks=max_bricks,
+                max_steps=cfg.max_steps, reward_mode=cfg.reward_mode, slip=cfg.slip,
+                drag=cfg.drag,
+            )  # fmt: skip
         if cfg.algo == "rrl":
             from reverse_rl.agents.reverse import make_rrl_train
 
@@ -44,3 +48,17 @@ def build_trainer(cfg: TrainConfig, max_bricks: int | None = None) -> Any:
         if isinstance(exc, UsageError):
             raise
         raise UsageError(str(exc)) from None
+
+
+def _distribution(cfg: TrainConfig, direction: str, max_bricks: int | None) -> tuple[Any, Any]:
+    """The goal-conditioned environment and the bank of ``cfg.structures``."""
+    from reverse_rl.distributions import parse
+    from reverse_rl.env import make_env
+    from reverse_rl.env.bank import make_bank
+
+    assert cfg.rules is not None and cfg.mask is not None  # resolved
+    dist = parse(cfg.structures or "", rules=cfg.rules)
+    size = dist.max_bricks if max_bricks is None else max_bricks
+    env = make_env(direction, size, rules=cfg.rules, mask=cfg.mask, goal_in_obs=True)
+    bank = make_bank(dist.structures, size, cfg.max_steps, cfg.reward_mode)
+    return env, bank

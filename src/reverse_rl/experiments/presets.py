@@ -50,6 +50,18 @@ FAST_BUDGETS = {"ppo": 60_000, "rrl": 10_000}
 after its first update there: a masked disassembly policy removes a brick every step,
 so every reversed step is a correct placement."""
 
+FAST_DISTRIBUTION: dict[str, Any] = {
+    "network": "entity",
+    "head": "autoregressive",
+    "hidden": (32, 32),
+}
+"""What the ``fast`` preset changes when it trains on a structure distribution
+(``--structures``): the entity network (one token per brick, pointer heads; its
+weights fit every size) with the autoregressive head, whose factors it produces."""
+
+FAST_DISTRIBUTION_BUDGETS = {"ppo": 1_000_000, "rrl": 100_000}
+"""The fast preset's environment steps per run on a structure distribution."""
+
 _ENV_KEYS = ("mask", "rules")
 
 
@@ -76,6 +88,20 @@ def ppo_config(
         return PPOConfig(**fields, total_timesteps=FAST_BUDGETS[algo])
     budget = PAPER_BUDGETS.get((algo, bricks), PAPER_BUDGETS[(algo, None)])
     return dataclasses.replace(PPOConfig(), total_timesteps=budget, **PAPER_PROTOCOL)
+
+
+def distribution_ppo_config(preset: str, algo: str = "rrl") -> PPOConfig:
+    """The PPO hyper-parameters of ``preset`` for training on a structure distribution:
+    the fast preset's with :data:`FAST_DISTRIBUTION`. Only the fast preset has them (the
+    paper trained one structure per run)."""
+    _check(preset)
+    if preset != "fast":
+        raise ValueError("a structure distribution trains with the fast preset (--preset fast)")
+    if algo not in FAST_DISTRIBUTION_BUDGETS:
+        raise ValueError(f"unknown algo {algo!r}; choose ppo or rrl")
+    fields = {k: v for k, v in FAST.items() if k not in _ENV_KEYS}
+    fields.update(FAST_DISTRIBUTION)
+    return PPOConfig(**fields, total_timesteps=FAST_DISTRIBUTION_BUDGETS[algo])
 
 
 def env_settings(preset: str) -> dict[str, str]:

@@ -229,6 +229,7 @@ def train(cfg: TrainConfig, command: Sequence[str] | None = None) -> int:
         specs = trainer.policy_specs()
         model_meta = {
             "seeds": list(seeds),
+            "structures": cfg.structures,
             "structure": structure.to_dict(),
             "rules": cfg.rules,
             "mask": cfg.mask,

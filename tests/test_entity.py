@@ -1,0 +1,200 @@
+"""The entity policy: equivariance, padding invariance, exact masks at every size, and
+goal-conditioned Reverse RL that learns on a structure distribution."""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from reverse_rl.agents.config import PPOConfig, RRLConfig
+from reverse_rl.agents.networks import PolicySpec, forward, init_params
+from reverse_rl.env import make, make_env
+from reverse_rl.env.bank import StructureBank, make_bank
+from reverse_rl.env.types import NUM_POSITIONS, State
+from reverse_rl.env.wrappers import AutoReset
+from reverse_rl.structures import Structure, random_structure
+
+pytestmark = pytest.mark.timeout(300)
+
+P = NUM_POSITIONS
+
+
+def spec(n: int, network: str = "entity", head: str = "autoregressive") -> PolicySpec:
+    return PolicySpec(head, n, (16, 16), "tanh", network)
+
+
+def partial_state(structure: Structure, size: int, placed: int) -> State:
+    """The first ``placed`` bricks of ``structure``'s assembly order at their goal."""
+    order = structure.assembly_order()[:placed]
+    parent = np.full(size, -1, np.int32)
+    position = np.full(size, -1, np.int32)
+    for b in order:
+        parent[b], position[b] = structure.parent[b], structure.position[b]
+    return State(jnp.asarray(parent), jnp.asarray(position), jnp.int32(0))
+
+
+def observation(structure: Structure, size: int, state: State) -> Any:
+    env, params = make("assembly", structure, mask="feasible", max_bricks=size, goal_in_obs=True)
+    return env.observe(state, params)
+
+
+def renumbered(structure: Structure, perm: np.ndarray) -> Structure:
+    """Brick ``i`` becomes brick ``perm[i]`` (``perm[0] == 0``: the base stays 0)."""
+    n = structure.n_bricks
+    parent, position = [-1] * n, [-1] * n
+    for i in range(1, n):
+        parent[perm[i]] = int(perm[structure.parent[i]])
+        position[perm[i]] = structure.position[i]
+    return Structure(tuple(parent), tuple(position))
+
+
+def tables(logits: jax.Array, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    out = np.asarray(logits)
+    return out[:n], out[n : n + n * n].reshape(n, n), out[n + n * n :].reshape(n, n, P)
+
+
+def test_features_carry_goal_and_padding() -> None:
+    structure = random_structure(6, 3)
+    state = partial_state(structure, 9, 3)
+    obs = observation(structure, 9, state)
+    table = np.asarray(obs.features).reshape(9, 6)
+    np.testing.assert_array_equal(table[:6, 3], structure.parent)
+    np.testing.assert_array_equal(table[:6, 4], structure.position)
+    np.testing.assert_array_equal(table[:, 5], [1] * 6 + [0] * 3)
+    np.testing.assert_array_equal(table[:, 1], np.asarray(state.parent))
+    # The default observation is untouched: the reference's three numbers per brick.
+    env, params = make("assembly", structure, mask="feasible", max_bricks=9)
+    assert env.observe(state, params).features.shape == (27,)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_renumbering_the_bricks_permutes_the_logits(seed: int) -> None:
+    n = 9
+    structure = random_structure(n, seed)
+    perm = np.concatenate([[0], 1 + np.random.default_rng(seed).permutation(n - 1)])
+    other = renumbered(structure, perm)
+    net, _ = spec(n).build()
+    params = init_params(net, jax.random.key(seed), spec(n).feature_size)
+    # Scale the output layers up so that the logits differ visibly between bricks.
+    params = jax.tree_util.tree_map_with_path(
+        lambda p, x: x * 50 if "_out" in jax.tree_util.keystr(p) else x, params
+    )
+    state = partial_state(structure, n, 4)
+    moved = State(
+        jnp.zeros(n, jnp.int32).at[perm].set(jnp.where(state.parent >= 0, perm[state.parent], -1)),
+        jnp.zeros(n, jnp.int32).at[perm].set(state.position),
+        jnp.int32(0),
+    )
+    logits_a, value_a = forward(net, params, observation(structure, n, state).features)
+    logits_b, value_b = forward(net, params, observation(other, n, moved).features)
+    (ba, ta, pa), (bb, tb, pb) = tables(logits_a, n), tables(logits_b, n)
+    assert np.std(ba) > 1e-3  # the test can fail: the logits are not all alike
+    np.testing.assert_allclose(bb[perm], ba, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(tb[np.ix_(perm, perm)], ta, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(pb[np.ix_(perm, perm)], pa, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(value_b, value_a, rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("network", ["entity", "entity-state"])
+def test_padding_changes_nothing(network: str) -> None:
+    n, padded = 7, 13
+    structure = random_structure(n, 5)
+    net, _ = spec(n, network).build()
+    params = init_params(net, jax.random.key(2), spec(n).feature_size)
+    params = jax.tree_util.tree_map_with_path(
+        lambda p, x: x * 50 if "_out" in jax.tree_util.keystr(p) else x, params
+    )
+    small = partial_state(structure, n, 3)
+    large = partial_state(structure, padded, 3)
+    logits_a, value_a = forward(net, params, observation(structure, n, small).features)
+    logits_b, value_b = forward(net, params, observation(structure, padded, large).features)
+    (ba, ta, pa), (bb, tb, pb) = tables(logits_a, n), tables(logits_b, padded)
+    np.testing.assert_allclose(bb[:n], ba, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(tb[:n, :n], ta, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(pb[:n, :n], pa, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(value_b, value_a, rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("n", [2, 3, 6, 17, 40])
+def test_masks_are_exact_at_every_size(n: int) -> None:
+    structure = random_structure(n, n)
+    policy = spec(n)
+    net, head = policy.build()
+    params = init_params(net, jax.random.key(n), policy.feature_size)
+    params = jax.tree.map(lambda x: x * 3, params)  # far from uniform
+    for rules in ("reference", "physical"):
+        env, env_params = make("assembly", structure, rules=rules, mask="feasible",
+                               goal_in_obs=True)  # fmt: skip
+        state = partial_state(structure, n, max(1, n // 2))
+        obs = env.observe(state, env_params)
+        logits, _ = forward(net, params, obs.features)
+        assert logits.shape == (head.num_logits,)
+        keys = jax.random.split(jax.random.key(0), 256)
+        actions = jax.vmap(head.sample, in_axes=(0, None, None))(keys, logits, obs.action_mask)
+        mask = np.asarray(obs.action_mask)
+        assert mask[tuple(np.asarray(actions).T)].all()
+        allowed = np.argwhere(mask)
+        log_p = jax.vmap(head.log_prob, in_axes=(None, None, 0))(logits, obs.action_mask, allowed)
+        # The chained factors are one distribution over exactly the allowed triples.
+        np.testing.assert_allclose(np.exp(np.asarray(log_p, np.float64)).sum(), 1.0, rtol=1e-4)
+
+
+def test_bank_draws_a_structure_at_every_reset() -> None:
+    structures = [random_structure(n, 10 + n) for n in (4, 5, 6)]
+    bank = make_bank(structures)
+    assert isinstance(bank, StructureBank) and bank.size == 3
+    env = AutoReset(make_env("disassembly", 6, mask="feasible", goal_in_obs=True))
+    keys = jax.random.split(jax.random.key(0), 32)
+    states, ts = jax.vmap(env.reset, in_axes=(0, None))(keys, bank)
+    sizes = np.asarray(states.params.n_bricks)
+    assert set(sizes.tolist()) == {4, 5, 6}
+    # Each environment's observation is of its own structure, padding marked.
+    real = np.asarray(ts.observation.features).reshape(32, 6, 6)[:, :, 5]
+    np.testing.assert_array_equal(real.sum(axis=1), sizes)
+
+    def play(state: Any, _: Any) -> tuple[Any, Any]:
+        mask = state_mask(state)
+        action = jnp.stack(jnp.unravel_index(jnp.argmax(mask.reshape(-1)), mask.shape))
+        return env.step(state, action, bank)
+
+    def state_mask(state: Any) -> jax.Array:
+        return env.observe(state.env_state, state.params).action_mask
+
+    @jax.jit
+    def run(state: Any) -> Any:
+        return jax.lax.scan(lambda s, x: play(s, x), state, None, length=40)
+
+    _, steps = jax.vmap(run)(states)
+    done = np.asarray(steps.terminated)
+    ended = np.asarray(steps.extras["env_params"].n_bricks)[done]
+    # Every episode of 40 steps of removals ends; episodes of every size occurred.
+    assert done.sum() > 32 and set(ended.tolist()) == {4, 5, 6}
+
+
+def test_goal_conditioned_reverse_rl_learns_a_distribution() -> None:
+    from reverse_rl.agents.reverse import make_rrl_train
+    from reverse_rl.experiments.evaluate import _evaluate_group
+
+    train = [random_structure(n, 1000 + i) for i in range(24) for n in (4, 5, 6)]
+    unseen = [random_structure(6, 5000 + i) for i in range(6)]
+    ppo = PPOConfig(
+        total_timesteps=16 * 64 * 10, num_envs=16, num_steps=64, minibatch_size=256,
+        update_epochs=4, learning_rate=1e-3, head="autoregressive", network="entity",
+        hidden=(32, 32), eval_episodes=4,
+    )  # fmt: skip
+    config = RRLConfig(ppo=ppo, disassembly_head="brick", assembly_head="autoregressive")
+    env = make_env("disassembly", 6, mask="feasible", goal_in_obs=True)
+    trainer = make_rrl_train(config, env, make_bank(train))
+    runner, metrics, _ = trainer(jax.random.key(0))
+    asm = dataclasses.replace(trainer.learner("assembly").spec, max_bricks=6)
+    params = runner.assembly.params
+    stats = _evaluate_group(asm, params, [0], unseen, "reference", "feasible", 1)
+    success = np.mean([np.asarray(s.success).mean() for s in stats])
+    first = float(np.asarray(metrics["assembly/eval/success_rate"])[0, :3].mean())
+    assert first < 0.5  # untrained, it rarely builds one
+    assert success >= 5 / 6, success

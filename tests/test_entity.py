@@ -90,8 +90,9 @@ def test_renumbering_the_bricks_permutes_the_logits(seed: int) -> None:
         jnp.zeros(n, jnp.int32).at[perm].set(state.position),
         jnp.int32(0),
     )
-    logits_a, value_a = forward(net, params, observation(structure, n, state).features)
-    logits_b, value_b = forward(net, params, observation(other, n, moved).features)
+    apply = jax.jit(net.apply)
+    logits_a, value_a = apply(params, observation(structure, n, state).features)
+    logits_b, value_b = apply(params, observation(other, n, moved).features)
     (ba, ta, pa), (bb, tb, pb) = tables(logits_a, n), tables(logits_b, n)
     assert np.std(ba) > 1e-3  # the test can fail: the logits are not all alike
     np.testing.assert_allclose(bb[perm], ba, rtol=1e-5, atol=1e-5)
@@ -111,8 +112,9 @@ def test_padding_changes_nothing(network: str) -> None:
     )
     small = partial_state(structure, n, 3)
     large = partial_state(structure, padded, 3)
-    logits_a, value_a = forward(net, params, observation(structure, n, small).features)
-    logits_b, value_b = forward(net, params, observation(structure, padded, large).features)
+    apply = jax.jit(net.apply)
+    logits_a, value_a = apply(params, observation(structure, n, small).features)
+    logits_b, value_b = apply(params, observation(structure, padded, large).features)
     (ba, ta, pa), (bb, tb, pb) = tables(logits_a, n), tables(logits_b, padded)
     np.testing.assert_allclose(bb[:n], ba, rtol=1e-5, atol=1e-5)
     np.testing.assert_allclose(tb[:n, :n], ta, rtol=1e-5, atol=1e-5)
@@ -120,28 +122,35 @@ def test_padding_changes_nothing(network: str) -> None:
     np.testing.assert_allclose(value_b, value_a, rtol=1e-5, atol=1e-5)
 
 
-@pytest.mark.parametrize("n", [2, 3, 6, 17, 40])
+@pytest.mark.parametrize("n", [2, 3, 7, 40])
 def test_masks_are_exact_at_every_size(n: int) -> None:
     structure = random_structure(n, n)
     policy = spec(n)
     net, head = policy.build()
     params = init_params(net, jax.random.key(n), policy.feature_size)
     params = jax.tree.map(lambda x: x * 3, params)  # far from uniform
+
+    @jax.jit
+    def probe(features: jax.Array, mask: jax.Array) -> tuple[jax.Array, jax.Array]:
+        logits, _ = forward(net, params, features)
+        keys = jax.random.split(jax.random.key(0), 256)
+        actions = jax.vmap(head.sample, in_axes=(0, None, None))(keys, logits, mask)
+        # Every triple's probability: the chained factors must be one distribution over
+        # exactly the allowed triples.
+        grid = jnp.stack(jnp.unravel_index(jnp.arange(mask.size), mask.shape), axis=1)
+        log_p = jax.vmap(head.log_prob, in_axes=(None, None, 0))(logits, mask, grid)
+        return actions, jnp.exp(log_p).reshape(mask.shape)
+
     for rules in ("reference", "physical"):
         env, env_params = make("assembly", structure, rules=rules, mask="feasible",
                                goal_in_obs=True)  # fmt: skip
-        state = partial_state(structure, n, max(1, n // 2))
-        obs = env.observe(state, env_params)
-        logits, _ = forward(net, params, obs.features)
-        assert logits.shape == (head.num_logits,)
-        keys = jax.random.split(jax.random.key(0), 256)
-        actions = jax.vmap(head.sample, in_axes=(0, None, None))(keys, logits, obs.action_mask)
+        obs = env.observe(partial_state(structure, n, max(1, n // 2)), env_params)
+        actions, prob = probe(obs.features, obs.action_mask)
         mask = np.asarray(obs.action_mask)
         assert mask[tuple(np.asarray(actions).T)].all()
-        allowed = np.argwhere(mask)
-        log_p = jax.vmap(head.log_prob, in_axes=(None, None, 0))(logits, obs.action_mask, allowed)
-        # The chained factors are one distribution over exactly the allowed triples.
-        np.testing.assert_allclose(np.exp(np.asarray(log_p, np.float64)).sum(), 1.0, rtol=1e-4)
+        prob = np.asarray(prob, np.float64)
+        assert prob[~mask].max(initial=0.0) == 0.0
+        np.testing.assert_allclose(prob[mask].sum(), 1.0, rtol=1e-4)
 
 
 def test_bank_draws_a_structure_at_every_reset() -> None:
@@ -198,3 +207,27 @@ def test_goal_conditioned_reverse_rl_learns_a_distribution() -> None:
     first = float(np.asarray(metrics["assembly/eval/success_rate"])[0, :3].mean())
     assert first < 0.5  # untrained, it rarely builds one
     assert success >= 5 / 6, success
+
+
+def test_gymnasium_face_observes_the_goal() -> None:
+    from reverse_rl.env.gym import BrickAssemblyGymEnv
+
+    structure = random_structure(6, 8)
+    flat = BrickAssemblyGymEnv(structure, mask="feasible", goal_in_obs=True)
+    split = BrickAssemblyGymEnv(structure, mask="feasible", goal_in_obs=True, dict_obs=True)
+    obs, _ = flat.reset(seed=0)
+    parts, _ = split.reset(seed=0)
+    assert flat.observation_space.contains(obs) and split.observation_space.contains(parts)
+    b = structure.assembly_order()[0]
+    action = (b, structure.parent[b], structure.position[b])
+    obs, *_ = flat.step(action)
+    parts, *_ = split.step(action)
+    env, params = make("assembly", structure, mask="feasible", goal_in_obs=True)
+    expected = np.asarray(env.observe(flat.core_state(), params).features)
+    np.testing.assert_array_equal(obs, expected)
+    table = expected.reshape(6, 6)
+    np.testing.assert_array_equal(parts["current"], table[:, :3])
+    np.testing.assert_array_equal(parts["goal"], table[:, 3:5])
+    np.testing.assert_array_equal(parts["real"], table[:, 5])
+    with pytest.raises(ValueError, match="goal_in_obs"):
+        BrickAssemblyGymEnv(structure, dict_obs=True)

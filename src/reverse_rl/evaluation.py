@@ -83,6 +83,24 @@ def evaluate(
     return jax.vmap(lambda k: run_episode(env, params, policy, k))(keys)
 
 
+def bucket_metrics(
+    env: BrickEnv, params: EnvParams | StructureBank, policy: Policy, key: jax.Array,
+    prefix: str = "eval",
+) -> dict[str, jax.Array]:  # fmt: skip
+    """Given a bank, one episode on a structure drawn from each of its size buckets:
+    ``{prefix}/success_rate/bricks_LOW-HIGH`` and ``{prefix}/return_normalized/...``;
+    nothing for one task."""
+    if not isinstance(params, StructureBank):
+        return {}
+    out = {}
+    for low, high in params.buckets:
+        key, draw_key, run_key = jax.random.split(key, 3)
+        stats = run_episode(env, params.draw_sized(draw_key, low, high), policy, run_key)
+        out[f"{prefix}/success_rate/bricks_{low}-{high}"] = stats.success.astype(jnp.float32)
+        out[f"{prefix}/return_normalized/bricks_{low}-{high}"] = stats.return_normalized
+    return out
+
+
 def eval_metrics(stats: EpisodeStats, prefix: str = "eval") -> dict[str, jax.Array]:
     """The metrics of evaluation episodes, under ``prefix``: mean normalized return,
     mean length and the fraction of successes."""

@@ -44,7 +44,14 @@ from reverse_rl.agents.trainer import LearnerInit, RunnerBase, TrainerBase
 from reverse_rl.env.bank import Tasks
 from reverse_rl.env.base import BrickEnv
 from reverse_rl.env.wrappers import AutoReset
-from reverse_rl.evaluation import EpisodeStats, Policy, eval_metrics, evaluate, run_episode
+from reverse_rl.evaluation import (
+    EpisodeStats,
+    Policy,
+    bucket_metrics,
+    eval_metrics,
+    evaluate,
+    run_episode,
+)
 
 __all__ = [
     "Learner",
@@ -313,6 +320,9 @@ class PPOTrainer(TrainerBase):
         # SB3's every-K-steps grid exactly.
         policy = learner.policy(runner.learner.params)
         stats = run_episode(self.env, self.env_params, policy, eval_key)
+        # By size, where the structures are drawn (a key of its own: one task's runs keep
+        # theirs).
+        sizes = bucket_metrics(self.env, self.env_params, policy, jax.random.fold_in(eval_key, 1))
         state, runner, _, metrics = learner.learn(
             runner.learner, runner, AutoReset(self.env), self.env_params, rollout_key, update_key
         )
@@ -320,6 +330,7 @@ class PPOTrainer(TrainerBase):
             "charts/global_step": (runner.update + 1) * self.config.batch_size,
             **metrics,
             **eval_metrics(stats),
+            **sizes,
         }
         return dataclasses.replace(
             runner, learner=state, key=key, update=runner.update + 1

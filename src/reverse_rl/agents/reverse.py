@@ -41,7 +41,7 @@ from reverse_rl.env.base import BrickEnv
 from reverse_rl.env.disassembly import DisassemblyEnv
 from reverse_rl.env.types import EnvParams, Observation, State
 from reverse_rl.env.wrappers import AutoReset
-from reverse_rl.evaluation import EpisodeStats, eval_metrics, run_episode
+from reverse_rl.evaluation import EpisodeStats, bucket_metrics, eval_metrics, run_episode
 
 # --------------------------------------------------------------------------------------------
 # The reversal (pure, one environment column; vmap over columns)
@@ -442,6 +442,10 @@ class RRLTrainer(TrainerBase):
             policy = self.learner(direction).policy(state.params)
             stats = run_episode(self.env(direction), self.env_params, policy, sub)
             metrics.update(eval_metrics(stats, prefix=f"{direction}/eval"))
+            if direction == "assembly":  # by size, where the structures are drawn
+                eval_key, sub = jax.random.split(eval_key)
+                metrics.update(bucket_metrics(self.env(direction), self.env_params, policy, sub,
+                                              prefix=f"{direction}/eval"))  # fmt: skip
             evaluation[direction] = stats.last_effect
         removal = evaluation["disassembly"]
 

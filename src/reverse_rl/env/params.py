@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -31,6 +32,19 @@ def make_params(
     the chances of the non-reversible effects (see :class:`EnvParams`), each in
     ``[0, 1]``; 0 leaves the world exactly as it is without them.
     """
+    host = host_params(structure, max_bricks, max_steps, reward_mode, slip, drag)
+    return jax.tree.map(jnp.asarray, host)  # type: ignore[no-any-return]
+
+
+def host_params(
+    structure: Structure,
+    max_bricks: int | None = None,
+    max_steps: int | None = None,
+    reward_mode: str = "per_step",
+    slip: float = 0.0,
+    drag: float = 0.0,
+) -> EnvParams:
+    """:func:`make_params` as numpy arrays (cheap to make by the thousand and stack)."""
     n = structure.n_bricks
     size = n if max_bricks is None else max_bricks
     if size < n:
@@ -45,20 +59,20 @@ def make_params(
         if not 0.0 <= chance <= 1.0:  # also refuses NaN
             raise StructureError(f"{name} must be a chance between 0 and 1, got {chance}")
 
-    def padded(values: np.ndarray, fill: int) -> jnp.ndarray:
+    def padded(values: np.ndarray, fill: int) -> np.ndarray:
         out = np.full(size, fill, dtype=np.int32)
         out[:n] = values
-        return jnp.asarray(out)
+        return out
 
     return EnvParams(
         goal_parent=padded(np.array(structure.parent), -1),
         goal_position=padded(np.array(structure.position), -1),
         goal_layer=padded(structure.layers(), 0),
         goal_x=padded(structure.offsets(), 0),
-        n_bricks=jnp.int32(n),
-        max_steps=jnp.int32(steps),
-        reward=jnp.float32(REWARD),
-        completion_reward=jnp.bool_(reward_mode == "completion"),
-        slip=jnp.float32(slip),
-        drag=jnp.float32(drag),
+        n_bricks=np.int32(n),
+        max_steps=np.int32(steps),
+        reward=np.float32(REWARD),
+        completion_reward=np.bool_(reward_mode == "completion"),
+        slip=np.float32(slip),
+        drag=np.float32(drag),
     )

@@ -60,5 +60,5 @@ def _distribution(cfg: TrainConfig, direction: str, max_bricks: int | None) -> t
     dist = parse(cfg.structures or "", rules=cfg.rules)
     size = dist.max_bricks if max_bricks is None else max_bricks
     env = make_env(direction, size, rules=cfg.rules, mask=cfg.mask, goal_in_obs=True)
-    bank = make_bank(dist.structures, size, cfg.max_steps, cfg.reward_mode)
+    bank = make_bank(dist.structures, size, cfg.max_steps, cfg.reward_mode, cfg.slip, cfg.drag)
     return env, bank

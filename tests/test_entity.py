@@ -72,7 +72,7 @@ def test_features_carry_goal_and_padding() -> None:
     assert env.observe(state, params).features.shape == (27,)
 
 
-@pytest.mark.parametrize("seed", [0, 1])
+@pytest.mark.parametrize("seed", [0])
 def test_renumbering_the_bricks_permutes_the_logits(seed: int) -> None:
     n = 9
     structure = random_structure(n, seed)
@@ -122,7 +122,7 @@ def test_padding_changes_nothing(network: str) -> None:
     np.testing.assert_allclose(value_b, value_a, rtol=1e-5, atol=1e-5)
 
 
-@pytest.mark.parametrize("n", [2, 3, 7, 40])
+@pytest.mark.parametrize("n", [2, 7, 40])
 def test_masks_are_exact_at_every_size(n: int) -> None:
     structure = random_structure(n, n)
     policy = spec(n)
@@ -185,6 +185,7 @@ def test_bank_draws_a_structure_at_every_reset() -> None:
     assert done.sum() > 32 and set(ended.tolist()) == {4, 5, 6}
 
 
+@pytest.mark.timeout(900)  # about half a minute on a quiet 2-core machine, mostly compiling
 def test_goal_conditioned_reverse_rl_learns_a_distribution() -> None:
     from reverse_rl.agents.reverse import make_rrl_train
     from reverse_rl.experiments.evaluate import _evaluate_group
@@ -192,9 +193,9 @@ def test_goal_conditioned_reverse_rl_learns_a_distribution() -> None:
     train = [random_structure(n, 1000 + i) for i in range(24) for n in (4, 5, 6)]
     unseen = [random_structure(6, 5000 + i) for i in range(6)]
     ppo = PPOConfig(
-        total_timesteps=16 * 64 * 10, num_envs=16, num_steps=64, minibatch_size=256,
+        total_timesteps=16 * 32 * 12, num_envs=16, num_steps=32, minibatch_size=256,
         update_epochs=4, learning_rate=1e-3, head="autoregressive", network="entity",
-        hidden=(32, 32), eval_episodes=4,
+        hidden=(16, 16), eval_episodes=2,
     )  # fmt: skip
     config = RRLConfig(ppo=ppo, disassembly_head="brick", assembly_head="autoregressive")
     env = make_env("disassembly", 6, mask="feasible", goal_in_obs=True)

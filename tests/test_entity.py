@@ -193,9 +193,9 @@ def test_goal_conditioned_reverse_rl_learns_a_distribution() -> None:
     train = [random_structure(n, 1000 + i) for i in range(24) for n in (4, 5, 6)]
     unseen = [random_structure(6, 5000 + i) for i in range(6)]
     ppo = PPOConfig(
-        total_timesteps=16 * 32 * 12, num_envs=16, num_steps=32, minibatch_size=256,
+        total_timesteps=16 * 32 * 16, num_envs=16, num_steps=32, minibatch_size=128,
         update_epochs=4, learning_rate=1e-3, head="autoregressive", network="entity",
-        hidden=(16, 16), eval_episodes=2,
+        hidden=(32, 32), eval_episodes=2,
     )  # fmt: skip
     config = RRLConfig(ppo=ppo, disassembly_head="brick", assembly_head="autoregressive")
     env = make_env("disassembly", 6, mask="feasible", goal_in_obs=True)

@@ -36,6 +36,10 @@ def _locate(text: str, direction: str | None) -> _Source:
             return _Source("policy", path / "models" / "last" / f"{direction}.msgpack")
         if len(models) == 1:
             return _Source("policy", models[0])
+        built = path / "models" / "last" / "assembly.msgpack"
+        if direction is None and built.is_file() and _on_distribution(built):
+            # A policy trained on a distribution is handed structures to build.
+            return _Source("policy", built)
         if len(models) > 1:
             names = ", ".join(m.stem for m in models)
             raise UsageError(f"{path} has policies for {names}; choose one with --direction")
@@ -57,6 +61,14 @@ def _locate(text: str, direction: str | None) -> _Source:
     if isinstance(info, dict) and "config_hash" in info:
         return _Source("checkpoint", path)
     raise UsageError(f"--checkpoint: {path.with_suffix('.json')} describes no policy")
+
+
+def _on_distribution(path: Path) -> bool:
+    """Whether the policy at ``path`` was trained on a structure distribution."""
+    try:
+        return bool(json.loads(path.with_suffix(".json").read_text()).get("structures"))
+    except (OSError, ValueError, AttributeError):
+        return False
 
 
 def _structure(spec: str | None, saved: Any, rules: str, distribution: Any = None) -> Structure:

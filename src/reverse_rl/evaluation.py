@@ -15,6 +15,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from reverse_rl.env.bank import StructureBank
 from reverse_rl.env.base import BrickEnv
 from reverse_rl.env.types import EnvParams, Observation
 
@@ -42,8 +43,14 @@ def normalized(total_reward: jax.Array, params: EnvParams) -> jax.Array:
     return total_reward / (params.reward * (params.n_bricks - 1).astype(jnp.float32))
 
 
-def run_episode(env: BrickEnv, params: EnvParams, policy: Policy, key: jax.Array) -> EpisodeStats:
-    """Play one episode to its end (at most ``params.max_steps`` decisions)."""
+def run_episode(
+    env: BrickEnv, params: EnvParams | StructureBank, policy: Policy, key: jax.Array
+) -> EpisodeStats:
+    """Play one episode to its end (at most ``params.max_steps`` decisions); given a
+    bank, on a structure drawn from it."""
+    if isinstance(params, StructureBank):
+        key, draw_key = jax.random.split(key)
+        params = params.draw(draw_key)
     reset_key, key = jax.random.split(key)
     state, ts = env.reset(reset_key, params)
 
@@ -68,11 +75,30 @@ def run_episode(env: BrickEnv, params: EnvParams, policy: Policy, key: jax.Array
 
 
 def evaluate(
-    env: BrickEnv, params: EnvParams, policy: Policy, key: jax.Array, episodes: int
+    env: BrickEnv, params: EnvParams | StructureBank, policy: Policy, key: jax.Array, episodes: int
 ) -> EpisodeStats:
-    """``episodes`` episodes in parallel; fields have shape ``[episodes]``."""
+    """``episodes`` episodes in parallel (each on its own draw from a bank); fields have
+    shape ``[episodes]``."""
     keys = jax.random.split(key, episodes)
     return jax.vmap(lambda k: run_episode(env, params, policy, k))(keys)
+
+
+def bucket_metrics(
+    env: BrickEnv, params: EnvParams | StructureBank, policy: Policy, key: jax.Array,
+    prefix: str = "eval",
+) -> dict[str, jax.Array]:  # fmt: skip
+    """Given a bank, one episode on a structure drawn from each of its size buckets:
+    ``{prefix}/success_rate/bricks_LOW-HIGH`` and ``{prefix}/return_normalized/...``;
+    nothing for one task."""
+    if not isinstance(params, StructureBank):
+        return {}
+    out = {}
+    for low, high in params.buckets:
+        key, draw_key, run_key = jax.random.split(key, 3)
+        stats = run_episode(env, params.draw_sized(draw_key, low, high), policy, run_key)
+        out[f"{prefix}/success_rate/bricks_{low}-{high}"] = stats.success.astype(jnp.float32)
+        out[f"{prefix}/return_normalized/bricks_{low}-{high}"] = stats.return_normalized
+    return out
 
 
 def eval_metrics(stats: EpisodeStats, prefix: str = "eval") -> dict[str, jax.Array]:

@@ -83,12 +83,14 @@ class FinetuneTrainer(RRLTrainer):
     def training_params(self) -> EnvParams:
         """The assembly world of the fine-tuning rollouts: the same, with episodes cut at
         ``finetune_episode_steps`` where that is shorter than the world's own limit."""
+        params = self.env_params
+        if not isinstance(params, EnvParams):
+            # Fine-tuning acts in one structure's world; a bank is refused by the config.
+            raise TypeError("fine-tuning needs one structure's EnvParams, not a structure bank")
         limit = self.config.finetune_episode_steps
         if not limit:
-            return self.env_params
-        return dataclasses.replace(
-            self.env_params, max_steps=jnp.minimum(self.env_params.max_steps, limit)
-        )
+            return params
+        return dataclasses.replace(params, max_steps=jnp.minimum(params.max_steps, limit))
 
     # -- the two phases ----------------------------------------------------------------------
 

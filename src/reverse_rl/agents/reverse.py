@@ -36,11 +36,12 @@ from reverse_rl.agents.rollout import EpisodeWindow, Transition, reset_envs
 from reverse_rl.agents.trainer import LearnerInit, RunnerBase, TrainerBase
 from reverse_rl.env import rules as R
 from reverse_rl.env.assembly import AssemblyEnv
+from reverse_rl.env.bank import StructureBank, Tasks
 from reverse_rl.env.base import BrickEnv
 from reverse_rl.env.disassembly import DisassemblyEnv
 from reverse_rl.env.types import EnvParams, Observation, State
 from reverse_rl.env.wrappers import AutoReset
-from reverse_rl.evaluation import EpisodeStats, eval_metrics, run_episode
+from reverse_rl.evaluation import EpisodeStats, bucket_metrics, eval_metrics, run_episode
 
 # --------------------------------------------------------------------------------------------
 # The reversal (pure, one environment column; vmap over columns)
@@ -117,9 +118,7 @@ def replays(
     return allowed & assembly_env.can_act(before, action, params) & same
 
 
-def reverse_rollout(
-    traj: Transition, assembly_env: AssemblyEnv, params: EnvParams
-) -> ReversedSteps:
+def reverse_rollout(traj: Transition, assembly_env: AssemblyEnv, params: Tasks) -> ReversedSteps:
     """Assembly experience from one column ``[T]`` of a disassembly rollout.
 
     Each episode segment is reversed in time on its own. A removal that took
@@ -131,18 +130,23 @@ def reverse_rollout(
     mode: per placement, or all of it on completion. The reference rules' extra
     final disassembly step did nothing and so carries no weight. The states are
     the transitions' own (``next_state`` before the placement, ``state`` after).
-
     Every effective step is replayed from its start state (:func:`replays`); one
     that does not reproduce its end state is dropped like a no-op (weight 0,
     reward 0, a placeholder action), while the segment keeps its states, so GAE
     runs through it and a segment that reaches the complete structure still
     terminates there. In an exactly reversible world nothing is dropped.
+
+    Where the rollout stored each step's task (structures drawn from a bank), each
+    step is read under it and ``params`` is unused.
     """
     before, after = traj.next_state, traj.state
-    obs = jax.vmap(assembly_env.observe, in_axes=(0, None))(before, params)
-    reached = traj.effective & jax.vmap(R.is_complete, in_axes=(0, None))(after, params)
-    check = jax.vmap(replays, in_axes=(0, 0, 0, None, None))
-    effective = traj.effective & check(before, traj.augmented_action, after, assembly_env, params)
+    # Structures drawn from a bank: each step is read under its own episode's task.
+    task: Any = params if traj.task is None else traj.task
+    axis = None if traj.task is None else 0
+    obs = jax.vmap(assembly_env.observe, in_axes=(0, axis))(before, task)
+    reached = traj.effective & jax.vmap(R.is_complete, in_axes=(0, axis))(after, task)
+    check = jax.vmap(replays, in_axes=(0, 0, 0, None, axis))
+    effective = traj.effective & check(before, traj.augmented_action, after, assembly_env, task)
     completes = effective & reached
     if assembly_env.mask == "none":
         # Everything is allowed. (Searching the constant all-True mask instead makes
@@ -155,7 +159,7 @@ def reverse_rollout(
         state=before,
         obs=obs,
         action=jnp.where(effective[:, None], traj.augmented_action, placeholder),
-        reward=jax.vmap(R.step_reward, in_axes=(0, 0, None))(effective, completes, params),
+        reward=jax.vmap(R.step_reward, in_axes=(0, 0, axis))(effective, completes, task),
         next_state=after,
         next_features=traj.features,
         terminated=reached,
@@ -248,7 +252,7 @@ def reverse_rollout_reference(
 
 
 def corrected_batch(
-    traj: Transition, learner: Learner, params: Any, env: AssemblyEnv, env_params: EnvParams
+    traj: Transition, learner: Learner, params: Any, env: AssemblyEnv, env_params: Tasks
 ) -> tuple[Batch, jax.Array]:
     """The assembly batch of a disassembly rollout ``[T, E]``, reversed per episode
     (:func:`reverse_rollout`), with the assembly learner's own log-probabilities and
@@ -384,8 +388,9 @@ class RRLTrainer(TrainerBase):
     config: RRLConfig = struct.field(pytree_node=False)
     disassembly_env: DisassemblyEnv = struct.field(pytree_node=False)
     assembly_env: AssemblyEnv = struct.field(pytree_node=False)
-    env_params: EnvParams
-    """Shared by both directions: the same structure and limits."""
+    env_params: Tasks
+    """Shared by both directions: the same structure and limits, or the same bank of
+    structures (each episode's drawn at its reset, the reversal reading it back)."""
 
     def learner(self, direction: str) -> Learner:
         """The learner of ``direction``: the shared PPO config with its head."""
@@ -439,6 +444,7 @@ class RRLTrainer(TrainerBase):
             dis = self.learner("disassembly")
             _, last_value = forward(dis.network, runner.disassembly.params,
                                     traj.next_features[-1])  # fmt: skip
+            assert isinstance(self.env_params, EnvParams)  # make_rrl_train refuses a bank
             batch, weight = reference_batch(traj, actions, learner, params, self.assembly_env,
                                             self.env_params, key, last_value)  # fmt: skip
         return batch.flatten(), jnp.mean(weight)
@@ -478,6 +484,10 @@ class RRLTrainer(TrainerBase):
             policy = self.learner(direction).policy(state.params)
             stats = run_episode(self.env(direction), self.env_params, policy, sub)
             metrics.update(eval_metrics(stats, prefix=f"{direction}/eval"))
+            if direction == "assembly":  # by size, where the structures are drawn
+                eval_key, sub = jax.random.split(eval_key)
+                metrics.update(bucket_metrics(self.env(direction), self.env_params, policy, sub,
+                                              prefix=f"{direction}/eval"))  # fmt: skip
             evaluation[direction] = stats.last_effect
         removal = evaluation["disassembly"]
 
@@ -524,11 +534,21 @@ class RRLTrainer(TrainerBase):
         }  # fmt: skip
 
 
-def make_rrl_train(config: RRLConfig, env: BrickEnv, env_params: EnvParams) -> RRLTrainer:
-    """Reverse RL on the disassembly task ``env`` with ``env_params``: call the result with
-    a key. The assembly learner's environment has the same size, rules and mask."""
+def make_rrl_train(config: RRLConfig, env: BrickEnv, env_params: Tasks) -> RRLTrainer:
+    """Reverse RL on the disassembly task ``env`` with ``env_params`` (one task or a bank):
+    call the result with a key. The assembly learner's environment has the same size,
+    rules, mask and observation."""
     config.validate()
     if not isinstance(env, DisassemblyEnv):
         raise ValueError(f"Reverse RL learns from disassembly; got a {env.direction} environment")
-    asm_env = AssemblyEnv(max_bricks=env.max_bricks, rules=env.rules, mask=env.mask)
+    if config.ppo.network != "mlp" and not env.goal_in_obs:
+        raise ValueError(f"the {config.ppo.network} network reads the goal: the environment "
+                         "needs goal_in_obs")  # fmt: skip
+    if isinstance(env_params, StructureBank) and config.reversal != "corrected":
+        raise ValueError(
+            "a structure distribution needs the corrected reversal (the published one flips "
+            "whole buffers across episodes of different structures)"
+        )
+    asm_env = AssemblyEnv(max_bricks=env.max_bricks, rules=env.rules, mask=env.mask,
+                          goal_in_obs=env.goal_in_obs)  # fmt: skip
     return RRLTrainer(config, env, asm_env, env_params)

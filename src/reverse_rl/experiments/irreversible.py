@@ -201,7 +201,8 @@ def run_program(group: Sequence[Cell], out: str) -> dict[str, float]:
         # A Cell has the fields of an Experiment that write_experiment reads.
         write_experiment(
             cell, out_path, {k: v[mine] for k, v in metrics.items()},  # type: ignore[arg-type]
-            {d: jax.tree.map(lambda x, sl=mine: x[sl], s) for d, s in finals.items()}, wall,
+            {d: jax.tree.map(lambda x, sl=mine: x[sl], s) for d, s in finals.items()},
+            {"wall": wall},
         )  # fmt: skip
         twin = dataclasses.replace(cell, method="plan")
         if plans is not None and twin in group:
@@ -209,7 +210,7 @@ def run_program(group: Sequence[Cell], out: str) -> dict[str, float]:
             found_here = {"plan/found": np.asarray(found)[mine, None].astype(float)}
             write_experiment(
                 twin, out_path, found_here,  # type: ignore[arg-type]
-                {"assembly": jax.tree.map(lambda x, sl=mine: x[sl], stats)}, wall,
+                {"assembly": jax.tree.map(lambda x, sl=mine: x[sl], stats)}, {"wall": wall},
             )  # fmt: skip
     return {c.name: wall for c in group}
 

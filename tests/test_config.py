@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 from reverse_rl import __version__, cli
-from reverse_rl.agents.config import ASSEMBLY_UPDATES, HEADS, REVERSALS, PPOConfig
+from reverse_rl.agents.config import ASSEMBLY_HEADS, ASSEMBLY_UPDATES, HEADS, REVERSALS, PPOConfig
 from reverse_rl.errors import UsageError
 from reverse_rl.experiments import config as C
 from reverse_rl.experiments import presets
@@ -38,7 +38,8 @@ def test_choices_are_what_the_library_accepts() -> None:
     for annotation, names in (
         (C.Rules, RULES), (C.Mask, MASKS), (C.RewardMode, REWARD_MODES),
         (C.Direction, DIRECTIONS), (C.Head, HEADS), (C.Reversal, REVERSALS),
-        (C.AssemblyUpdate, ASSEMBLY_UPDATES), (C.Preset, presets.PRESETS),
+        (C.AssemblyUpdate, ASSEMBLY_UPDATES), (C.AssemblyHead, ASSEMBLY_HEADS),
+        (C.Preset, presets.PRESETS),
     ):  # fmt: skip
         assert set(typing.get_args(annotation)) == set(names), annotation
 

@@ -73,6 +73,15 @@ def ref_probs(kind: str, logits: np.ndarray, mask: np.ndarray) -> np.ndarray:
             p_w = np_softmax(target[b], m_w_given_b)
             for w in np.flatnonzero(m_w_given_b):
                 probs[b, w] = p_b[b] * p_w[w] * np_softmax(position[b, w], mask[b, w])
+    elif kind == "brick-conditioned":
+        p_b = np_softmax(logits[:n], m_b)
+        target = logits[n : n + n * n].reshape(n, n)
+        position = logits[n + n * n :].reshape(n, P)
+        for b in np.flatnonzero(m_b):
+            m_w_given_b = np.asarray(mask[b].any(axis=1))
+            p_w = np_softmax(target[b], m_w_given_b)
+            for w in np.flatnonzero(m_w_given_b):
+                probs[b, w] = p_b[b] * p_w[w] * np_softmax(position[b], mask[b, w])
     elif kind == "brick":
         probs[:, 0, 0] = np_softmax(logits, m_b)
     else:
@@ -87,6 +96,9 @@ def logit_support(kind: str, mask: np.ndarray) -> np.ndarray:
         "factorized": np.concatenate([m_b, m_w, m_p]),
         "joint": mask.ravel(),
         "autoregressive": np.concatenate([m_b, np.asarray(mask.any(axis=2)).ravel(), mask.ravel()]),
+        "brick-conditioned": np.concatenate(
+            [m_b, np.asarray(mask.any(axis=2)).ravel(), np.asarray(mask.any(axis=1)).ravel()]
+        ),
         "brick": m_b,
     }[kind]
 
@@ -149,6 +161,7 @@ def test_num_logits(n: int) -> None:
     assert make_head("factorized", n).num_logits == n + n + P
     assert make_head("joint", n).num_logits == n * n * P
     assert make_head("autoregressive", n).num_logits == n + n * n + n * n * P
+    assert make_head("brick-conditioned", n).num_logits == n + n * n + n * P
     assert make_head("brick", n).num_logits == n
 
 
@@ -261,7 +274,7 @@ def test_log_prob_matches_numpy(case: tuple[str, np.ndarray, np.ndarray]) -> Non
 
 
 @SETTINGS
-@given(cases(kinds=("joint", "autoregressive")))
+@given(cases(kinds=("joint", "autoregressive", "brick-conditioned")))
 def test_probability_mass_is_exactly_on_the_joint_mask(
     case: tuple[str, np.ndarray, np.ndarray],
 ) -> None:
@@ -352,12 +365,12 @@ def test_entropy_gradient_is_nonzero_on_allowed_logits() -> None:
 
 
 @SETTINGS
-@given(cases(kinds=("autoregressive",)), st.integers(0, 2**31 - 1))
+@given(cases(kinds=("autoregressive", "brick-conditioned")), st.integers(0, 2**31 - 1))
 def test_autoregressive_samples_respect_joint_mask(
     case: tuple[str, np.ndarray, np.ndarray], seed: int
 ) -> None:
-    _, logits, mask = case
-    fns = compiled("autoregressive", mask.shape[0])
+    kind, logits, mask = case
+    fns = compiled(kind, mask.shape[0])
     keys = jax.random.split(jax.random.key(seed), 256)[None]
     b, w, p = np.asarray(fns.sample(keys, logits[None], mask[None]))[0].T
     assert mask[b, w, p].all()
@@ -386,6 +399,14 @@ def test_mode_is_allowed_with_maximal_logit(case: tuple[str, np.ndarray, np.ndar
         l_b = logits[:n]
         l_w = logits[n : n + n * n].reshape(n, n)[b]
         l_p = logits[n + n * n :].reshape(n, n, P)[b, w]
+        assert l_b[b] == l_b[m_b].max()
+        assert l_w[w] == l_w[np.asarray(mask[b].any(axis=1))].max()
+        assert l_p[p] == l_p[mask[b, w]].max()
+    elif kind == "brick-conditioned":
+        assert mask[b, w, p]
+        l_b = logits[:n]
+        l_w = logits[n : n + n * n].reshape(n, n)[b]
+        l_p = logits[n + n * n :].reshape(n, P)[b]
         assert l_b[b] == l_b[m_b].max()
         assert l_w[w] == l_w[np.asarray(mask[b].any(axis=1))].max()
         assert l_p[p] == l_p[mask[b, w]].max()

@@ -9,8 +9,10 @@ from __future__ import annotations
 import dataclasses
 import math
 
-HEADS = ("factorized", "joint", "autoregressive", "brick")
+HEADS = ("factorized", "joint", "autoregressive", "brick", "brick-conditioned")
 """Action heads (see :mod:`reverse_rl.agents.distributions`)."""
+ASSEMBLY_HEADS = ("factorized", "joint", "autoregressive", "brick-conditioned")
+"""Heads that give all three branches of an assembly action."""
 ASSEMBLY_UPDATES = ("ppo", "awr", "bc")
 """How Reverse RL trains assembly on reversed experience."""
 REVERSALS = ("corrected", "reference")
@@ -73,7 +75,8 @@ class PPOConfig:
     activation: str = "tanh"
     """Hidden activation: ``tanh`` or ``relu``."""
     head: str = "factorized"
-    """Action head: ``factorized`` (SB3 MultiDiscrete), ``joint``, ``autoregressive``, ``brick``."""
+    """Action head: ``factorized`` (SB3 MultiDiscrete), ``joint``, ``autoregressive``, ``brick``
+    or ``brick-conditioned`` (autoregressive, positions read per brick: for large ``N``)."""
     eval_episodes: int = 10
     """Deterministic episodes of the final evaluation."""
 
@@ -138,8 +141,11 @@ class RRLConfig:
     """Disassembly action head: ``factorized`` (the paper's three branches) or ``brick``."""
     assembly_head: str = "joint"
     """Assembly action head: ``joint`` (the corrected method's: one categorical over every
-    ``(brick, target, position)``), ``autoregressive`` or ``factorized`` (the paper's three
-    independent branches, which mix the branches of different correct placements)."""
+    ``(brick, target, position)``), ``autoregressive``, ``brick-conditioned`` (the chain with
+    positions read per brick, 7x fewer output weights: the fast preset's above
+    :data:`~reverse_rl.experiments.presets.FAST_JOINT_MAX_BRICKS` bricks) or ``factorized``
+    (the paper's three independent branches, which mix the branches of different correct
+    placements)."""
     assembly_update: str = "awr"
     """How reversed experience trains assembly: ``awr`` (advantage-weighted regression,
     the corrected method's), ``ppo`` (the paper's clipped surrogate on GAE advantages) or
@@ -204,9 +210,9 @@ class RRLConfig:
         self.ppo.validate()
         if self.disassembly_head not in ("factorized", "brick", "joint", "autoregressive"):
             raise ValueError(f"unknown disassembly_head {self.disassembly_head!r}")
-        if self.assembly_head not in ("factorized", "joint", "autoregressive"):
+        if self.assembly_head not in ASSEMBLY_HEADS:
             raise ValueError(
-                f"assembly_head must be factorized, joint or autoregressive (an assembly "
+                f"assembly_head must be one of {', '.join(ASSEMBLY_HEADS)} (an assembly "
                 f"action needs all three branches), got {self.assembly_head!r}"
             )
         if self.assembly_update not in ASSEMBLY_UPDATES:

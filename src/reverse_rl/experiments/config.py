@@ -32,10 +32,10 @@ Direction = Literal["assembly", "disassembly"]
 Preset = Literal["paper", "fast"]
 Rules = Literal["reference", "physical"]
 Mask = Literal["none", "brick", "feasible"]
-Head = Literal["factorized", "joint", "autoregressive", "brick"]
+Head = Literal["factorized", "joint", "autoregressive", "brick", "brick-conditioned"]
 Reversal = Literal["corrected", "reference"]
 AssemblyUpdate = Literal["ppo", "awr", "bc"]
-AssemblyHead = Literal["joint", "autoregressive", "factorized"]
+AssemblyHead = Literal["joint", "autoregressive", "factorized", "brick-conditioned"]
 SideChannel = Literal["every_step", "removals"]
 RewardMode = Literal["per_step", "completion"]
 Target = Literal["all", "table1", "figure3", "updates", "irreversible"]
@@ -76,8 +76,9 @@ class TrainConfig:
     assembly_update: AssemblyUpdate | None = None
     """How Reverse RL trains assembly: ppo (the paper's), awr or bc; the preset's if not given."""
     assembly_head: AssemblyHead | None = None
-    """Reverse RL's assembly head: joint, autoregressive or factorized (the paper's three
-    branches); the preset's if not given."""
+    """Reverse RL's assembly head: joint, autoregressive, brick-conditioned (the chain with
+    positions per brick, for large structures) or factorized (the paper's three branches);
+    the preset's if not given."""
     side_channel: SideChannel = "every_step"
     """Reference reversal only: what the side channel sent, every_step (the published runs)
     or removals (the committed simulator source)."""

@@ -159,6 +159,29 @@ def test_presets() -> None:
     assert presets.env_settings("fast")["mask"] == "feasible"
 
 
+def test_fast_rrl_budget_and_head_follow_the_size() -> None:
+    # Up to 10 bricks the flat budget and the joint head: Table 1's fast runs are unchanged.
+    for n in (2, 5, 10):
+        assert presets.fast_rrl_budget(n) == presets.FAST_BUDGETS["rrl"] == 10_000
+        assert presets.ppo_config("fast", n, "rrl").head == "joint"
+    budgets = [presets.fast_rrl_budget(n) for n in (10, 15, 25, 40, 50, 100)]
+    assert budgets == [10_000, 15_000, 25_000, 40_000, 50_000, 100_000]
+    for n in (15, 25, 40, 100):
+        ppo = presets.ppo_config("fast", n, "rrl")
+        assert ppo.total_timesteps == presets.fast_rrl_budget(n)
+        assert ppo.head == ("joint" if n <= presets.FAST_JOINT_MAX_BRICKS else "brick-conditioned")
+        ppo.validate()
+        # Direct PPO keeps its flat budget; the paper preset keeps the paper's.
+        assert presets.ppo_config("fast", n, "ppo").total_timesteps == presets.FAST_BUDGETS["ppo"]
+        assert presets.ppo_config("paper", n, "rrl").total_timesteps == 50_000
+    rrl = presets.rrl_config("fast", "corrected", presets.ppo_config("fast", 100, "rrl"))
+    assert (rrl.assembly_head, rrl.disassembly_head) == ("brick-conditioned", "brick")
+    rrl.validate()
+    # The preset's choice for a structure file follows its size too.
+    cfg = C.resolve(C.TrainConfig(structure="25", algo="rrl", preset="fast"))
+    assert cfg.total_timesteps == 25_000 and cfg.head == "joint"
+
+
 def test_train_config_resolves_over_the_preset() -> None:
     cfg = C.resolve(
         C.TrainConfig(preset="fast", head="joint", seeds=3),

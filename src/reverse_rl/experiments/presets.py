@@ -46,9 +46,35 @@ factorized head (whose per-branch masks still allow infeasible triples) solved n
 50k and the autoregressive head was as good but 40% slower."""
 
 FAST_BUDGETS = {"ppo": 60_000, "rrl": 10_000}
-"""The fast preset's environment steps per run. Reverse RL's assembly policy is solved
-after its first update there: a masked disassembly policy removes a brick every step,
-so every reversed step is a correct placement."""
+"""The fast preset's environment steps per run (Reverse RL's: the least, see
+:func:`fast_rrl_budget`). Reverse RL's assembly policy is solved after its first update
+there: a masked disassembly policy removes a brick every step, so every reversed step is
+a correct placement."""
+
+FAST_RRL_STEPS_PER_BRICK = 1_000
+"""Reverse RL's fast budget per brick of the structure (:func:`fast_rrl_budget`)."""
+
+FAST_JOINT_MAX_BRICKS = 25
+"""The largest structure the fast preset gives the joint head; larger ones get the
+``brick-conditioned`` chain, whose output layer has ``N + N * N + 7 N`` logits instead of
+``7 N * N`` (70,000 at 100 bricks, about 20 s per update and seed on this CPU)."""
+
+
+def fast_rrl_budget(bricks: int) -> int:
+    """The fast preset's Reverse RL steps for a structure of ``bricks`` bricks:
+    ``FAST_RRL_STEPS_PER_BRICK`` per brick, at least ``FAST_BUDGETS["rrl"]``.
+
+    A larger structure has more partial assemblies for the assembly policy to get right:
+    at the flat 10k a random 15-brick structure was built in 2 of 8 seeds, at 40k random
+    15- and 40-brick ones in 8 of 8. Structures of up to 10 bricks keep the flat budget."""
+    return max(FAST_BUDGETS["rrl"], FAST_RRL_STEPS_PER_BRICK * bricks)
+
+
+def fast_head(bricks: int) -> str:
+    """The fast preset's action head for a structure of ``bricks`` bricks (see
+    :data:`FAST_JOINT_MAX_BRICKS`)."""
+    return FAST["head"] if bricks <= FAST_JOINT_MAX_BRICKS else "brick-conditioned"
+
 
 RANDOM_WORLD_EVAL_EPISODES = 20
 """Final evaluation episodes per seed of every preset where slips or drag make the world
@@ -67,8 +93,9 @@ def ppo_config(
 ) -> PPOConfig:
     """The PPO hyper-parameters of ``preset`` for a structure of ``bricks`` bricks.
 
-    ``algo`` (``ppo`` or ``rrl``) and ``direction`` select the step budget of
-    the paper preset; the fast preset uses one budget for all.
+    ``algo`` (``ppo`` or ``rrl``) and ``direction`` select the step budget of the paper
+    preset; the fast preset's budget depends on ``algo`` (Reverse RL's grows with
+    ``bricks``, :func:`fast_rrl_budget`) and its head on ``bricks`` (:func:`fast_head`).
     """
     _check(preset)
     if algo not in ("ppo", "rrl"):
@@ -77,7 +104,9 @@ def ppo_config(
         raise ValueError(f"unknown direction {direction!r}; choose assembly or disassembly")
     if preset == "fast":
         fields = {k: v for k, v in FAST.items() if k not in _ENV_KEYS}
-        return PPOConfig(**fields, total_timesteps=FAST_BUDGETS[algo])
+        fields["head"] = fast_head(bricks)
+        budget = fast_rrl_budget(bricks) if algo == "rrl" else FAST_BUDGETS[algo]
+        return PPOConfig(**fields, total_timesteps=budget)
     budget = PAPER_BUDGETS.get((algo, bricks), PAPER_BUDGETS[(algo, None)])
     return dataclasses.replace(PPOConfig(), total_timesteps=budget, **PAPER_PROTOCOL)
 

@@ -38,7 +38,7 @@ AssemblyUpdate = Literal["ppo", "awr", "bc"]
 AssemblyHead = Literal["joint", "autoregressive", "factorized", "brick-conditioned"]
 SideChannel = Literal["every_step", "removals"]
 RewardMode = Literal["per_step", "completion"]
-Target = Literal["all", "table1", "figure3", "updates", "irreversible"]
+Target = Literal["all", "table1", "figure3", "updates", "irreversible", "scaling"]
 # The names above are the options' choices; tests/test_config.py checks that they are
 # exactly the names that the environment, the learners and the presets accept.
 
@@ -192,12 +192,14 @@ class ReproduceConfig:
     made with other settings are never overwritten without --force."""
 
     what: Positional[Target] = "all"
-    """all (Table 1 and figures), table1, figure3, updates (RRL with ppo, awr and bc), or
-    irreversible (10 bricks with slips and drag: every method, irreversible.csv and .png)."""
+    """all (Table 1 and figures), table1, figure3, updates (RRL with ppo, awr and bc),
+    irreversible (10 bricks with slips and drag: every method, irreversible.csv and .png),
+    or scaling (RRL on random structures of 5 to 100 bricks: steps and time against size)."""
     preset: Preset = "fast"
     """fast: our quick setup; paper: the paper's exact setup."""
-    seeds: int = 8
-    """Seeds per experiment: 100, 200, ... (8, as the paper)."""
+    seeds: int | None = None
+    """Seeds per experiment: 100, 200, ...; 8 (as the paper) when not given, 4 per
+    structure for scaling."""
     out: Annotated[str | None, arg(metavar="DIR")] = None
     """Results folder; results/<preset> (results/smoke-<preset> with --smoke) when not given."""
     smoke: bool = False

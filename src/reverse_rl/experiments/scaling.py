@@ -1,0 +1,357 @@
+"""``rrl reproduce scaling``: how single-structure Reverse RL grows with the structure.
+
+Random structures of 5, 10, 25, 50 and 100 bricks (3 of each, from
+:func:`~reverse_rl.structures.random_structure`), each trained by the preset's corrected
+Reverse RL (budget and head by size, see :mod:`~reverse_rl.experiments.presets`) for
+every seed. Each structure is one experiment of :mod:`~reverse_rl.experiments.reproduce`
+(its own folder under ``OUT/runs/``, reused when finished, never overwritten without
+``--force``), so an interrupted run resumes with the structures not yet done.
+
+The table (``scaling.csv``, ``scaling.md``, ``scaling.json``) has one row per size,
+naming its learner, with the runs built at the end of the budget and the steps and
+wall time to the first full assembly; ``scaling_runs.csv`` has every run; the figure
+(``scaling.png``/``.pdf``) draws both against ``N``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+import typing
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from reverse_rl.experiments.config import (
+    AssemblyHead,
+    AssemblyUpdate,
+    Preset,
+    Reversal,
+    TrainConfig,
+    resolve,
+)
+from reverse_rl.experiments.experiment import Experiment, seed_values
+from reverse_rl.experiments.figures import EVAL_EVERY, first_success_steps, read_metrics
+from reverse_rl.experiments.logging import csv_text, six_digits
+from reverse_rl.experiments.reproduce import default_cache_dir, run_experiments, versions
+from reverse_rl.experiments.tables import learner_columns, learner_name, read_episodes
+from reverse_rl.io import atomic_write_text
+from reverse_rl.structures import dumps, load, random_structure
+
+__all__ = [
+    "SEEDS",
+    "SIZES",
+    "SMOKE_SIZES",
+    "STRUCTURES",
+    "ScalingExperiment",
+    "scaling",
+    "scaling_experiments",
+    "scaling_rows",
+    "structure_file",
+]
+
+SIZES = (5, 10, 25, 50, 100)
+"""Structure sizes, in bricks."""
+STRUCTURES = 3
+"""Random structures of each size."""
+SEEDS = 4
+"""Seeds per structure."""
+SMOKE_SIZES = (5, 30)
+"""The sizes of a smoke run (one structure each, tiny budgets): one with each head the
+fast preset picks."""
+
+RUN_COLUMNS = ("bricks", "structure", "seed", "steps", "first_success_step",
+               "first_success_seconds", "final_success_rate", "final_return")  # fmt: skip
+"""Columns of ``scaling_runs.csv``: one row per run (structure and seed)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class ScalingExperiment(Experiment):
+    """Corrected Reverse RL on one random structure, every seed: an :class:`Experiment`
+    whose structure is a file written beside the results."""
+
+    index: int = 1
+    """Which random structure of its size: ``random_structure(bricks, seed=index)``."""
+    structure: str = ""
+    """Path of the structure's JSON file (:func:`structure_file`)."""
+
+    @property
+    def name(self) -> str:
+        """Folder name, e.g. ``scaling-100-2``."""
+        return f"scaling-{self.bricks}-{self.index}"
+
+    def train_config(self) -> TrainConfig:
+        """The experiment as the (resolved) config of an ``rrl train`` run."""
+        return resolve(
+            TrainConfig(
+                structure=self.structure,
+                algo="rrl",
+                preset=self.preset,
+                reversal=typing.cast(Reversal, self.reversal),
+                assembly_update=typing.cast(AssemblyUpdate | None, self.update or None),
+                assembly_head=typing.cast(AssemblyHead | None, self.head or None),
+                seeds=len(self.seeds),
+                seed0=self.seeds[0],
+                ppo=self.ppo_config(),
+            )
+        )
+
+    def settings(self) -> dict[str, Any]:
+        """:meth:`Experiment.settings` with the structure's connections, so that another
+        structure under the same name is never taken for a finished one."""
+        structure = load(self.structure)
+        return {**super().settings(), "goal": [list(map(int, structure.parent)),
+                                               list(map(int, structure.position))]}  # fmt: skip
+
+
+def structure_file(out: Path, bricks: int, index: int) -> Path:
+    """``OUT/structures/random-N-k.json``: random structure ``k`` of ``N`` bricks, written
+    (atomically) if it is not there yet."""
+    path = Path(out) / "structures" / f"random-{bricks}-{index}.json"
+    structure = dataclasses.replace(random_structure(bricks, seed=index),
+                                    name=f"random {bricks} bricks #{index}")  # fmt: skip
+    text = dumps(structure)
+    if not path.is_file() or path.read_text() != text:
+        atomic_write_text(path, text)
+    return path
+
+
+def scaling_experiments(
+    out: Path,
+    preset: Preset = "fast",
+    seeds: Sequence[int] = (100, 200, 300, 400),
+    sizes: Sequence[int] = SIZES,
+    structures: int = STRUCTURES,
+    smoke: bool = False,
+) -> list[ScalingExperiment]:
+    """One experiment per random structure (``structures`` of each size), structure files
+    written under ``out``."""
+    experiments = []
+    for n in sizes:
+        for k in range(1, structures + 1):
+            path = str(structure_file(out, n, k))
+            exp = ScalingExperiment("rrl", "corrected", str(n), preset, tuple(seeds), smoke,
+                                    index=k, structure=path)  # fmt: skip
+            experiments.append(exp)
+    return experiments
+
+
+# --------------------------------------------------------------------------------------------
+# The table
+# --------------------------------------------------------------------------------------------
+
+
+def _wall(exp: Experiment, out: Path) -> float:
+    summary = json.loads((out / "runs" / exp.name / "summary.json").read_text())
+    return float(summary["wall_seconds_of_group"])
+
+
+def run_rows(experiments: Sequence[ScalingExperiment], out: Path) -> list[dict[str, Any]]:
+    """Every run of ``experiments`` on disk: :data:`RUN_COLUMNS`.
+
+    ``first_success_step`` is the first deterministic assembly evaluation (one every
+    1000 steps, as in Table 1's first-assembly counts) that builds the structure;
+    ``first_success_seconds`` is the experiment's wall time (its seeds side by side in
+    one program on one core, compilation included) spread evenly over its updates, up to
+    the update whose policy first built it."""
+    rows = []
+    for exp in experiments:
+        m = read_metrics(exp, out)
+        steps = m["charts/global_step"][0]
+        batch, updates = int(steps[0]), len(steps)
+        firsts = first_success_steps(m["assembly/eval/success_rate"], batch, EVAL_EVERY)
+        per_update = _wall(exp, out) / updates
+        final = read_episodes(exp, out)["assembly"]
+        for s, seed in enumerate(exp.seeds):
+            first = firsts[s]
+            seconds = None if first is None else per_update * -(-first // batch)
+            rows.append({
+                "bricks": int(exp.bricks), "structure": exp.index, "seed": seed,
+                "steps": batch * updates, "first_success_step": first,
+                "first_success_seconds": seconds,
+                "final_success_rate": float(final[s, :, 2].mean()),
+                "final_return": float(final[s, :, 0].mean()),
+            })  # fmt: skip
+    return rows
+
+
+def _spread(values: Sequence[float], digits: int = 0) -> dict[str, Any]:
+    if not values:
+        return {"median": None, "min": None, "max": None}
+    stats = {"median": np.median(values), "min": min(values), "max": max(values)}
+    return {k: round(float(v), digits) for k, v in stats.items()}
+
+
+def scaling_rows(experiments: Sequence[ScalingExperiment], out: Path) -> list[dict[str, Any]]:
+    """One row per size: the learner (update, head, mask, preset), the budget, runs
+    built at the end and ever, and the steps and seconds to the first full assembly."""
+    runs = run_rows(experiments, out)
+    rows = []
+    for n in sorted({int(e.bricks) for e in experiments}):
+        exps = [e for e in experiments if int(e.bricks) == n]
+        settings = exps[0].settings()
+        mine = [r for r in runs if r["bricks"] == n]
+        firsts = [r["first_success_step"] for r in mine if r["first_success_step"] is not None]
+        seconds = [r["first_success_seconds"] for r in mine if r["first_success_step"] is not None]
+        row = {
+            "method": "rrl", "reversal": "corrected",
+            **learner_columns(settings), "preset": exps[0].preset,
+            "bricks": n, "structures": len(exps), "seeds": len(exps[0].seeds),
+            "runs": len(mine), "steps": mine[0]["steps"],
+            "solved_at_end": sum(r["final_success_rate"] == 1.0 for r in mine),
+            "solved_ever": len(firsts),
+            "final_return_mean": float(np.mean([r["final_return"] for r in mine])),
+            "first_success_steps": _spread(firsts),
+            "first_success_seconds": _spread(seconds, 1),
+        }  # fmt: skip
+        rows.append(row)
+    return rows
+
+
+TABLE_COLUMNS = ("method", "reversal", "assembly_update", "assembly_head", "head", "mask",
+                 "timeouts", "preset", "bricks", "structures", "seeds", "steps",
+                 "solved_at_end", "solved_ever", "final_return_mean",
+                 "first_success_steps_median", "first_success_steps_min",
+                 "first_success_steps_max", "first_success_seconds_median",
+                 "first_success_seconds_min", "first_success_seconds_max")  # fmt: skip
+"""Columns of ``scaling.csv``."""
+
+
+def _flat(row: dict[str, Any]) -> dict[str, Any]:
+    flat = {k: v for k, v in row.items() if not isinstance(v, dict)}
+    for key in ("first_success_steps", "first_success_seconds"):
+        for stat, value in row[key].items():
+            flat[f"{key}_{stat}"] = value
+    return flat
+
+
+def markdown(rows: Sequence[dict[str, Any]]) -> str:
+    """The table in Markdown: one row per size, its learner named."""
+
+    def span(d: dict[str, Any], unit: str = "") -> str:
+        if d["median"] is None:
+            return "–"
+        return f"{d['median']:,g}{unit} ({d['min']:,g}–{d['max']:,g})"
+
+    lines = ["| learner (update + head) | mask, preset | bricks | runs | steps "
+             "| built at the end | built ever | final return "
+             "| steps to first full assembly: median (range) | seconds to it: median (range) |",
+             "|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    for r in rows:
+        lines.append(
+            f"| {learner_name(r)} | {r['mask']}, {r['preset']} | {r['bricks']} "
+            f"| {r['structures']} × {r['seeds']} | {r['steps']:,} "
+            f"| {r['solved_at_end']}/{r['runs']} | {r['solved_ever']}/{r['runs']} "
+            f"| {r['final_return_mean']:.2f} | {span(r['first_success_steps'])} "
+            f"| {span(r['first_success_seconds'], ' s')} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def write_table(rows: Sequence[dict[str, Any]], runs: Sequence[dict[str, Any]], out: Path,
+                meta: dict[str, Any]) -> None:  # fmt: skip
+    """``scaling.csv``, ``scaling.md``, ``scaling.json`` and ``scaling_runs.csv``."""
+
+    def cell(value: Any) -> Any:
+        return "" if value is None else six_digits(value)
+
+    table = [[cell(_flat(r).get(c)) for c in TABLE_COLUMNS] for r in rows]
+    atomic_write_text(out / "scaling.csv", csv_text(TABLE_COLUMNS, table))
+    per_run = [[cell(r[c]) for c in RUN_COLUMNS] for r in runs]
+    atomic_write_text(out / "scaling_runs.csv", csv_text(RUN_COLUMNS, per_run))
+    atomic_write_text(out / "scaling.md", markdown(rows))
+    atomic_write_text(out / "scaling.json", json.dumps({**meta, "rows": list(rows)}, indent=1))
+
+
+# --------------------------------------------------------------------------------------------
+# The figure
+# --------------------------------------------------------------------------------------------
+
+
+def scaling_figure(runs: Sequence[dict[str, Any]], out: Path) -> list[Path]:
+    """Steps and wall seconds to the first full assembly against ``N``: every run a dot,
+    the median per size a line, the budget dashed."""
+    from matplotlib.ticker import NullLocator
+
+    from reverse_rl.experiments.figures import _figure, _save
+
+    fig, axes = _figure(2)
+    sizes = sorted({r["bricks"] for r in runs})
+    panels = (("first_success_step", "environment steps to the first full assembly"),
+              ("first_success_seconds", "wall seconds to it (one core, shared)"))  # fmt: skip
+    rng = np.random.default_rng(0)
+    for ax, (key, label) in zip(axes[0], panels, strict=True):
+        medians = []
+        for n in sizes:
+            values = [r[key] for r in runs if r["bricks"] == n and r[key] is not None]
+            jitter = n * np.exp(rng.uniform(-0.06, 0.06, len(values)))
+            ax.plot(jitter, values, "o", color="#1f77b4", alpha=0.45, ms=4)
+            medians.append(np.median(values) if values else np.nan)
+        ax.plot(sizes, medians, "-", color="#1f77b4", label="median over runs")
+        if key == "first_success_step":
+            budget = [next(r["steps"] for r in runs if r["bricks"] == n) for n in sizes]
+            ax.plot(sizes, budget, "--", color="#7f7f7f", label="budget (preset)")
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xticks(sizes, [str(n) for n in sizes])
+        ax.xaxis.set_minor_locator(NullLocator())
+        ax.set_xlabel("bricks N")
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3, which="both")
+        ax.legend(fontsize=7, loc="upper left")
+    return _save(fig, out / "scaling")
+
+
+# --------------------------------------------------------------------------------------------
+# The command
+# --------------------------------------------------------------------------------------------
+
+
+def scaling(
+    preset: Preset = "fast",
+    seeds: int = SEEDS,
+    out: Path = Path("results/fast"),
+    sizes: Sequence[int] = SIZES,
+    structures: int = STRUCTURES,
+    smoke: bool = False,
+    force: bool = False,
+    workers: int = 2,
+    cache: bool = True,
+    progress: bool = False,
+    argv: Sequence[str] = (),
+    log: Callable[[str], None] = print,
+) -> dict[str, Any]:
+    """Run (or reuse) every structure's experiment, then write the table and the figure.
+
+    ``smoke`` runs :data:`SMOKE_SIZES`, one structure each, with tiny budgets: it
+    exercises the pipeline, its numbers mean nothing."""
+    if smoke:
+        sizes, structures = SMOKE_SIZES, 1
+    start = time.perf_counter()
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    experiments = scaling_experiments(out, preset, seed_values(seeds),
+                                      sizes, structures, smoke)  # fmt: skip
+    summary = run_experiments(
+        experiments, out, force=force, workers=workers,
+        cache_dir=default_cache_dir() if cache else None, progress=progress, log=log,
+    )  # fmt: skip
+    rows = scaling_rows(experiments, out)
+    runs = run_rows(experiments, out)
+    meta = {
+        "preset": preset, "sizes": list(sizes), "structures": structures,
+        "seeds": list(seed_values(seeds)), "smoke": smoke,
+        "command": " ".join(["rrl", *list(argv)[1:]]) if argv else "",
+        "versions": versions(), **summary,
+        "wall_seconds": round(time.perf_counter() - start, 3),
+    }  # fmt: skip
+    write_table(rows, runs, out, meta)
+    paths = scaling_figure(runs, out)
+    log(markdown(rows))
+    log("figure: " + ", ".join(str(p) for p in paths))
+    log(f"done in {time.perf_counter() - start:.1f} s ({summary['programs']} program(s) "
+        f"trained, {summary['reused']} experiment(s) reused); results in {out}")  # fmt: skip
+    return meta

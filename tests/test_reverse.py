@@ -300,3 +300,20 @@ def test_corrected_rrl_fast_preset_builds_five_bricks_in_every_seed():
     assembly = finals["assembly"]
     np.testing.assert_array_equal(assembly.success, True)
     np.testing.assert_array_equal(assembly.length, 4)
+
+
+def test_fast_preset_builds_a_30_brick_structure_with_the_brick_conditioned_head():
+    """Above 25 bricks the fast preset's assembly head is the brick-conditioned chain and
+    its budget grows with the size (30k steps here); corrected RRL builds a random 30-brick
+    structure with it (one seed, to stay short; 2 of 2 seeds passed when written)."""
+    from reverse_rl.experiments import presets
+
+    ppo = presets.ppo_config("fast", 30, "rrl")
+    config = presets.rrl_config("fast", "corrected", ppo)
+    assert config.assembly_head == "brick-conditioned"
+    env, params = make("disassembly", random_structure(30, seed=1),
+                       **presets.env_settings("fast"))  # fmt: skip
+    trainer = make_rrl_train(config, env, params)
+    _, _, finals = trainer(jax.random.split(jax.random.key(0), 2)[:1])
+    np.testing.assert_array_equal(finals["assembly"].success, True)
+    np.testing.assert_array_equal(finals["assembly"].length, 29)

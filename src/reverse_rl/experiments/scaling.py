@@ -64,7 +64,8 @@ SMOKE_SIZES = (5, 30)
 fast preset picks."""
 
 RUN_COLUMNS = ("bricks", "structure", "seed", "steps", "first_success_step",
-               "first_success_seconds", "final_success_rate", "final_return")  # fmt: skip
+               "first_success_seconds", "stable_step", "final_success_rate",
+               "final_return")  # fmt: skip
 """Columns of ``scaling_runs.csv``: one row per run (structure and seed)."""
 
 
@@ -156,22 +157,34 @@ def run_rows(experiments: Sequence[ScalingExperiment], out: Path) -> list[dict[s
     1000 steps, as in Table 1's first-assembly counts) that builds the structure;
     ``first_success_seconds`` is the experiment's wall time (its seeds side by side in
     one program on one core, compilation included) spread evenly over its updates, up to
-    the update whose policy first built it."""
+    the update whose policy first built it. ``stable_step`` is the first evaluation from
+    which every later one, the final evaluation included, builds it (the run's whole
+    budget when only the final policy does; empty when that fails): a policy often
+    builds a large structure once, early, then falls one brick short for a while, and
+    the budget has to cover the settling, not the first success."""
     rows = []
     for exp in experiments:
         m = read_metrics(exp, out)
         steps = m["charts/global_step"][0]
         batch, updates = int(steps[0]), len(steps)
-        firsts = first_success_steps(m["assembly/eval/success_rate"], batch, EVAL_EVERY)
-        per_update = _wall(exp, out) / updates
+        success = m["assembly/eval/success_rate"] > 0.5
+        firsts = first_success_steps(success, batch, EVAL_EVERY)
         final = read_episodes(exp, out)["assembly"]
+        built = final[:, :, 2].mean(axis=1) == 1.0
+        # From each update on, is every later evaluation (the final one too) a success?
+        stays = np.flip(np.cumprod(np.flip(success, axis=1), axis=1), axis=1).astype(bool)
+        stays &= built[:, None]
+        stables = first_success_steps(stays, batch, EVAL_EVERY)
+        per_update = _wall(exp, out) / updates
         for s, seed in enumerate(exp.seeds):
             first = firsts[s]
+            stable = stables[s] if stables[s] is not None else (
+                batch * updates if built[s] else None)  # fmt: skip
             seconds = None if first is None else per_update * -(-first // batch)
             rows.append({
                 "bricks": int(exp.bricks), "structure": exp.index, "seed": seed,
                 "steps": batch * updates, "first_success_step": first,
-                "first_success_seconds": seconds,
+                "first_success_seconds": seconds, "stable_step": stable,
                 "final_success_rate": float(final[s, :, 2].mean()),
                 "final_return": float(final[s, :, 0].mean()),
             })  # fmt: skip
@@ -206,6 +219,8 @@ def scaling_rows(experiments: Sequence[ScalingExperiment], out: Path) -> list[di
             "final_return_mean": float(np.mean([r["final_return"] for r in mine])),
             "first_success_steps": _spread(firsts),
             "first_success_seconds": _spread(seconds, 1),
+            "stable_steps": _spread([r["stable_step"] for r in mine
+                                     if r["stable_step"] is not None]),
         }  # fmt: skip
         rows.append(row)
     return rows
@@ -216,13 +231,14 @@ TABLE_COLUMNS = ("method", "reversal", "assembly_update", "assembly_head", "head
                  "solved_at_end", "solved_ever", "final_return_mean",
                  "first_success_steps_median", "first_success_steps_min",
                  "first_success_steps_max", "first_success_seconds_median",
-                 "first_success_seconds_min", "first_success_seconds_max")  # fmt: skip
+                 "first_success_seconds_min", "first_success_seconds_max",
+                 "stable_steps_median", "stable_steps_min", "stable_steps_max")  # fmt: skip
 """Columns of ``scaling.csv``."""
 
 
 def _flat(row: dict[str, Any]) -> dict[str, Any]:
     flat = {k: v for k, v in row.items() if not isinstance(v, dict)}
-    for key in ("first_success_steps", "first_success_seconds"):
+    for key in ("first_success_steps", "first_success_seconds", "stable_steps"):
         for stat, value in row[key].items():
             flat[f"{key}_{stat}"] = value
     return flat
@@ -238,15 +254,16 @@ def markdown(rows: Sequence[dict[str, Any]]) -> str:
 
     lines = ["| learner (update + head) | mask, preset | bricks | runs | steps "
              "| built at the end | built ever | final return "
-             "| steps to first full assembly: median (range) | seconds to it: median (range) |",
-             "|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+             "| steps to first full assembly: median (range) | seconds to it: median (range) "
+             "| steps until it stays built: median (range) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for r in rows:
         lines.append(
             f"| {learner_name(r)} | {r['mask']}, {r['preset']} | {r['bricks']} "
             f"| {r['structures']} × {r['seeds']} | {r['steps']:,} "
             f"| {r['solved_at_end']}/{r['runs']} | {r['solved_ever']}/{r['runs']} "
             f"| {r['final_return_mean']:.2f} | {span(r['first_success_steps'])} "
-            f"| {span(r['first_success_seconds'], ' s')} |"
+            f"| {span(r['first_success_seconds'], ' s')} | {span(r['stable_steps'])} |"
         )
     return "\n".join(lines) + "\n"
 
@@ -273,7 +290,8 @@ def write_table(rows: Sequence[dict[str, Any]], runs: Sequence[dict[str, Any]], 
 
 def scaling_figure(runs: Sequence[dict[str, Any]], out: Path) -> list[Path]:
     """Steps and wall seconds to the first full assembly against ``N``: every run a dot,
-    the median per size a line, the budget dashed."""
+    the median per size a line (with, for steps, the median steps until the structure
+    stays built), the budget dashed."""
     from matplotlib.ticker import NullLocator
 
     from reverse_rl.experiments.figures import _figure, _save
@@ -292,6 +310,11 @@ def scaling_figure(runs: Sequence[dict[str, Any]], out: Path) -> list[Path]:
             medians.append(np.median(values) if values else np.nan)
         ax.plot(sizes, medians, "-", color="#1f77b4", label="median over runs")
         if key == "first_success_step":
+            stable = [np.median([r["stable_step"] for r in runs if r["bricks"] == n
+                                 and r["stable_step"] is not None] or [np.nan])
+                      for n in sizes]  # fmt: skip
+            ax.plot(sizes, stable, "s-", color="#ff7f0e", ms=4,
+                    label="median: steps until it stays built")  # fmt: skip
             budget = [next(r["steps"] for r in runs if r["bricks"] == n) for n in sizes]
             ax.plot(sizes, budget, "--", color="#7f7f7f", label="budget (preset)")
         ax.set_xscale("log")

@@ -57,7 +57,9 @@ FAST_RRL_STEPS_PER_BRICK = 1_000
 FAST_JOINT_MAX_BRICKS = 25
 """The largest structure the fast preset gives the joint head; larger ones get the
 ``brick-conditioned`` chain, whose output layer has ``N + N * N + 7 N`` logits instead of
-``7 N * N`` (70,000 at 100 bricks, about 20 s per update and seed on this CPU)."""
+``7 N * N`` (70,000 at 100 bricks, where one run of 2 updates and 1 seed with the joint
+head took 183 s on a shared 2-core CPU). Up to 25 bricks the joint head is kept: with it
+every run of ``rrl reproduce scaling`` at 5, 10 and 25 bricks was built."""
 
 
 def fast_rrl_budget(bricks: int) -> int:
@@ -65,8 +67,12 @@ def fast_rrl_budget(bricks: int) -> int:
     ``FAST_RRL_STEPS_PER_BRICK`` per brick, at least ``FAST_BUDGETS["rrl"]``.
 
     A larger structure has more partial assemblies for the assembly policy to get right:
-    at the flat 10k a random 15-brick structure was built in 2 of 8 seeds, at 40k random
-    15- and 40-brick ones in 8 of 8. Structures of up to 10 bricks keep the flat budget."""
+    its first full assembly comes after one update at every size, but it then often falls
+    a brick short for a while, and the steps until it stays built grew from 3k (median,
+    5 bricks) to 7k (10) and 19k (25, at most 21k; ``rrl reproduce scaling``, 12 runs
+    each). At the flat 10k a random 15-brick structure was built in 2 of 8 seeds, at 40k
+    random 15- and 40-brick ones in 8 of 8. Structures of up to 10 bricks keep the flat
+    budget (Table 1's fast runs are unchanged)."""
     return max(FAST_BUDGETS["rrl"], FAST_RRL_STEPS_PER_BRICK * bricks)
 
 

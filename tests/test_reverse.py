@@ -302,6 +302,7 @@ def test_corrected_rrl_fast_preset_builds_five_bricks_in_every_seed():
     np.testing.assert_array_equal(assembly.length, 4)
 
 
+@pytest.mark.slow  # about 70 s of CPU under load: over the default suite's budget
 def test_fast_preset_builds_a_30_brick_structure_with_the_brick_conditioned_head():
     """Above 25 bricks the fast preset's assembly head is the brick-conditioned chain and
     its budget grows with the size (30k steps here); corrected RRL builds a random 30-brick

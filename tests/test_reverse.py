@@ -318,3 +318,17 @@ def test_fast_preset_builds_a_30_brick_structure_with_the_brick_conditioned_head
     _, _, finals = trainer(jax.random.split(jax.random.key(0), 2)[:1])
     np.testing.assert_array_equal(finals["assembly"].success, True)
     np.testing.assert_array_equal(finals["assembly"].length, 29)
+
+
+def test_brick_conditioned_head_learns_ten_bricks_in_the_default_budget():
+    """The default suite's learning test of the brick-conditioned head: corrected RRL with
+    the fast preset and its 10k budget, the head swapped in, builds the 10-brick preset."""
+    from reverse_rl.experiments import presets
+
+    ppo = presets.ppo_config("fast", 10, "rrl")
+    config = presets.rrl_config("fast", "corrected", ppo, assembly_head="brick-conditioned")
+    env, params = make("disassembly", "10", **presets.env_settings("fast"))
+    trainer = make_rrl_train(config, env, params)
+    _, _, finals = trainer(jax.random.split(jax.random.key(0), 2))
+    np.testing.assert_array_equal(finals["assembly"].success, True)
+    np.testing.assert_array_equal(finals["assembly"].length, 9)

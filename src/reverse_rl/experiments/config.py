@@ -33,13 +33,13 @@ Direction = Literal["assembly", "disassembly"]
 Preset = Literal["paper", "fast"]
 Rules = Literal["reference", "physical"]
 Mask = Literal["none", "brick", "feasible"]
-Head = Literal["factorized", "joint", "autoregressive", "brick"]
+Head = Literal["factorized", "joint", "autoregressive", "brick", "brick-conditioned"]
 Reversal = Literal["corrected", "reference"]
 AssemblyUpdate = Literal["ppo", "awr", "bc"]
-AssemblyHead = Literal["joint", "autoregressive", "factorized"]
+AssemblyHead = Literal["joint", "autoregressive", "factorized", "brick-conditioned"]
 SideChannel = Literal["every_step", "removals"]
 RewardMode = Literal["per_step", "completion"]
-Target = Literal["all", "table1", "figure3", "updates", "irreversible"]
+Target = Literal["all", "table1", "figure3", "updates", "irreversible", "scaling"]
 # The names above are the options' choices; tests/test_config.py checks that they are
 # exactly the names that the environment, the learners and the presets accept.
 
@@ -81,8 +81,9 @@ class TrainConfig:
     assembly_update: AssemblyUpdate | None = None
     """How Reverse RL trains assembly: ppo (the paper's), awr or bc; the preset's if not given."""
     assembly_head: AssemblyHead | None = None
-    """Reverse RL's assembly head: joint, autoregressive or factorized (the paper's three
-    branches); the preset's if not given."""
+    """Reverse RL's assembly head: joint, autoregressive, brick-conditioned (the chain with
+    positions per brick, for large structures) or factorized (the paper's three branches);
+    the preset's if not given."""
     side_channel: SideChannel = "every_step"
     """Reference reversal only: what the side channel sent, every_step (the published runs)
     or removals (the committed simulator source)."""
@@ -199,12 +200,14 @@ class ReproduceConfig:
     made with other settings are never overwritten without --force."""
 
     what: Positional[Target] = "all"
-    """all (Table 1 and figures), table1, figure3, updates (RRL with ppo, awr and bc), or
-    irreversible (10 bricks with slips and drag: every method, irreversible.csv and .png)."""
+    """all (Table 1 and figures), table1, figure3, updates (RRL with ppo, awr and bc),
+    irreversible (10 bricks with slips and drag: every method, irreversible.csv and .png),
+    or scaling (RRL on random structures of 5 to 100 bricks: steps and time against size)."""
     preset: Preset = "fast"
     """fast: our quick setup; paper: the paper's exact setup."""
-    seeds: int = 8
-    """Seeds per experiment: 100, 200, ... (8, as the paper)."""
+    seeds: int | None = None
+    """Seeds per experiment: 100, 200, ...; 8 (as the paper) when not given, 4 per
+    structure for scaling."""
     out: Annotated[str | None, arg(metavar="DIR")] = None
     """Results folder; results/<preset> (results/smoke-<preset> with --smoke) when not given."""
     smoke: bool = False

@@ -73,3 +73,11 @@ def test_scaling_smoke_writes_table_and_figure_and_resumes(tmp_path, capsys):
     assert main(argv) == 0  # a rerun reuses every finished structure
     assert "reusing 2 finished experiment(s)" in capsys.readouterr().out
     assert marks == {p: p.stat().st_mtime_ns for p in out.glob("runs/*/summary.json")}
+
+
+def test_a_zero_shot_policy_must_be_a_run_with_an_assembly_policy(tmp_path, capsys):
+    assert main(["reproduce", "scaling", "--policy", str(tmp_path), "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--policy" in err[0] and "no assembly policy" in err[0]
+    assert main(["reproduce", "table1", "--policy", str(tmp_path)]) == 2
+    assert "an option of rrl reproduce scaling" in capsys.readouterr().err

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
+from pathlib import Path
 
 from reverse_rl.errors import UsageError
 from reverse_rl.experiments.config import ReproduceConfig
@@ -19,6 +20,12 @@ def reproduce_command(cfg: ReproduceConfig, argv: Sequence[str] = ()) -> int:
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out {out} exists and is not a folder")
     progress = not cfg.quiet and cfg.progress is not False
+    if cfg.policy is not None:
+        if cfg.what != "scaling":
+            raise UsageError("--policy is an option of rrl reproduce scaling")
+        model = Path(cfg.policy) / "models" / "last" / "assembly.msgpack"
+        if not model.is_file():
+            raise UsageError(f"--policy {cfg.policy}: no assembly policy (looked for {model})")
     if cfg.what == "irreversible":
         from reverse_rl.experiments.irreversible import irreversible
         from reverse_rl.experiments.reproduce import default_cache_dir, seed_values
@@ -33,6 +40,7 @@ def reproduce_command(cfg: ReproduceConfig, argv: Sequence[str] = ()) -> int:
 
         scaling(preset=cfg.preset, seeds=cfg.seeds or SEEDS, out=out, smoke=cfg.smoke,
                 force=cfg.force, workers=cfg.workers, cache=cfg.cache, progress=progress,
+                policy=None if cfg.policy is None else Path(cfg.policy),
                 argv=["rrl", *argv])  # fmt: skip
         return 0
     from reverse_rl.experiments.reproduce import reproduce

@@ -196,8 +196,10 @@ class EvaluateConfig:
 class ReproduceConfig:
     """Train direct PPO and Reverse RL (corrected and as published) on the 5- and 10-brick
     structures, every seed, and write Table 1 (CSV, Markdown, JSON) and Figure 3 (PNG,
-    PDF) beside the paper's numbers. Finished experiments on disk are reused; results
-    made with other settings are never overwritten without --force."""
+    PDF) beside the paper's numbers; or, with scaling, corrected Reverse RL on random
+    structures of 5 to 100 bricks, a table and a figure against the size. Finished
+    experiments on disk are reused; results made with other settings are never
+    overwritten without --force."""
 
     what: Positional[Target] = "all"
     """all (Table 1 and figures), table1, figure3, updates (RRL with ppo, awr and bc),
@@ -224,6 +226,9 @@ class ReproduceConfig:
     --no-progress."""
     quiet: bool = False
     """No progress lines (same as --no-progress)."""
+    policy: Annotated[str | None, arg(metavar="RUN")] = None
+    """scaling only: a goal-conditioned run folder (rrl train --algo rrl --structures ...)
+    whose assembly policy is also evaluated zero-shot on the scaling structures."""
 
     @property
     def folder(self) -> Path:

@@ -10,7 +10,10 @@ every seed. Each structure is one experiment of :mod:`~reverse_rl.experiments.re
 The table (``scaling.csv``, ``scaling.md``, ``scaling.json``) has one row per size,
 naming its learner, with the runs built at the end of the budget and the steps and
 wall time to the first full assembly; ``scaling_runs.csv`` has every run; the figure
-(``scaling.png``/``.pdf``) draws both against ``N``.
+(``scaling.png``/``.pdf``) draws both against ``N``. Given a goal-conditioned run
+(``rrl train --algo rrl --structures random:5-16 --preset fast``), its assembly policy is
+also evaluated zero-shot on the same structures (``scaling_zero_shot.csv``, a column of
+the table and a panel of the figure).
 """
 
 from __future__ import annotations
@@ -51,6 +54,7 @@ __all__ = [
     "scaling_experiments",
     "scaling_rows",
     "structure_file",
+    "zero_shot_rows",
 ]
 
 SIZES = (5, 10, 25, 50, 100)
@@ -198,9 +202,18 @@ def _spread(values: Sequence[float], digits: int = 0) -> dict[str, Any]:
     return {k: round(float(v), digits) for k, v in stats.items()}
 
 
-def scaling_rows(experiments: Sequence[ScalingExperiment], out: Path) -> list[dict[str, Any]]:
+def _mean(values: Sequence[float]) -> float | None:
+    return float(np.mean(values)) if values else None
+
+
+def scaling_rows(
+    experiments: Sequence[ScalingExperiment], out: Path,
+    zero_shot: Sequence[dict[str, Any]] = (),
+) -> list[dict[str, Any]]:  # fmt: skip
     """One row per size: the learner (update, head, mask, preset), the budget, runs
-    built at the end and ever, and the steps and seconds to the first full assembly."""
+    built at the end and ever, the steps and seconds to the first full assembly, and,
+    given :func:`zero_shot_rows`, the goal-conditioned policy's mean success on the same
+    structures (None without)."""
     runs = run_rows(experiments, out)
     rows = []
     for n in sorted({int(e.bricks) for e in experiments}):
@@ -221,9 +234,35 @@ def scaling_rows(experiments: Sequence[ScalingExperiment], out: Path) -> list[di
             "first_success_seconds": _spread(seconds, 1),
             "stable_steps": _spread([r["stable_step"] for r in mine
                                      if r["stable_step"] is not None]),
+            "zero_shot_success": _mean([z["success_rate"] for z in zero_shot
+                                        if z["bricks"] == n]),
         }  # fmt: skip
         rows.append(row)
     return rows
+
+
+ZERO_SHOT_RUN_COLUMNS = ("bricks", "structure", "policy_seed", "episodes", "success_rate",
+                         "return_normalized")  # fmt: skip
+"""Columns of ``scaling_zero_shot.csv``: the goal-conditioned policy on each structure."""
+
+
+def zero_shot_rows(
+    experiments: Sequence[ScalingExperiment], policy: Path, episodes: int = 1
+) -> list[dict[str, Any]]:
+    """The assembly policy of the goal-conditioned run ``policy`` (``rrl train
+    --structures ...``), every seed of it, greedily on each experiment's structure, under
+    the rules and mask it was trained with: :data:`ZERO_SHOT_RUN_COLUMNS`."""
+    from reverse_rl.experiments.evaluate import zero_shot
+
+    rows = zero_shot(policy, [e.structure for e in experiments], episodes=episodes)
+    by_name = {load(e.structure).name: e for e in experiments}
+    return [
+        {"bricks": int(by_name[r["structure"]].bricks), "structure": by_name[r["structure"]].index,
+         "policy_seed": int(r["seed"]), "episodes": int(r["episodes"]),
+         "success_rate": float(r["success_rate"]),
+         "return_normalized": float(r["return_normalized"])}
+        for r in rows
+    ]  # fmt: skip
 
 
 TABLE_COLUMNS = ("method", "reversal", "assembly_update", "assembly_head", "head", "mask",
@@ -232,7 +271,8 @@ TABLE_COLUMNS = ("method", "reversal", "assembly_update", "assembly_head", "head
                  "first_success_steps_median", "first_success_steps_min",
                  "first_success_steps_max", "first_success_seconds_median",
                  "first_success_seconds_min", "first_success_seconds_max",
-                 "stable_steps_median", "stable_steps_min", "stable_steps_max")  # fmt: skip
+                 "stable_steps_median", "stable_steps_min", "stable_steps_max",
+                 "zero_shot_success")  # fmt: skip
 """Columns of ``scaling.csv``."""
 
 
@@ -242,6 +282,10 @@ def _flat(row: dict[str, Any]) -> dict[str, Any]:
         for stat, value in row[key].items():
             flat[f"{key}_{stat}"] = value
     return flat
+
+
+def _two(value: float | None) -> str:
+    return "–" if value is None else f"{value:.2f}"
 
 
 def markdown(rows: Sequence[dict[str, Any]]) -> str:
@@ -255,22 +299,27 @@ def markdown(rows: Sequence[dict[str, Any]]) -> str:
     lines = ["| learner (update + head) | mask, preset | bricks | runs | steps "
              "| built at the end | built ever | final return "
              "| steps to first full assembly: median (range) | seconds to it: median (range) "
-             "| steps until it stays built: median (range) |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+             "| steps until it stays built: median (range) "
+             "| zero-shot success (goal-conditioned policy) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for r in rows:
         lines.append(
             f"| {learner_name(r)} | {r['mask']}, {r['preset']} | {r['bricks']} "
             f"| {r['structures']} × {r['seeds']} | {r['steps']:,} "
             f"| {r['solved_at_end']}/{r['runs']} | {r['solved_ever']}/{r['runs']} "
             f"| {r['final_return_mean']:.2f} | {span(r['first_success_steps'])} "
-            f"| {span(r['first_success_seconds'], ' s')} | {span(r['stable_steps'])} |"
+            f"| {span(r['first_success_seconds'], ' s')} | {span(r['stable_steps'])} "
+            f"| {_two(r['zero_shot_success'])} |"
         )
     return "\n".join(lines) + "\n"
 
 
-def write_table(rows: Sequence[dict[str, Any]], runs: Sequence[dict[str, Any]], out: Path,
-                meta: dict[str, Any]) -> None:  # fmt: skip
-    """``scaling.csv``, ``scaling.md``, ``scaling.json`` and ``scaling_runs.csv``."""
+def write_table(
+    rows: Sequence[dict[str, Any]], runs: Sequence[dict[str, Any]], out: Path,
+    meta: dict[str, Any], zero_shot: Sequence[dict[str, Any]] = (),
+) -> None:  # fmt: skip
+    """``scaling.csv``, ``scaling.md``, ``scaling.json``, ``scaling_runs.csv`` and, given
+    zero-shot rows, ``scaling_zero_shot.csv``."""
 
     def cell(value: Any) -> Any:
         return "" if value is None else six_digits(value)
@@ -279,6 +328,9 @@ def write_table(rows: Sequence[dict[str, Any]], runs: Sequence[dict[str, Any]], 
     atomic_write_text(out / "scaling.csv", csv_text(TABLE_COLUMNS, table))
     per_run = [[cell(r[c]) for c in RUN_COLUMNS] for r in runs]
     atomic_write_text(out / "scaling_runs.csv", csv_text(RUN_COLUMNS, per_run))
+    if zero_shot:
+        zs = [[cell(r[c]) for c in ZERO_SHOT_RUN_COLUMNS] for r in zero_shot]
+        atomic_write_text(out / "scaling_zero_shot.csv", csv_text(ZERO_SHOT_RUN_COLUMNS, zs))
     atomic_write_text(out / "scaling.md", markdown(rows))
     atomic_write_text(out / "scaling.json", json.dumps({**meta, "rows": list(rows)}, indent=1))
 
@@ -288,20 +340,23 @@ def write_table(rows: Sequence[dict[str, Any]], runs: Sequence[dict[str, Any]], 
 # --------------------------------------------------------------------------------------------
 
 
-def scaling_figure(runs: Sequence[dict[str, Any]], out: Path) -> list[Path]:
+def scaling_figure(
+    runs: Sequence[dict[str, Any]], out: Path, zero_shot: Sequence[dict[str, Any]] = ()
+) -> list[Path]:
     """Steps and wall seconds to the first full assembly against ``N``: every run a dot,
     the median per size a line (with, for steps, the median steps until the structure
-    stays built), the budget dashed."""
+    stays built), the budget dashed; given zero-shot rows, a third panel of the
+    goal-conditioned policy's success on the same structures."""
     from matplotlib.ticker import NullLocator
 
     from reverse_rl.experiments.figures import _figure, _save
 
-    fig, axes = _figure(2)
+    fig, axes = _figure(3 if zero_shot else 2)
     sizes = sorted({r["bricks"] for r in runs})
     panels = (("first_success_step", "environment steps to the first full assembly"),
               ("first_success_seconds", "wall seconds to it (one core, shared)"))  # fmt: skip
     rng = np.random.default_rng(0)
-    for ax, (key, label) in zip(axes[0], panels, strict=True):
+    for ax, (key, label) in zip(axes[0][:2], panels, strict=True):
         medians = []
         for n in sizes:
             values = [r[key] for r in runs if r["bricks"] == n and r[key] is not None]
@@ -325,6 +380,20 @@ def scaling_figure(runs: Sequence[dict[str, Any]], out: Path) -> list[Path]:
         ax.set_ylabel(label)
         ax.grid(alpha=0.3, which="both")
         ax.legend(fontsize=7, loc="upper left")
+    if zero_shot:
+        ax = axes[0][2]
+        zs_sizes = sorted({z["bricks"] for z in zero_shot})
+        rates = [np.mean([z["success_rate"] for z in zero_shot if z["bricks"] == n])
+                 for n in zs_sizes]  # fmt: skip
+        ax.plot(zs_sizes, rates, "o-", color="#d62728", label="goal-conditioned, zero-shot")
+        ax.set_xscale("log")
+        ax.set_xticks(zs_sizes, [str(n) for n in zs_sizes])
+        ax.xaxis.set_minor_locator(NullLocator())
+        ax.set_ylim(-0.05, 1.05)
+        ax.set_xlabel("bricks N")
+        ax.set_ylabel("success on the same structures")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, loc="lower left")
     return _save(fig, out / "scaling")
 
 
@@ -344,10 +413,13 @@ def scaling(
     workers: int = 2,
     cache: bool = True,
     progress: bool = False,
+    policy: Path | None = None,
     argv: Sequence[str] = (),
     log: Callable[[str], None] = print,
 ) -> dict[str, Any]:
-    """Run (or reuse) every structure's experiment, then write the table and the figure.
+    """Run (or reuse) every structure's experiment, then write the table and the figure;
+    with ``policy`` (a goal-conditioned run folder) also its zero-shot success on the same
+    structures (:func:`zero_shot_rows`).
 
     ``smoke`` runs :data:`SMOKE_SIZES`, one structure each, with tiny budgets: it
     exercises the pipeline, its numbers mean nothing."""
@@ -362,17 +434,19 @@ def scaling(
         experiments, out, force=force, workers=workers,
         cache_dir=default_cache_dir() if cache else None, progress=progress, log=log,
     )  # fmt: skip
-    rows = scaling_rows(experiments, out)
+    zero_shot = zero_shot_rows(experiments, Path(policy)) if policy is not None else []
+    rows = scaling_rows(experiments, out, zero_shot)
     runs = run_rows(experiments, out)
     meta = {
         "preset": preset, "sizes": list(sizes), "structures": structures,
         "seeds": list(seed_values(seeds)), "smoke": smoke,
         "command": " ".join(["rrl", *list(argv)[1:]]) if argv else "",
+        "zero_shot_policy": None if policy is None else str(policy),
         "versions": versions(), **summary,
         "wall_seconds": round(time.perf_counter() - start, 3),
     }  # fmt: skip
-    write_table(rows, runs, out, meta)
-    paths = scaling_figure(runs, out)
+    write_table(rows, runs, out, meta, zero_shot)
+    paths = scaling_figure(runs, out, zero_shot)
     log(markdown(rows))
     log("figure: " + ", ".join(str(p) for p in paths))
     log(f"done in {time.perf_counter() - start:.1f} s ({summary['programs']} program(s) "

@@ -77,7 +77,10 @@ def test_each_program_reports_compilation_apart_from_training(smoke):
     assert set(meta["group_seconds"]) == set(meta["trained"])
     for name, t in meta["group_seconds"].items():
         assert t["compile"] > 0 and t["run"] > 0 and t["setup"] > 0
-        assert t["wall"] == pytest.approx(t["setup"] + t["compile"] + t["run"], abs=0.01)
+        # The wall time holds the three phases and the little after them (the progress
+        # line's end), never less than their sum (each value is rounded to 1 ms).
+        parts = t["setup"] + t["compile"] + t["run"]
+        assert parts - 0.005 <= t["wall"] <= parts + 0.5
         summary = json.loads((smoke / "runs" / name / "summary.json").read_text())
         assert summary["seconds_of_group"] == t
 

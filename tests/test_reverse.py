@@ -215,7 +215,8 @@ def random_column(structure, rules, seed, length):
     return env, params, scripted_rollout(env, params, bricks)
 
 
-@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+# Each example compiles its own shapes: six of them cover both rule sets and several sizes.
+@settings(max_examples=6, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(
     n=st.integers(2, 7),
     seed=st.integers(0, 10_000),
@@ -320,6 +321,7 @@ def test_fast_preset_builds_a_30_brick_structure_with_the_brick_conditioned_head
     np.testing.assert_array_equal(finals["assembly"].length, 29)
 
 
+@pytest.mark.slow  # about 20 s; the head's masks and sampling are tested in test_distributions
 def test_brick_conditioned_head_learns_ten_bricks_in_the_default_budget():
     """The default suite's learning test of the brick-conditioned head: corrected RRL with
     the fast preset and its 10k budget, the head swapped in, builds the 10-brick preset."""

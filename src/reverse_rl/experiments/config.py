@@ -371,6 +371,8 @@ def _check_fields(cfg: TrainConfig) -> None:
         raise UsageError("--finetune: fine-tunes Reverse RL's assembly learner; needs --algo rrl")
     if cfg.finetune and cfg.reversal != "corrected":
         raise UsageError("--finetune: needs the corrected reversal (--reversal corrected)")
+    if cfg.finetune and cfg.structures is not None:
+        raise UsageError("--finetune: fine-tunes in one structure's world; not with --structures")
     check_chances(cfg)
 
 

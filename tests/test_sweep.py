@@ -104,7 +104,12 @@ print(main(["sweep", {str(bad)!r}]), "jax" in sys.modules, "ray" in sys.modules)
     assert "ppo.num_envs: must be at least 1" in done.stderr or "num_envs" in done.stderr
 
 
-@pytest.mark.slow  # two local Ray starts and three compiled runs: over the default budget
+# Two local Ray starts and three compiled runs: about 40 s on a quiet 2-core machine.
+# Ray starts its processes with subprocess (fork, then exec at once), which JAX's fork hook
+# warns about when this test process already loaded JAX for other tests; an exec'd child
+# never runs JAX's threads, and `rrl sweep` itself starts Ray before JAX.
+@pytest.mark.filterwarnings("ignore:os.fork\\(\\) was called:RuntimeWarning")
+@pytest.mark.timeout(1200)
 def test_local_ray_runs_the_grid_retries_a_failure_and_skips_on_rerun(tmp_path):
     pytest.importorskip("ray")
     spec = sweep.load_spec(write(tmp_path, TINY))

@@ -90,11 +90,16 @@ class Experiment:
             eval_episodes=2,
         )
 
+    @property
+    def structure_spec(self) -> str:
+        """What ``rrl train --structure`` is given: the preset's name here."""
+        return self.bricks
+
     def train_config(self) -> TrainConfig:
         """The experiment as the (resolved) config of an ``rrl train`` run."""
         return resolve(
             TrainConfig(
-                structure=self.bricks,
+                structure=self.structure_spec,
                 direction=self.trained_on,
                 algo=self.method,
                 preset=self.preset,

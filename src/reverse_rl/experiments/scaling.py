@@ -21,7 +21,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import time
-import typing
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -29,12 +28,7 @@ from typing import Any
 import numpy as np
 
 from reverse_rl.experiments.config import (
-    AssemblyHead,
-    AssemblyUpdate,
     Preset,
-    Reversal,
-    TrainConfig,
-    resolve,
 )
 from reverse_rl.experiments.experiment import Experiment, seed_values
 from reverse_rl.experiments.figures import EVAL_EVERY, first_success_steps, read_metrics
@@ -88,21 +82,10 @@ class ScalingExperiment(Experiment):
         """Folder name, e.g. ``scaling-100-2``."""
         return f"scaling-{self.bricks}-{self.index}"
 
-    def train_config(self) -> TrainConfig:
-        """The experiment as the (resolved) config of an ``rrl train`` run."""
-        return resolve(
-            TrainConfig(
-                structure=self.structure,
-                algo="rrl",
-                preset=self.preset,
-                reversal=typing.cast(Reversal, self.reversal),
-                assembly_update=typing.cast(AssemblyUpdate | None, self.update or None),
-                assembly_head=typing.cast(AssemblyHead | None, self.head or None),
-                seeds=len(self.seeds),
-                seed0=self.seeds[0],
-                ppo=self.ppo_config(),
-            )
-        )
+    @property
+    def structure_spec(self) -> str:
+        """The structure's file, not a preset's name."""
+        return self.structure
 
     def settings(self) -> dict[str, Any]:
         """:meth:`Experiment.settings` with the structure's connections, so that another

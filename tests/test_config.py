@@ -114,6 +114,10 @@ BAD_COMMAND_LINES = [
      "rrl train: error: structure file not found: nope.json"),
     (["train", "--structures", "random:5-6", "--preset", "fast", "--ppo.network", "mlp"],
      "rrl train: error: --structures: the mlp network is built for one size"),
+    (["train", "--repairs"],
+     "rrl train: error: --repairs: adds repairs to Reverse RL's reversal; needs --algo rrl"),
+    (["train", "--algo", "rrl", "--reversal", "reference", "--repairs"],
+     "rrl train: error: --repairs: needs the corrected reversal"),
     (["reproduce", "tabel1"], "rrl reproduce: error: what: invalid choice 'tabel1'"),
     (["render"], "rrl render: error: the following arguments are required: STRUCTURE"),
     (["evaluate"], "rrl evaluate: error: the following arguments are required: --checkpoint"),
@@ -193,6 +197,32 @@ def test_fast_rrl_budget_and_head_follow_the_size() -> None:
     # The preset's choice for a structure file follows its size too.
     cfg = C.resolve(C.TrainConfig(structure="25", algo="rrl", preset="fast"))
     assert cfg.total_timesteps == 25_000 and cfg.head == "joint"
+
+
+def test_a_world_with_slips_gets_the_entity_network_repairs_and_a_larger_budget() -> None:
+    for algo in ("rrl", "ppo"):
+        exact = C.resolve(C.TrainConfig(structure="10", algo=algo, preset="fast"))
+        slips = C.resolve(C.TrainConfig(structure="10", algo=algo, preset="fast", slip=0.2))
+        assert exact.ppo is not None and slips.ppo is not None
+        assert exact.ppo.network == "mlp" and not exact.repairs
+        assert (slips.ppo.network, slips.ppo.head) == ("entity", "autoregressive")
+        assert slips.repairs == (algo == "rrl")
+        assert slips.ppo.eval_episodes == presets.RANDOM_WORLD_EVAL_EPISODES
+    assert C.resolve(C.TrainConfig(structure="10", algo="rrl", preset="fast", slip=0.2)
+                     ).total_timesteps == presets.fast_slip_rrl_budget(10) == 20_000  # fmt: skip
+    # Drag alone needs no repair and keeps the exact world's learner.
+    drag = C.resolve(C.TrainConfig(structure="10", algo="rrl", preset="fast", drag=0.5))
+    assert drag.ppo is not None and drag.ppo.network == "mlp" and not drag.repairs
+    off = C.resolve(C.TrainConfig(structure="10", algo="rrl", preset="fast", slip=0.2,
+                                  repairs=False))  # fmt: skip
+    assert off.repairs is False
+    # The trainer is built with them: a goal-conditioned world, the reversal with repairs.
+    from reverse_rl.experiments.factory import build_trainer
+
+    trainer = build_trainer(C.TrainConfig(structure="10", algo="rrl", preset="fast", slip=0.2,
+                                          finetune=4096))  # fmt: skip
+    assert trainer.config.repairs and trainer.assembly_env.goal_in_obs
+    assert trainer.config.finetune == 4096
 
 
 def test_train_config_resolves_over_the_preset() -> None:

@@ -14,6 +14,7 @@ from hypothesis import strategies as st
 from reverse_rl.agents.reverse import (
     kept_fraction,
     make_rrl_train,
+    repair_rollout,
     replays,
     reverse_rollout,
     reverse_rollout_reference,
@@ -148,6 +149,48 @@ def test_reversal_drops_exactly_the_steps_that_do_not_replay():
                             params))  # fmt: skip
     one = jax.tree.map(lambda x: x[1], exact)
     assert bool(replays(one.next_state, one.augmented_action, one.state, asm_env, params))
+
+
+@pytest.mark.parametrize("slip", [0.0, 0.2])
+def test_repairs_are_the_reversed_placements_slipped_and_taken_off_again(slip):
+    env, params = make("disassembly", FIVE, rules="physical", mask="feasible", slip=slip)
+    asm_env = assembly_env_for(env)
+    # Episode 1 whole (3, 1, 4, 2), then 3 of episode 2; the rollout ends mid-episode.
+    traj = scripted_rollout(env, params, [3, 1, 4, 2, 3])
+    rev = reverse_rollout(traj, asm_env, params)
+    fix = repair_rollout(traj, rev, asm_env, params, jax.random.key(1))
+    np.testing.assert_array_equal(fix.source, rev.source)
+    if slip == 0:
+        # No slips, no repair action: nothing to learn, every step weighs 0.
+        assert not np.asarray(fix.weight).any()
+        return
+    step = jitted_step(asm_env)
+    for i in range(rev.weight.shape[0]):
+        brick, target, position = np.asarray(rev.action[i])
+        slipped = jax.tree.map(lambda x, i=i: x[i], fix.state)
+        before = jax.tree.map(lambda x, i=i: x[i], rev.state)
+        if not float(rev.weight[i]):
+            assert not float(fix.weight[i])
+            continue
+        # The brick sits one position off, on its goal's target, never at its goal...
+        assert int(slipped.parent[brick]) == target
+        assert abs(int(slipped.position[brick]) - position) == 1
+        assert not bool(R.at_goal(slipped, params)[brick])
+        others = np.arange(params.goal_parent.shape[0]) != brick
+        np.testing.assert_array_equal(slipped.parent[others], before.parent[others])
+        # ...where a slip can land it: the placement from ``before`` with the slip drawn.
+        lands, where = R.slip_outcome(before, params, target, position,
+                                      jnp.array([0.0, 0.0]), asm_env.rules)  # fmt: skip
+        assert bool(lands) and {int(where)} <= {position - 1, position + 1}
+        # Its repair is allowed, takes it off for no reward and leads back to ``before``.
+        assert float(fix.weight[i]) == 1.0
+        np.testing.assert_array_equal(fix.action[i], [brick, brick, 0])
+        assert bool(fix.obs.action_mask[i][brick, brick, 0])
+        _, ts = step(slipped, fix.action[i], params)
+        np.testing.assert_array_equal(ts.observation.features, fix.next_features[i])
+        assert float(ts.reward) == float(fix.reward[i]) == 0.0
+        # A one-step segment, bootstrapped from the state before the placement.
+        assert bool(fix.cut[i]) and not bool(fix.terminated[i])
 
 
 def test_completion_reward_stays_at_the_completion_of_the_assembly():

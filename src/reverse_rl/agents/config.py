@@ -178,6 +178,13 @@ class RRLConfig:
     """AWR temperature on standardized advantages."""
     awr_max_weight: float = 20.0
     """AWR's clip on ``exp(advantage / beta)``."""
+    repairs: bool = False
+    """Corrected reversal only: beside every kept reversed placement, learn the same
+    placement slipped (where the assembly world's slip would land it) and its repair
+    ``(b, b, 0)`` back to the state before it (:func:`~reverse_rl.agents.reverse.repair_rollout`).
+    A reversed disassembly never contains a slip or a repair; these steps are assembly
+    transitions the assembly world's rules produce and the reversal checks. Only a world
+    with slips allows a repair: with ``slip = 0`` every repair step carries weight 0."""
     finetune: int = 0
     """Environment steps of forward fine-tuning (0: none). After the reversed updates, the
     assembly learner acts in the assembly world for this many steps (rounded up to whole
@@ -250,5 +257,7 @@ class RRLConfig:
                 f"finetune_episode_steps must be 0 (the world's) or positive, "
                 f"got {self.finetune_episode_steps}"
             )
+        if self.repairs and self.reversal != "corrected":
+            raise ValueError("repairs need the corrected reversal")
         if self.finetune and self.reversal != "corrected":
             raise ValueError("finetune needs the corrected reversal")

@@ -120,7 +120,8 @@ class FinetuneTrainer(RRLTrainer):
         metrics.update({f"{PREFIX}/{k}": v for k, v in own.items()})
         if cfg.finetune_reversed:
             view = dataclasses.replace(runner, assembly=assembly)
-            batch, used = self.assembly_batch(runner.last, view, rev_key, jnp.zeros(3, jnp.int32))
+            batch, used, _ = self.assembly_batch(runner.last, view, rev_key,
+                                                 jnp.zeros(3, jnp.int32))  # fmt: skip
             assembly, aux = learner.update(assembly, batch, aux_key, assembly_loss(cfg))
             metrics.update({f"assembly/{k}": v for k, v in aux.items()})
             metrics["assembly/rollout/weighted_fraction"] = used

@@ -118,6 +118,66 @@ def replays(
     return allowed & assembly_env.can_act(before, action, params) & same
 
 
+def slipped_repair(
+    before: State, action: jax.Array, kept: jax.Array, assembly_env: AssemblyEnv,
+    params: EnvParams, draw: jax.Array,
+) -> tuple[State, jax.Array, jax.Array]:  # fmt: skip
+    """The kept placement ``action`` in ``before`` as a slip lands it, and its repair.
+
+    Where placements slip, a reversed disassembly only shows placements that landed:
+    the assembly policy never sees a brick one position off, nor the repair ``(b, b, 0)``
+    it then needs. The assembly world's own rule (:func:`rules.slip_outcome`, made to
+    slip, ``draw`` choosing the side where both are free) says where the brick would
+    land; taking it off again from there leads back to ``before``. Returns ``(slipped,
+    repair, ok)``: ``ok`` where the placement was kept, the slip lands the brick on a
+    slot (not loose) and the repair replays (:func:`replays`: allowed by the mask, a
+    repair in this world, back to exactly ``before``)."""
+    brick, target, position = action[0], action[1], action[2]
+    forced = jnp.stack([jnp.float32(-1.0), draw])  # below any slip chance: it slips
+    lands, where = R.slip_outcome(before, params, target, position, forced, assembly_env.rules)
+    slipped = R.place(before, brick, target, where)
+    repair = jnp.stack([brick, brick, jnp.zeros_like(brick)]).astype(jnp.int32)
+    ok = kept & lands & replays(slipped, repair, before, assembly_env, params)
+    return slipped, repair, ok
+
+
+def repair_rollout(
+    traj: Transition, rev: ReversedSteps, assembly_env: AssemblyEnv, params: Tasks,
+    key: jax.Array,
+) -> ReversedSteps:  # fmt: skip
+    """For one column ``[T]``: the repair of every kept placement of the reversed steps
+    ``rev`` (of the rollout column ``traj``), slipped (:func:`slipped_repair`).
+
+    Each repair is a one-step segment ``slipped -> before`` with the repair's reward (0:
+    the brick was not at its goal), bootstrapped from ``before`` (``cut``), so its
+    advantage is ``gamma V(before) - V(slipped)``; a placement whose slip would leave
+    the brick loose, or one that was not kept, gives a step of weight 0."""
+    task: Any = params if traj.task is None else jax.tree.map(lambda x: x[rev.source], traj.task)
+    axis = None if traj.task is None else 0
+    draws = jax.random.uniform(key, rev.weight.shape)
+    check = jax.vmap(slipped_repair, in_axes=(0, 0, 0, None, axis, 0))
+    slipped, repair, ok = check(rev.state, rev.action, rev.weight > 0, assembly_env, task, draws)
+    obs = jax.vmap(assembly_env.observe, in_axes=(0, axis))(slipped, task)
+    if assembly_env.mask == "none":
+        placeholder = jnp.zeros_like(repair)  # see reverse_rollout
+    else:
+        placeholder = jax.vmap(first_allowed)(obs.action_mask)
+    no_gain = jnp.zeros_like(rev.source)
+    reward = jax.vmap(R.step_reward, in_axes=(0, 0, axis, 0))(ok, jnp.zeros_like(ok), task, no_gain)
+    return ReversedSteps(
+        state=slipped,
+        obs=obs,
+        action=jnp.where(ok[:, None], repair, placeholder),
+        reward=reward,
+        next_state=rev.state,
+        next_features=jax.vmap(assembly_env.observe_features, in_axes=(0, axis))(rev.state, task),
+        terminated=jnp.zeros_like(ok),
+        cut=jnp.ones_like(ok),
+        weight=ok.astype(jnp.float32),
+        source=rev.source,
+    )
+
+
 def reverse_rollout(traj: Transition, assembly_env: AssemblyEnv, params: Tasks) -> ReversedSteps:
     """Assembly experience from one column ``[T]`` of a disassembly rollout.
 
@@ -252,24 +312,38 @@ def reverse_rollout_reference(
 
 
 def corrected_batch(
-    traj: Transition, learner: Learner, params: Any, env: AssemblyEnv, env_params: Tasks
-) -> tuple[Batch, jax.Array]:
+    traj: Transition, learner: Learner, params: Any, env: AssemblyEnv, env_params: Tasks,
+    repair_key: jax.Array | None = None,
+) -> tuple[Batch, jax.Array, jax.Array]:  # fmt: skip
     """The assembly batch of a disassembly rollout ``[T, E]``, reversed per episode
     (:func:`reverse_rollout`), with the assembly learner's own log-probabilities and
     values of the stored ``(s_{t+1}, a^_t)`` pairs and GAE per reversed segment (a
-    segment cut by the rollout boundary bootstraps from its open end).
+    segment cut by the rollout boundary bootstraps from its open end). Given a
+    ``repair_key``, the repair of every kept placement slipped (:func:`repair_rollout`)
+    follows the reversed steps in time: ``[2 T, E]`` (each repair is a segment of its own,
+    and every reversed segment ends terminated or cut, so GAE never crosses between them).
 
-    Returns the batch ``[T, E]`` (not flattened) and the reversed steps' weights."""
+    Returns the batch ``[T, E]`` (or ``[2 T, E]``, not flattened), the reversed steps'
+    weights ``[T, E]`` and the repairs' (zeros ``[0, E]`` without them)."""
     cfg = learner.config
     network, head = learner.network, learner.head
     rev = jax.vmap(reverse_rollout, in_axes=(1, None, None), out_axes=1)(traj, env, env_params)
+    weight = rev.weight
+    fixed = jnp.zeros((0, weight.shape[1]), weight.dtype)
+    if repair_key is not None:
+        keys = jax.random.split(repair_key, weight.shape[1])
+        fix = jax.vmap(repair_rollout, in_axes=(1, 1, None, None, 0), out_axes=1)(
+            traj, rev, env, env_params, keys
+        )
+        fixed = fix.weight
+        rev = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), rev, fix)
     logits, values = forward(network, params, rev.obs.features)
     log_prob = jax.vmap(jax.vmap(head.log_prob))(logits, rev.obs.action_mask, rev.action)
     _, next_values = forward(network, params, rev.next_features)
     advantages, targets = compute_gae(
         rev.reward, values, next_values, rev.terminated, rev.cut, cfg.gamma, cfg.gae_lambda
     )
-    return _batch(rev, learner, log_prob, values, advantages, targets), rev.weight
+    return _batch(rev, learner, log_prob, values, advantages, targets), weight, fixed
 
 
 def reference_batch(
@@ -427,18 +501,30 @@ class RRLTrainer(TrainerBase):
 
     def assembly_batch(
         self, traj: Transition, runner: RRLRunner, key: jax.Array, evaluation: jax.Array
-    ) -> tuple[Batch, jax.Array]:
+    ) -> tuple[Batch, jax.Array, dict[str, jax.Array]]:
         """The assembly learner's batch from a disassembly rollout ``[T, E]`` collected
         by ``runner`` (as it was before the rollout), by the configured reversal; ``key``
-        and ``evaluation`` (the last removal of the disassembly policy's evaluation, see
-        :func:`stale_augmentation`) are only used by the published one.
+        draws the sides of the repairs' slips (``config.repairs``) and the published
+        reversal's own actions; ``evaluation`` (the last removal of the disassembly
+        policy's evaluation, see :func:`stale_augmentation`) is only used by the published
+        one.
 
-        Returns the flattened batch and the fraction of weighted samples."""
+        Returns the flattened batch, the fraction of reversed steps that carry weight,
+        and the reversal's metrics (``reversal/*``, corrected reversal only)."""
         learner = self.learner("assembly")
         params = runner.assembly.params
         if self.config.reversal == "corrected":
-            batch, weight = corrected_batch(traj, learner, params, self.assembly_env,
-                                            self.env_params)  # fmt: skip
+            repair_key = key if self.config.repairs else None
+            batch, weight, fixed = corrected_batch(traj, learner, params, self.assembly_env,
+                                                   self.env_params, repair_key)  # fmt: skip
+            used = jnp.mean(weight)
+            stats = {"reversal/kept_fraction": kept_fraction(traj, used)}
+            if self.config.repairs:
+                # Of the kept placements, those whose slip lands on a slot and is repaired.
+                stats["reversal/repair_fraction"] = jnp.sum(fixed) / jnp.maximum(
+                    jnp.sum(weight), 1.0
+                )
+            return batch.flatten(), used, stats
         else:
             actions, _ = self.stored_actions(traj, runner.channel, evaluation)
             dis = self.learner("disassembly")
@@ -447,7 +533,7 @@ class RRLTrainer(TrainerBase):
             assert isinstance(self.env_params, EnvParams)  # make_rrl_train refuses a bank
             batch, weight = reference_batch(traj, actions, learner, params, self.assembly_env,
                                             self.env_params, key, last_value)  # fmt: skip
-        return batch.flatten(), jnp.mean(weight)
+        return batch.flatten(), jnp.mean(weight), {}
 
     def stored_actions(
         self, traj: Transition, channel: jax.Array, evaluation: jax.Array
@@ -512,14 +598,13 @@ class RRLTrainer(TrainerBase):
             runner = dataclasses.replace(runner, channel=channel)
 
         # -- assembly: the same update on the same experience, reversed ---------------------
-        asm_batch, used = self.assembly_batch(traj, before, rev_key, removal)
+        asm_batch, used, reversal = self.assembly_batch(traj, before, rev_key, removal)
         assembly, asm_losses = self.learner("assembly").update(
             runner.assembly, asm_batch, asm_key, assembly_loss(cfg)
         )
         metrics.update({f"assembly/{k}": v for k, v in asm_losses.items()})
         metrics["assembly/rollout/weighted_fraction"] = used
-        if cfg.reversal == "corrected":
-            metrics["reversal/kept_fraction"] = kept_fraction(traj, used)
+        metrics.update(reversal)
 
         runner = dataclasses.replace(runner, disassembly=disassembly, assembly=assembly,
                                      key=key, update=runner.update + 1)  # fmt: skip

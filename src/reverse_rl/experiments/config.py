@@ -96,6 +96,10 @@ class TrainConfig:
     finetune_reversed: bool = True
     """With --finetune: follow each fine-tuning update by one on the last reversed
     disassembly rollout (the reversed data as an auxiliary loss)."""
+    repairs: bool | None = None
+    """Reverse RL, corrected reversal: also learn every kept reversed placement slipped
+    and its repair (b, b, 0), as the assembly world's slip would make them; on where
+    --slip is above 0 unless --no-repairs."""
     slip: float = 0.0
     """Chance (0..1) that a placement which would be correct lands one position off; with
     it, assembly can also take a brick off again with the action (b, b, 0). 0: no slips."""
@@ -373,6 +377,10 @@ def _check_fields(cfg: TrainConfig) -> None:
         raise UsageError("--finetune: needs the corrected reversal (--reversal corrected)")
     if cfg.finetune and cfg.structures is not None:
         raise UsageError("--finetune: fine-tunes in one structure's world; not with --structures")
+    if cfg.repairs and cfg.algo != "rrl":
+        raise UsageError("--repairs: adds repairs to Reverse RL's reversal; needs --algo rrl")
+    if cfg.repairs and cfg.reversal != "corrected":
+        raise UsageError("--repairs: needs the corrected reversal (--reversal corrected)")
     check_chances(cfg)
 
 
@@ -399,7 +407,8 @@ def _preset_ppo(cfg: TrainConfig) -> PPOConfig:
         except ValueError as exc:
             raise UsageError(f"--structures: {exc}") from None
     structure = load(cfg.structure, rules=cfg.rules or presets.env_settings(cfg.preset)["rules"])
-    ppo = presets.ppo_config(cfg.preset, structure.n_bricks, cfg.algo, cfg.direction)
+    ppo = presets.ppo_config(cfg.preset, structure.n_bricks, cfg.algo, cfg.direction,
+                             slips=cfg.slip > 0)  # fmt: skip
     if cfg.slip or cfg.drag:
         # A random world: one greedy episode no longer says all about a policy.
         episodes = max(ppo.eval_episodes, presets.RANDOM_WORLD_EVAL_EPISODES)
@@ -444,8 +453,12 @@ def resolve(cfg: TrainConfig, ppo_overrides: Mapping[str, Any] | None = None) ->
     if cfg.structures is not None:
         _check_distribution(cfg, ppo, rules)
         steps = cfg.max_steps  # None: each structure of the distribution keeps its own limit
+    repairs = cfg.repairs
+    if repairs is None:
+        repairs = cfg.algo == "rrl" and cfg.reversal == "corrected" and cfg.slip > 0
     return dataclasses.replace(
         cfg,
+        repairs=repairs,
         rules=typing.cast(Rules, rules),  # a preset's, or checked above
         mask=typing.cast(Mask, mask),
         head=typing.cast(Head, ppo.head),  # PPOConfig.validate checked it

@@ -33,7 +33,7 @@ def build_trainer(cfg: TrainConfig, max_bricks: int | None = None) -> Any:
             env, env_params = make(
                 direction, structure, rules=cfg.rules, mask=cfg.mask, max_bricks=max_bricks,
                 max_steps=cfg.max_steps, reward_mode=cfg.reward_mode, slip=cfg.slip,
-                drag=cfg.drag,
+                drag=cfg.drag, goal_in_obs=cfg.ppo.network != "mlp",
             )  # fmt: skip
         if cfg.algo == "rrl":
             import dataclasses
@@ -42,6 +42,7 @@ def build_trainer(cfg: TrainConfig, max_bricks: int | None = None) -> Any:
 
             rrl = presets.rrl_config(cfg.preset, cfg.reversal, cfg.ppo, cfg.assembly_update,
                                      cfg.assembly_head, cfg.side_channel)  # fmt: skip
+            rrl = dataclasses.replace(rrl, repairs=bool(cfg.repairs))
             if cfg.finetune:
                 from reverse_rl.agents.finetune import make_finetune_train
 

@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from reverse_rl.experiments import presets
 from reverse_rl.experiments.config import Preset, Rules, TrainConfig, resolve
 from reverse_rl.io import atomic_write_text
 
@@ -104,7 +105,14 @@ class Cell:
             finetune=(64 if self.smoke else FINETUNE) if method == "rrl-finetune" else 0,
             slip=self.slip, drag=self.drag,
         )  # fmt: skip
-        cfg = resolve(cfg)
+        # Every cell of a method trains one learner, the one the preset gives a world with
+        # slips (its network reads the goal): the cells differ only in the world's two
+        # numbers, share one program, and the slip-0 and drag cells are comparable with the
+        # others. Repairs carry no weight where nothing slips.
+        ppo = presets.ppo_config(self.preset, int(BRICKS), cfg.algo, "assembly", slips=True)
+        if cfg.algo == "rrl":
+            cfg = dataclasses.replace(cfg, repairs=True)
+        cfg = resolve(dataclasses.replace(cfg, ppo=ppo))
         assert cfg.ppo is not None
         ppo = dataclasses.replace(cfg.ppo, eval_episodes=2 if self.smoke else EVAL_EPISODES)
         if self.smoke:

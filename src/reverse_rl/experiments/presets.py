@@ -82,6 +82,28 @@ def fast_head(bricks: int) -> str:
     return FAST["head"] if bricks <= FAST_JOINT_MAX_BRICKS else "brick-conditioned"
 
 
+FAST_SLIP_RRL_STEPS_PER_BRICK = 2_000
+"""Reverse RL's fast budget per brick in a world with slips (at least twice
+``FAST_BUDGETS["rrl"]``): the assembly policy learns, beside the reversed placements, to
+tell a brick one position off from one at its goal and to repair it. With the entity
+network and the repairs on 10 bricks under slip 0.2, 10k steps built nothing (2 seeds) and
+from about 18k on every evaluation was a full assembly."""
+
+FAST_SLIP: dict[str, Any] = {"network": "entity", "head": "autoregressive", "hidden": (32, 32)}
+"""What the ``fast`` preset changes in a world with slips (``--slip`` above 0): the entity
+network, which reads each brick's goal beside its state, one-hot. A brick that slipped is
+one position off its goal, and the assembly policy must take it off again, but not one at
+its goal: the MLP on the reference's raw numbers gave the repair of the brick just placed
+the same probability whether it was at its goal or one off (0.66 and 0.65, 10 bricks,
+slip 0.2, 40k steps), and built nothing; the entity network built every structure."""
+
+
+def fast_slip_rrl_budget(bricks: int) -> int:
+    """The fast preset's Reverse RL steps in a world with slips:
+    ``FAST_SLIP_RRL_STEPS_PER_BRICK`` per brick, at least twice ``FAST_BUDGETS["rrl"]``."""
+    return max(2 * FAST_BUDGETS["rrl"], FAST_SLIP_RRL_STEPS_PER_BRICK * bricks)
+
+
 RANDOM_WORLD_EVAL_EPISODES = 20
 """Final evaluation episodes per seed of every preset where slips or drag make the world
 random (``--slip``, ``--drag``); a deterministic world needs one."""
@@ -107,13 +129,17 @@ def _check(preset: str) -> None:
 
 
 def ppo_config(
-    preset: str, bricks: int, algo: str = "ppo", direction: str = "assembly"
-) -> PPOConfig:
+    preset: str, bricks: int, algo: str = "ppo", direction: str = "assembly",
+    slips: bool = False,
+) -> PPOConfig:  # fmt: skip
     """The PPO hyper-parameters of ``preset`` for a structure of ``bricks`` bricks.
 
     ``algo`` (``ppo`` or ``rrl``) and ``direction`` select the step budget of the paper
     preset; the fast preset's budget depends on ``algo`` (Reverse RL's grows with
     ``bricks``, :func:`fast_rrl_budget`) and its head on ``bricks`` (:func:`fast_head`).
+    In a world with slips (``slips``) the fast preset uses the entity network
+    (:data:`FAST_SLIP`) for both algorithms and gives Reverse RL
+    :func:`fast_slip_rrl_budget`.
     """
     _check(preset)
     if algo not in ("ppo", "rrl"):
@@ -124,6 +150,9 @@ def ppo_config(
         fields = {k: v for k, v in FAST.items() if k not in _ENV_KEYS}
         fields["head"] = fast_head(bricks)
         budget = fast_rrl_budget(bricks) if algo == "rrl" else FAST_BUDGETS[algo]
+        if slips:
+            fields.update(FAST_SLIP)
+            budget = fast_slip_rrl_budget(bricks) if algo == "rrl" else budget
         return PPOConfig(**fields, total_timesteps=budget)
     budget = PAPER_BUDGETS.get((algo, bricks), PAPER_BUDGETS[(algo, None)])
     return dataclasses.replace(PPOConfig(), total_timesteps=budget, **PAPER_PROTOCOL)

@@ -9,7 +9,7 @@ import json
 import pytest
 
 from reverse_rl.cli import main
-from reverse_rl.experiments.irreversible import CELLS, COLUMNS, METHODS, Cell, cells
+from reverse_rl.experiments.irreversible import CELLS, COLUMNS, MAX_STEPS, METHODS, Cell, cells
 
 
 def test_the_sweep_is_every_method_at_every_cell():
@@ -23,6 +23,19 @@ def test_the_sweep_is_every_method_at_every_cell():
     bc = Cell("bc", 0.0, 0.5, "fast", (100,)).train_config()
     assert (bc.assembly_update, bc.drag, bc.finetune) == ("bc", 0.5, 0)
     assert Cell("ppo", 0.1, 0.0, "fast", (100,)).train_config().algo == "ppo"
+    # The cells of one program train one learner: with slips the entity network (and
+    # repairs, for Reverse RL's), without them the exact world's; every episode is cut at
+    # MAX_STEPS.
+    for method in ("ppo", "bc", "rrl", "rrl-finetune"):
+        for slips in (True, False):
+            mine = [c for c in sweep if c.method == method and (c.slip > 0) == slips]
+            assert len({c.program for c in mine}) == 1
+            configs = [c.train_config() for c in mine]
+            assert len({c.ppo for c in configs}) == 1 and configs[0].ppo is not None
+            assert configs[0].ppo.network == ("entity" if slips else "mlp")
+            assert {c.repairs for c in configs} == {slips and method != "ppo"}
+            assert {c.max_steps for c in configs} == {MAX_STEPS}
+    assert len({c.program for c in sweep}) == 8
 
 
 @pytest.mark.slow

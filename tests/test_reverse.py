@@ -377,3 +377,24 @@ def test_brick_conditioned_head_learns_ten_bricks_in_the_default_budget():
     _, _, finals = trainer(jax.random.split(jax.random.key(0), 2))
     np.testing.assert_array_equal(finals["assembly"].success, True)
     np.testing.assert_array_equal(finals["assembly"].length, 9)
+
+
+def test_with_repairs_reverse_rl_builds_through_slips():
+    """Five bricks under physical rules where a fifth of the correct placements slip: the
+    fast preset's Reverse RL (entity network, repairs), which never acted in the assembly
+    world, builds the structure in every evaluation episode, repairing as it goes."""
+    from reverse_rl.experiments import driver
+    from reverse_rl.experiments.config import TrainConfig, resolve
+    from reverse_rl.experiments.factory import build_trainer
+
+    cfg = resolve(TrainConfig(structure="5", algo="rrl", preset="fast", rules="physical",
+                              slip=0.2, seeds=1))  # fmt: skip
+    trainer = build_trainer(cfg)
+    assert trainer.config.repairs and trainer.config.ppo.network == "entity"
+    batched, runner = driver.start_runs([trainer], cfg.seed_values)
+    _, metrics, finals = driver.run_to_end(batched, runner, int(trainer.config.num_updates))
+    assert float(np.nanmean(metrics["reversal/repair_fraction"])) > 0.5
+    stats = finals["assembly"]
+    assert stats.success.shape == (1, 20) and bool(stats.success.all())
+    # Some episodes needed a repair: longer than the four placements of a clean build.
+    assert float(stats.length.max()) > 4

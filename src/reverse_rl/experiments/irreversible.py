@@ -9,9 +9,11 @@ random now. Each cell (a method at one ``(slip, drag)``) writes its own folder u
 finished cell; the table ``irreversible.csv`` (and ``.md``) and the figure
 ``irreversible.png`` are made from the folders.
 
-A method's cells differ only in two numbers of the environment parameters, so all of
-them (every cell and seed) train as one batch in one compiled program; the inverted
-plan is computed in the program of Reverse RL, from its trained disassembly policies.
+Each cell trains the learner that ``rrl train`` gives its world (with slips: the entity
+network and the repairs). A method's cells of one learner differ only in two numbers of
+the environment parameters, so they (every cell and seed) train as one batch in one
+compiled program; the inverted plan is computed in the program of Reverse RL, from its
+trained disassembly policies.
 """
 
 from __future__ import annotations
@@ -27,7 +29,6 @@ from typing import Any
 
 import numpy as np
 
-from reverse_rl.experiments import presets
 from reverse_rl.experiments.config import Preset, Rules, TrainConfig, resolve
 from reverse_rl.io import atomic_write_text
 
@@ -41,6 +42,12 @@ BRICKS = "10"
 RULES: Rules = "physical"
 EVAL_EPISODES = 20
 """Evaluation episodes per seed."""
+MAX_STEPS = 100
+"""Decisions per episode (the world's default for 10 bricks is 1000). A policy that
+repairs every slip at once needs about ``9 / (1 - slip)`` placements and as many repairs
+as slips (about 16 decisions at slip 0.3, 12 to 15 measured at 0.2); a policy that fails
+loops until the limit, and its per-update evaluation, one greedy episode, costs the
+limit in sequential steps: at 1000 it took longer than the update's rollout."""
 FINETUNE = 50_000
 """Fine-tuning steps of ``rrl-finetune``."""
 
@@ -57,14 +64,14 @@ PROGRAMS = {"ppo": ("ppo",), "bc": ("bc",), "rrl": ("rrl", "plan"),
 COLUMNS = (
     "method", "slip", "drag", "bricks", "seeds", "env_steps", "success_mean", "success_std",
     "return_mean", "steps_to_first_success", "steps_to_best", "seeds_solved",
-    "update", "head", "mask", "preset",
+    "update", "head", "network", "mask", "preset",
 )  # fmt: skip
 """Columns of ``irreversible.csv``: the method and its cell; per seed env steps; the mean
 and spread over seeds of the per-seed success rate (over :data:`EVAL_EPISODES`
 episodes); the mean normalized return; the env steps at which a seed's per-update
 evaluation first succeeded (mean over the seeds that ever did) and at which the mean of
 the seeds' evaluations first reached its best; the seeds that succeeded in every
-episode; and the learner (update, head, mask, preset)."""
+episode; and the learner (update, head, network, mask, preset)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -86,8 +93,11 @@ class Cell:
 
     @property
     def program(self) -> str:
-        """The program that trains it (:data:`PROGRAMS`)."""
-        return next(p for p, methods in PROGRAMS.items() if self.method in methods)
+        """The program that trains it: its method's (:data:`PROGRAMS`), one for the cells
+        with slips and one for the others, whose learners differ (see
+        :meth:`train_config`)."""
+        method = next(p for p, methods in PROGRAMS.items() if self.method in methods)
+        return f"{method}-{'slips' if self.slip > 0 else 'exact'}"
 
     @property
     def evaluated_on(self) -> tuple[str, ...]:
@@ -103,16 +113,13 @@ class Cell:
             preset=self.preset, rules=RULES, seeds=len(self.seeds), seed0=self.seeds[0],
             assembly_update="bc" if method == "bc" else None,
             finetune=(64 if self.smoke else FINETUNE) if method == "rrl-finetune" else 0,
-            slip=self.slip, drag=self.drag,
+            slip=self.slip, drag=self.drag, max_steps=MAX_STEPS,
         )  # fmt: skip
-        # Every cell of a method trains one learner, the one the preset gives a world with
-        # slips (its network reads the goal): the cells differ only in the world's two
-        # numbers, share one program, and the slip-0 and drag cells are comparable with the
-        # others. Repairs carry no weight where nothing slips.
-        ppo = presets.ppo_config(self.preset, int(BRICKS), cfg.algo, "assembly", slips=True)
-        if cfg.algo == "rrl":
-            cfg = dataclasses.replace(cfg, repairs=True)
-        cfg = resolve(dataclasses.replace(cfg, ppo=ppo))
+        # Each cell trains the learner `rrl train` gives its world: with slips the entity
+        # network and, for Reverse RL, the repairs; without, the exact world's. (The entity
+        # learner at drag 0.5 built the structure in 6 of 8 seeds where the exact world's
+        # built it in 8 of 8.) Cells of one learner share a program.
+        cfg = resolve(cfg)
         assert cfg.ppo is not None
         ppo = dataclasses.replace(cfg.ppo, eval_episodes=2 if self.smoke else EVAL_EPISODES)
         if self.smoke:
@@ -124,11 +131,13 @@ class Cell:
         """The learner-naming columns."""
         cfg = self.train_config()
         assert cfg.ppo is not None
-        update = {"ppo": "ppo", "bc": "bc (reversed data)", "rrl": "awr (reversed data)",
-                  "rrl-finetune": "awr (reversed data), then ppo (own rollouts)",
+        data = "reversed data + repairs" if cfg.repairs else "reversed data"
+        update = {"ppo": "ppo", "bc": f"bc ({data})", "rrl": f"awr ({data})",
+                  "rrl-finetune": f"awr ({data}), then ppo (own rollouts)",
                   "plan": "open-loop inverted plan"}[self.method]  # fmt: skip
         head = "none (disassembly: brick head)" if self.method == "plan" else cfg.ppo.head
-        return {"update": update, "head": head, "mask": str(cfg.mask), "preset": self.preset}
+        return {"update": update, "head": head, "network": cfg.ppo.network,
+                "mask": str(cfg.mask), "preset": self.preset}  # fmt: skip
 
     def settings(self) -> dict[str, Any]:
         """Everything that changes the results."""

@@ -42,7 +42,8 @@ success = finals["assembly"].success.mean(-1)
 print(json.dumps({
     "args": sys.argv[1:], "wall_s": round(time.perf_counter() - start, 1),
     "learner": f"RRL corrected, AWR, {network} ({rrl.assembly_head} head), feasible, fast"
-               + (", repairs" if repairs else "") + (f", then {finetune} fine-tuning" if finetune else ""),
+               + (", repairs" if repairs else "")
+               + (f", then {finetune} fine-tuning" if finetune else ""),
     "success_per_seed": success.round(3).tolist(), "mean": float(success.mean()),
     "episode_length": finals["assembly"].length.mean(-1).round(1).tolist(),
 }))  # fmt: skip

@@ -18,8 +18,8 @@ environment steps, so ``charts/global_step`` counts the steps of both worlds:
 
 Every update reports the same metrics (what a phase does not measure is NaN), so the
 two phases share one scan: :meth:`FinetuneTrainer.run` scans each phase on its own
-(one compiled body each); :meth:`FinetuneTrainer.update`, which the chunked driver
-calls, chooses the phase by the update count.
+(one compiled body each); :meth:`FinetuneTrainer.update_at`, which the drivers call,
+chooses the phase by the update count they pass, the same for every seed.
 """
 
 from __future__ import annotations
@@ -152,10 +152,17 @@ class FinetuneTrainer(RRLTrainer):
         return runner, self._complete(metrics, shapes)
 
     def update(self, runner: Any) -> tuple[Any, dict[str, jax.Array]]:
-        """One update of the phase that ``runner.update`` is in (one seed)."""
+        """One update of the phase that ``runner.update`` is in (one seed). Under a vmap
+        over seeds the count is batched and the ``cond`` runs both phases: the drivers
+        call :meth:`update_at`."""
+        return self.update_at(runner, runner.update)
+
+    def update_at(self, runner: Any, index: jax.Array) -> tuple[Any, dict[str, jax.Array]]:
+        """One update of the phase that update ``index`` is in (one seed): with ``index``
+        the same for every seed, only that phase runs."""
         shapes = self.metric_shapes(runner)
         return jax.lax.cond(  # type: ignore[no-any-return]
-            runner.update < self.config.reverse_updates,
+            index < self.config.reverse_updates,
             lambda r: self._phase(False, r, shapes),
             lambda r: self._phase(True, r, shapes),
             runner,

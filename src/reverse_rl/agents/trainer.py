@@ -69,6 +69,11 @@ class Trainer(Protocol):
         """One rollout and one update of one seed."""
         ...
 
+    def update_at(self, runner: Any, index: jax.Array) -> tuple[Any, dict[str, jax.Array]]:
+        """:meth:`update` of a runner at update ``index`` (int32 [], the same for every
+        seed: not batched under the seed vmap)."""
+        ...
+
     def run(self, runner: Any, num_updates: int) -> tuple[Any, dict[str, jax.Array]]:
         """``num_updates`` updates by ``lax.scan`` (one seed); metrics stacked ``[U]``."""
         ...
@@ -171,6 +176,15 @@ class TrainerBase(abc.ABC):
         split = jax.vmap(lambda k: jax.random.split(k, len(parts) + 1))(keys)
         learners = tuple(part.init(split[:, i]) for i, part in enumerate(parts))
         return _start_jitted(trainers, learners, split[:, len(parts)])
+
+    def update_at(self, runner: Any, index: jax.Array) -> tuple[Any, dict[str, jax.Array]]:
+        """:meth:`update` of a runner at update ``index`` (int32 [], the same for every
+        seed, so not batched under the seed vmap). The drivers call this: a trainer whose
+        update depends on the update count can branch on ``index``, which stays a branch
+        under the vmap, where a branch on the runner's own (batched) count runs both
+        sides. Most trainers need no index."""
+        del index
+        return self.update(runner)
 
     def run(self, runner: Any, num_updates: int) -> tuple[Any, dict[str, jax.Array]]:
         """``num_updates`` updates by ``lax.scan`` (one seed); metrics stacked ``[U]``."""

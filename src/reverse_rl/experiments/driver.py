@@ -119,7 +119,7 @@ def _run_reporting_impl(
 ) -> tuple[Any, dict[str, jax.Array], dict[str, EpisodeStats]]:
     def one(trainer: Any, runner: Any) -> tuple[Any, dict[str, jax.Array], Any]:
         def body(runner: Any, i: jax.Array) -> tuple[Any, dict[str, jax.Array]]:
-            runner, metrics = trainer.update(runner)
+            runner, metrics = trainer.update_at(runner, i)
             # Under vmap the host hears every run's update on its own.
             jax.debug.callback(report, i + 1, reported_eval(metrics))
             return runner, metrics
@@ -199,7 +199,7 @@ def _chunk(
         def step(carry: tuple[Any, Best], i: jax.Array) -> tuple[Any, dict[str, jax.Array]]:
             runner, best = carry
             before = trainer.policies(runner)
-            runner, metrics = trainer.update(runner)
+            runner, metrics = trainer.update_at(runner, start + i)
             return (runner, _consider(best, before, metrics, start + i)), metrics
 
         def body(carry: tuple[Any, Best], i: jax.Array) -> tuple[Any, dict[str, jax.Array]]:

@@ -94,8 +94,9 @@ FAST_SLIP: dict[str, Any] = {"network": "entity", "head": "autoregressive", "hid
 network, which reads each brick's goal beside its state, one-hot. A brick that slipped is
 one position off its goal, and the assembly policy must take it off again, but not one at
 its goal: the MLP on the reference's raw numbers gave the repair of the brick just placed
-the same probability whether it was at its goal or one off (0.66 and 0.65, 10 bricks,
-slip 0.2, 40k steps), and built nothing; the entity network built every structure."""
+the same probability whether it was at its goal or one off (0.66 and 0.65 after 10k
+steps, 10 bricks, slip 0.2) and built nothing, after 40k steps too (2 seeds); the entity
+network built every structure (``docs/results/irreversible.md``)."""
 
 
 def fast_slip_rrl_budget(bricks: int) -> int:

@@ -310,18 +310,23 @@ def figure(rows: Sequence[dict[str, Any]], out: Path) -> Path:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(6, 4))
-    for method in METHODS:
+    # Methods that all succeed lie on one line: distinct markers, dashes and a small
+    # sideways offset keep each visible.
+    styles = dict(zip(METHODS, ("o-", "s--", "^-.", "D:", "v-"), strict=True))
+    for k, method in enumerate(METHODS):
         mine = sorted((r for r in rows if r["method"] == method and r["drag"] == 0),
                       key=lambda r: r["slip"])  # fmt: skip
         if not mine:
             continue
-        slip = [r["slip"] for r in mine]
+        slip = np.array([r["slip"] for r in mine]) + 0.003 * (k - len(METHODS) // 2)
         mean = np.array([r["success_mean"] for r in mine])
         std = np.array([r["success_std"] for r in mine])
-        ax.errorbar(slip, mean, yerr=std, marker="o", capsize=3, label=method)
+        ax.errorbar(slip, mean, yerr=std, fmt=styles[method], capsize=3, label=method)
     ax.set_xlabel("slip (chance that a correct placement lands one position off)")
     ax.set_ylabel(f"assembly success ({EVAL_EPISODES} episodes per seed)")
-    ax.set_title(f"{BRICKS} bricks, {RULES} rules, mean ± std over seeds")
+    ax.set_title(f"{BRICKS} bricks, {RULES} rules, mean ± std over seeds\n"
+                 "slip 0: the exact world's learner (MLP); slip > 0: entity network, "
+                 "repairs", fontsize=9)  # fmt: skip
     ax.set_ylim(-0.05, 1.05)
     ax.legend()
     fig.tight_layout()

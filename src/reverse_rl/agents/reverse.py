@@ -103,6 +103,16 @@ def first_allowed(mask: jax.Array) -> jax.Array:
     return jnp.stack(jnp.unravel_index(flat, mask.shape)).astype(jnp.int32)
 
 
+def placeholders(obs: Observation, assembly_env: AssemblyEnv) -> jax.Array:
+    """int32 [T, 3]: an allowed action for each of the observations ``[T]``, for the steps
+    that carry no weight."""
+    if assembly_env.mask == "none":
+        # Everything is allowed. (Searching the constant all-True mask instead makes
+        # XLA constant-fold an argmax over [T, N, N, P] for seconds.)
+        return jnp.zeros((obs.features.shape[0], 3), jnp.int32)
+    return jax.vmap(first_allowed)(obs.action_mask)
+
+
 def replays(
     before: State, action: jax.Array, after: State, assembly_env: AssemblyEnv, params: EnvParams
 ) -> jax.Array:
@@ -158,19 +168,15 @@ def repair_rollout(
     check = jax.vmap(slipped_repair, in_axes=(0, 0, 0, None, axis, 0))
     slipped, repair, ok = check(rev.state, rev.action, rev.weight > 0, assembly_env, task, draws)
     obs = jax.vmap(assembly_env.observe, in_axes=(0, axis))(slipped, task)
-    if assembly_env.mask == "none":
-        placeholder = jnp.zeros_like(repair)  # see reverse_rollout
-    else:
-        placeholder = jax.vmap(first_allowed)(obs.action_mask)
     no_gain = jnp.zeros_like(rev.source)
     reward = jax.vmap(R.step_reward, in_axes=(0, 0, axis, 0))(ok, jnp.zeros_like(ok), task, no_gain)
     return ReversedSteps(
         state=slipped,
         obs=obs,
-        action=jnp.where(ok[:, None], repair, placeholder),
+        action=jnp.where(ok[:, None], repair, placeholders(obs, assembly_env)),
         reward=reward,
         next_state=rev.state,
-        next_features=jax.vmap(assembly_env.observe_features, in_axes=(0, axis))(rev.state, task),
+        next_features=rev.obs.features,  # the reversed step's own observation of ``before``
         terminated=jnp.zeros_like(ok),
         cut=jnp.ones_like(ok),
         weight=ok.astype(jnp.float32),
@@ -208,12 +214,7 @@ def reverse_rollout(traj: Transition, assembly_env: AssemblyEnv, params: Tasks) 
     check = jax.vmap(replays, in_axes=(0, 0, 0, None, axis))
     effective = traj.effective & check(before, traj.augmented_action, after, assembly_env, task)
     completes = effective & reached
-    if assembly_env.mask == "none":
-        # Everything is allowed. (Searching the constant all-True mask instead makes
-        # XLA constant-fold an argmax over [T, N, N, P] for seconds.)
-        placeholder = jnp.zeros_like(traj.augmented_action)
-    else:
-        placeholder = jax.vmap(first_allowed)(obs.action_mask)
+    placeholder = placeholders(obs, assembly_env)
     perm, starts = segment_permutation(traj.terminated | traj.truncated)
     steps = ReversedSteps(
         state=before,

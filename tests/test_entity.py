@@ -12,11 +12,13 @@ import numpy as np
 import pytest
 
 from reverse_rl.agents.config import PPOConfig, RRLConfig
+from reverse_rl.agents.entity import brick_graph, goal_geometry
 from reverse_rl.agents.networks import PolicySpec, forward, init_params
 from reverse_rl.env import make, make_env
 from reverse_rl.env.bank import StructureBank, make_bank
 from reverse_rl.env.types import NUM_POSITIONS, State
 from reverse_rl.env.wrappers import AutoReset
+from reverse_rl.geometry import tree_geometry
 from reverse_rl.structures import Structure, random_structure
 
 pytestmark = pytest.mark.timeout(300)
@@ -72,13 +74,13 @@ def test_features_carry_goal_and_padding() -> None:
     assert env.observe(state, params).features.shape == (27,)
 
 
-@pytest.mark.parametrize("seed", [0])
-def test_renumbering_the_bricks_permutes_the_logits(seed: int) -> None:
-    n = 9
+@pytest.mark.parametrize("network", ["entity", "entity-studs"])
+def test_renumbering_the_bricks_permutes_the_logits(network: str) -> None:
+    n, seed = 9, 0
     structure = random_structure(n, seed)
     perm = np.concatenate([[0], 1 + np.random.default_rng(seed).permutation(n - 1)])
     other = renumbered(structure, perm)
-    net, _ = spec(n).build()
+    net, _ = spec(n, network).build()
     params = init_params(net, jax.random.key(seed), spec(n).feature_size)
     # Scale the output layers up so that the logits differ visibly between bricks.
     params = jax.tree_util.tree_map_with_path(
@@ -101,7 +103,7 @@ def test_renumbering_the_bricks_permutes_the_logits(seed: int) -> None:
     np.testing.assert_allclose(value_b, value_a, rtol=1e-5, atol=1e-5)
 
 
-@pytest.mark.parametrize("network", ["entity", "entity-state"])
+@pytest.mark.parametrize("network", ["entity", "entity-studs", "entity-state"])
 def test_padding_changes_nothing(network: str) -> None:
     n, padded = 7, 13
     structure = random_structure(n, 5)
@@ -120,6 +122,36 @@ def test_padding_changes_nothing(network: str) -> None:
     np.testing.assert_allclose(tb[:n, :n], ta, rtol=1e-5, atol=1e-5)
     np.testing.assert_allclose(pb[:n, :n], pa, rtol=1e-5, atol=1e-5)
     np.testing.assert_allclose(value_b, value_a, rtol=1e-5, atol=1e-5)
+
+
+def test_goal_geometry_and_stud_relations_follow_the_structure() -> None:
+    structures = [random_structure(n, seed=n) for n in (2, 12, 12, 40)]
+    size = 40
+    parent = np.full((len(structures), size), -1)
+    position = np.full((len(structures), size), -1)
+    for k, s in enumerate(structures):
+        parent[k, : s.n_bricks], position[k, : s.n_bricks] = s.parent, s.position
+    layer, x = goal_geometry(jnp.asarray(parent), jnp.asarray(position))  # batched
+    for k, s in enumerate(structures):
+        want_layer, want_x = tree_geometry(s.parent, s.position)
+        np.testing.assert_array_equal(np.asarray(layer[k, : s.n_bricks]), want_layer)
+        np.testing.assert_array_equal(np.asarray(x[k, : s.n_bricks]), want_x)
+    # The stud relations: i covers j when it overlaps j from the layer above; every child
+    # covers its parent, and some bricks cover bricks that are not their parent.
+    s = structures[-1]
+    state = partial_state(s, size, 0)
+    feats = observation(s, size, state).features
+    _, rel, _ = brick_graph(feats, use_goal=True, studs=True)
+    covers = np.asarray(rel[..., 4]) > 0
+    np.testing.assert_array_equal(covers.T, np.asarray(rel[..., 5]) > 0)
+    goal_layer, goal_x = tree_geometry(s.parent, s.position)
+    for i in range(1, s.n_bricks):
+        assert covers[i, s.parent[i]]
+        for j in range(s.n_bricks):
+            overlaps = goal_layer[i] == goal_layer[j] + 1 and abs(goal_x[i] - goal_x[j]) < 4
+            assert covers[i, j] == overlaps
+    assert (covers & ~(np.asarray(rel[..., 2]) > 0)).any(), "no stud relation beyond the tree"
+    assert rel.shape[-1] == 6 and brick_graph(feats, use_goal=True)[1].shape[-1] == 4
 
 
 @pytest.mark.parametrize("n", [2, 7, 40])

@@ -19,7 +19,7 @@ REVERSALS = ("corrected", "reference")
 """Reverse RL's reversal: the corrected one, or the published one (an ablation)."""
 SIDE_CHANNELS = ("every_step", "removals")
 """What the published reversal's side channel reported (:attr:`RRLConfig.side_channel`)."""
-NETWORKS = ("mlp", "entity", "entity-state")
+NETWORKS = ("mlp", "entity", "entity-studs", "entity-state")
 """Actor-critic networks (see :class:`reverse_rl.agents.networks.PolicySpec`)."""
 TIMEOUTS = ("bootstrap", "terminal")
 """What a learner makes of an episode cut by the step limit (:attr:`PPOConfig.timeouts`)."""
@@ -83,7 +83,9 @@ class PPOConfig:
     """Actor-critic: ``mlp`` (SB3's layout, over the flat observation) or ``entity`` (a
     graph network over one token per brick with pointer heads, reading the goal in the
     observation, for any number of bricks; heads ``autoregressive`` or ``brick``).
-    ``entity-state`` is the entity network blind to the goal."""
+    ``entity-studs`` also relates bricks that cover each other's studs in the goal (what
+    the order of placements hangs on under ``physical`` rules); ``entity-state`` is the
+    entity network blind to the goal."""
     eval_episodes: int = 10
     """Deterministic episodes of the final evaluation."""
 
@@ -225,7 +227,7 @@ class RRLConfig:
         """The PPO config of one learner: the shared one with its head."""
         head = self.disassembly_head if direction == "disassembly" else self.assembly_head
         network = self.ppo.network
-        if network == "entity" and direction == "disassembly":
+        if network in ("entity", "entity-studs") and direction == "disassembly":
             network = "entity-state"  # taking apart needs no target: the same encoder, blind
         return dataclasses.replace(self.ppo, head=head, network=network)
 

@@ -13,7 +13,12 @@ Layout, per actor and critic (separate networks, as the MLP actor-critic):
 - tokens: per brick whether it is connected, in the structure, real and the
   base, and its current and goal positions one-hot;
 - edges: four relations, ``j`` is ``i``'s current parent, ``i`` is ``j``'s
-  current parent, and the same for the goal;
+  current parent, and the same for the goal; with ``studs`` (the
+  ``entity-studs`` network) two more, ``i`` covers studs of ``j`` from the layer
+  above in the goal, and the reverse: under ``held_by_studs`` rules a brick
+  cannot slide in under one that covers it, so the order of placements hangs on
+  bricks that are neither parent nor child (a brick's goal layer and left edge
+  are computed from the goal columns, one pass per layer);
 - ``len(hidden)`` residual message-passing layers: each token adds, per
   relation, the sum of its neighbours' transformed tokens (a brick has at most
   one parent and seven children, so these sums are bounded for every ``N``)
@@ -45,8 +50,9 @@ from reverse_rl.agents.networks import (
 )
 from reverse_rl.env.rules import GOAL_FEATURES
 from reverse_rl.env.types import NUM_POSITIONS
+from reverse_rl.geometry import overlap, stud_x
 
-__all__ = ["ENTITY_HEADS", "EntityActorCritic", "EntityEncoder", "brick_graph"]
+__all__ = ["ENTITY_HEADS", "EntityActorCritic", "EntityEncoder", "brick_graph", "goal_geometry"]
 
 ENTITY_HEADS = ("autoregressive", "brick")
 """Heads whose logit layout the entity network produces."""
@@ -61,12 +67,41 @@ def _one_hot_position(position: jax.Array) -> jax.Array:
     return jax.nn.one_hot(position + 1, NUM_POSITIONS + 1)
 
 
-def brick_graph(features: jax.Array, use_goal: bool) -> tuple[jax.Array, jax.Array, jax.Array]:
+def goal_geometry(goal_parent: jax.Array, goal_position: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """int32 ``(layer, x)`` ``[..., N]`` of every brick in the goal, from its goal parent
+    and position (the base, brick 0, is layer 0 at stud 0).
+
+    The traced twin of :func:`reverse_rl.geometry.tree_geometry`: each of ``N - 1``
+    passes places one more layer, so every chain of parents is reached. Bricks
+    without a goal parent other than the base (padding) get meaningless values.
+    """
+    size = goal_parent.shape[-1]
+    base = jnp.arange(size) == 0
+    parent = jnp.clip(goal_parent, 0, size - 1)
+
+    def one_layer(_: int, carry: tuple[jax.Array, jax.Array]) -> tuple[jax.Array, jax.Array]:
+        layer, x = carry
+        below_layer = jnp.take_along_axis(layer, parent, axis=-1)
+        below_x = jnp.take_along_axis(x, parent, axis=-1)
+        return (
+            jnp.where(base, 0, below_layer + 1),
+            jnp.where(base, 0, stud_x(below_x, goal_position)),
+        )
+
+    zeros = jnp.zeros_like(goal_parent)
+    return jax.lax.fori_loop(0, max(size - 1, 0), one_layer, (zeros, zeros))
+
+
+def brick_graph(
+    features: jax.Array, use_goal: bool, studs: bool = False
+) -> tuple[jax.Array, jax.Array, jax.Array]:
     """Tokens, relations and real bricks of goal-conditioned features ``[..., 6N]``.
 
     Returns float32 tokens ``[..., N, T]``, float32 relations ``[..., N, N, R]``
     (``R = 4`` with the goal, 2 without: the current parent both ways, then the goal
-    parent both ways) and float32 ``real`` ``[..., N]`` (1 for a brick, 0 for padding).
+    parent both ways; with ``studs`` and the goal 6: then ``i`` covers studs of ``j``
+    in the goal, both ways) and float32 ``real`` ``[..., N]`` (1 for a brick, 0 for
+    padding).
     """
     table = features.reshape(*features.shape[:-1], -1, GOAL_FEATURES).astype(jnp.int32)
     connected, parent, position = table[..., 0], table[..., 1], table[..., 2]
@@ -90,6 +125,12 @@ def brick_graph(features: jax.Array, use_goal: bool) -> tuple[jax.Array, jax.Arr
         columns.append(_one_hot_position(goal_position))
         goal = points_to(goal_parent)
         relations += [goal, jnp.swapaxes(goal, -1, -2)]
+        if studs:
+            layer, x = goal_geometry(goal_parent, goal_position)
+            covers = overlap(layer[..., :, None], x[..., :, None], layer[..., None, :] + 1,
+                             x[..., None, :]) & ~jnp.eye(size, dtype=bool)  # fmt: skip
+            covers_f = covers.astype(jnp.float32)
+            relations += [covers_f, jnp.swapaxes(covers_f, -1, -2)]
     pair_real = real_f[..., :, None] * real_f[..., None, :]
     tokens = jnp.concatenate(columns, axis=-1) * real_f[..., None]
     return tokens, jnp.stack(relations, axis=-1) * pair_real[..., None], real_f
@@ -142,6 +183,8 @@ class EntityActorCritic(ActorCritic):
 
     head: str = "autoregressive"
     use_goal: bool = True
+    studs: bool = False
+    """Relate bricks that cover each other's studs in the goal (:func:`brick_graph`)."""
     pair_width: int = 32
     """Width of the hidden layer of the pair (brick, target) logits."""
 
@@ -152,7 +195,9 @@ class EntityActorCritic(ActorCritic):
             raise ValueError(f"the entity network has no {self.head!r} head; use one of "
                              f"{', '.join(ENTITY_HEADS)}")  # fmt: skip
         act = ACTIVATIONS[self.activation]
-        tokens, relations, real = brick_graph(jnp.asarray(features, jnp.float32), self.use_goal)
+        tokens, relations, real = brick_graph(
+            jnp.asarray(features, jnp.float32), self.use_goal, self.studs
+        )
         hidden = tuple(self.hidden)
 
         # -- actor ---------------------------------------------------------------------------

@@ -152,7 +152,8 @@ class PolicySpec:
     network: str = "mlp"
     """``mlp`` (:class:`ActorCritic`), ``entity`` (the per-brick graph network of
     :mod:`reverse_rl.agents.entity`, reading the goal-conditioned observation) or
-    ``entity-state`` (the same, blind to the goal columns)."""
+    ``entity-studs`` (the same, relating bricks that cover each other's studs in the
+    goal) or ``entity-state`` (the entity network blind to the goal columns)."""
 
     @classmethod
     def of(cls, config: PPOConfig, max_bricks: int) -> PolicySpec:
@@ -182,15 +183,15 @@ class PolicySpec:
     def build(self) -> tuple[ActorCritic, ActionHead]:
         """The network and head."""
         head = make_head(self.head, self.max_bricks)
-        if self.network in ("entity", "entity-state"):
+        if self.network in ("entity", "entity-studs", "entity-state"):
             from reverse_rl.agents.entity import EntityActorCritic
 
-            use_goal = self.network == "entity"
             entity = EntityActorCritic(
-                head.num_logits, self.hidden, self.activation, head=self.head, use_goal=use_goal
-            )
+                head.num_logits, self.hidden, self.activation, head=self.head,
+                use_goal=self.network != "entity-state", studs=self.network == "entity-studs",
+            )  # fmt: skip
             return entity, head
         if self.network != "mlp":
-            raise ValueError(f"unknown network {self.network!r}; choose mlp, entity or "
-                             "entity-state")  # fmt: skip
+            raise ValueError(f"unknown network {self.network!r}; choose mlp, entity, "
+                             "entity-studs or entity-state")  # fmt: skip
         return ActorCritic(head.num_logits, self.hidden, self.activation), head

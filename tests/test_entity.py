@@ -154,6 +154,41 @@ def test_goal_geometry_and_stud_relations_follow_the_structure() -> None:
     assert rel.shape[-1] == 6 and brick_graph(feats, use_goal=True)[1].shape[-1] == 4
 
 
+@pytest.mark.parametrize("network", ["entity", "entity-studs"])
+def test_logits_along_an_action_give_its_log_probability(network: str) -> None:
+    from reverse_rl.agents.losses import action_terms
+
+    n = 11
+    structure = random_structure(n, 4)
+    policy = spec(n, network)
+    net, head = policy.build()
+    params = init_params(net, jax.random.key(3), policy.feature_size)
+    params = jax.tree.map(lambda x: x * 3, params)  # far from uniform
+    env, task = make("assembly", structure, mask="feasible", goal_in_obs=True)
+    obs = [env.observe(partial_state(structure, n, k), task) for k in (0, 3, 7)]
+    features = jnp.stack([o.features for o in obs])
+    masks = jnp.stack([o.action_mask for o in obs])
+    keys = jax.random.split(jax.random.key(1), 3 * 16).reshape(3, 16)
+    logits, _ = forward(net, params, features)
+    sampled = jax.vmap(jax.vmap(head.sample, in_axes=(0, None, None)))(keys, logits, masks)
+    actions = jnp.swapaxes(sampled, 0, 1)  # [16, 3 states, 3]
+    tiled = (jnp.broadcast_to(features, (16, *features.shape)),
+             jnp.broadcast_to(masks, (16, *masks.shape)))  # fmt: skip
+    fast = action_terms(net, head, params, *tiled, actions, exact_entropy=False)
+    full = action_terms(net, head, params, *tiled, actions, exact_entropy=True)
+    assert fast[0].shape == (16, 3) and float(jnp.std(full[0])) > 1e-3
+    np.testing.assert_allclose(fast[0], full[0], rtol=1e-5, atol=1e-5)  # log-probabilities
+    np.testing.assert_allclose(fast[2], full[2], rtol=1e-6, atol=1e-6)  # values
+    # The prefix entropy is its own number (one row, not the chain's expectation).
+    assert np.all(np.asarray(fast[1]) > 0)
+    # A masked action keeps a floor, as the full table's.
+    bad = jnp.array([[0, 0, 0]] * 3)
+    np.testing.assert_allclose(
+        action_terms(net, head, params, features, masks, bad, exact_entropy=False)[0],
+        action_terms(net, head, params, features, masks, bad)[0],
+    )
+
+
 @pytest.mark.parametrize("n", [2, 7, 40])
 def test_masks_are_exact_at_every_size(n: int) -> None:
     structure = random_structure(n, n)

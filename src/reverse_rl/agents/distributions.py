@@ -374,6 +374,42 @@ class AutoregressiveHead(ActionHead):
             masked_log_softmax(position[b, w], m_p[b, w])[p],
         )
 
+    def along(
+        self, logits: ArrayLike, mask: ArrayLike, action: ArrayLike
+    ) -> tuple[jax.Array, jax.Array]:
+        """``(log_prob, prefix entropy)`` of ``action`` from the logits along its prefix
+        only, ``[N + N + P]``: the brick logits, the target logits of row ``b`` and the
+        position logits of ``(b, w)`` (what :meth:`log_prob` reads of the full table).
+
+        The log-probability equals :meth:`log_prob`'s; the entropy is that of each factor
+        on the action's prefix, ``H(b) + H(w | b) + H(p | b, w)``, not the chain's (which
+        needs every row). A network that can produce only these logits (the entity
+        network's ``action`` argument) spares the ``N^2`` pair logits of a training batch.
+        """
+        logits = jnp.asarray(logits)
+        mask = jnp.asarray(mask, bool)
+        n, p = self.n_bricks, self.n_positions
+        if logits.shape != (2 * n + p,):
+            raise ValueError(f"expected logits along a prefix of shape ({2 * n + p},), "
+                             f"got {logits.shape}")  # fmt: skip
+        if mask.shape != (n, n, p):
+            raise ValueError(f"expected a mask of shape {(n, n, p)}, got {mask.shape}")
+        action = jnp.asarray(action)
+        b, w, a_p = action[0], action[1], action[2]
+        brick, target, position = logits[:n], logits[n : 2 * n], logits[2 * n :]
+        m_b, m_w, m_p = self._masks(mask)
+        log_prob = _sum_log_probs(
+            masked_log_softmax(brick, m_b)[b],
+            masked_log_softmax(target, m_w[b])[w],
+            masked_log_softmax(position, m_p[b, w])[a_p],
+        )
+        entropy = (
+            masked_entropy(brick, m_b)
+            + masked_entropy(target, m_w[b])
+            + masked_entropy(position, m_p[b, w])
+        )
+        return log_prob, entropy
+
     def entropy(self, logits: ArrayLike, mask: ArrayLike) -> jax.Array:
         """Exact entropy ``H(b) + sum_b pi(b) [H(w|b) + sum_w pi(w|b) H(p|b,w)]``."""
         logits, mask = self._check(logits, mask)

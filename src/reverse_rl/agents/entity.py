@@ -37,6 +37,8 @@ logits and value do not depend on how far it is padded.
 
 from __future__ import annotations
 
+from typing import ClassVar
+
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
@@ -188,9 +190,19 @@ class EntityActorCritic(ActorCritic):
     pair_width: int = 32
     """Width of the hidden layer of the pair (brick, target) logits."""
 
+    along_action: ClassVar[bool] = True
+    """The network can return the logits along one action's prefix (``action``)."""
+
     @nn.compact
-    def __call__(self, features: jax.Array) -> tuple[jax.Array, jax.Array]:
-        """Pointer logits in the head's layout, and the state value."""
+    def __call__(
+        self, features: jax.Array, action: jax.Array | None = None
+    ) -> tuple[jax.Array, jax.Array]:
+        """Pointer logits in the head's layout, and the state value.
+
+        Given int ``action`` ``[..., 3]`` (autoregressive head only), only the logits
+        along its prefix, ``[..., N + N + P]`` (``AutoregressiveHead.along``): the pair
+        layers run on the ``N`` pairs of its brick instead of all ``N^2``, which is most
+        of the cost of a training batch. The same weights, the same numbers."""
         if self.head not in ENTITY_HEADS:
             raise ValueError(f"the entity network has no {self.head!r} head; use one of "
                              f"{', '.join(ENTITY_HEADS)}")  # fmt: skip
@@ -204,25 +216,35 @@ class EntityActorCritic(ActorCritic):
         h = EntityEncoder(hidden, self.activation, name="actor")(tokens, relations, real)
         brick = _dense(1, POLICY_GAIN, name="brick_out")(act(_dense(hidden[-1], name="brick")(h)))
         logits = brick[..., 0]
+        if action is not None and self.head != "autoregressive":
+            raise ValueError("logits along an action need the autoregressive head")
         if self.head == "autoregressive":
             size = h.shape[-2]
-            pair = (
-                _dense(self.pair_width, name="pair_brick")(h)[..., :, None, :]
-                + _dense(self.pair_width, name="pair_target")(h)[..., None, :, :]
-                + _dense(self.pair_width, name="pair_relation")(relations)
-            )
-            pair = act(pair)
-            target = _dense(1, POLICY_GAIN, name="target_out")(pair)[..., 0]
-            position = _dense(NUM_POSITIONS, POLICY_GAIN, name="position_out")(pair)
             lead = h.shape[:-2]
-            logits = jnp.concatenate(
-                [
-                    logits,
-                    target.reshape(*lead, size * size),
-                    position.reshape(*lead, size * size * NUM_POSITIONS),
-                ],
-                axis=-1,
-            )
+            from_brick = _dense(self.pair_width, name="pair_brick")(h)
+            to_target = _dense(self.pair_width, name="pair_target")(h)
+            pair_relation = _dense(self.pair_width, name="pair_relation")
+            target_out = _dense(1, POLICY_GAIN, name="target_out")
+            position_out = _dense(NUM_POSITIONS, POLICY_GAIN, name="position_out")
+            if action is None:
+                pair = act(
+                    from_brick[..., :, None, :] + to_target[..., None, :, :]
+                    + pair_relation(relations)
+                )  # fmt: skip
+                target = target_out(pair)[..., 0].reshape(*lead, size * size)
+                position = position_out(pair).reshape(*lead, size * size * NUM_POSITIONS)
+            else:
+                b = jnp.asarray(action, jnp.int32)[..., 0, None]  # [..., 1]
+                w = jnp.asarray(action, jnp.int32)[..., 1, None]
+                row = jnp.take_along_axis(relations, b[..., None, None], axis=-3)[..., 0, :, :]
+                pair = act(
+                    jnp.take_along_axis(from_brick, b[..., None], axis=-2) + to_target
+                    + pair_relation(row)
+                )  # fmt: skip  # [..., N, D]: the pairs (b, every target)
+                target = target_out(pair)[..., 0]
+                chosen = jnp.take_along_axis(pair, w[..., None], axis=-2)[..., 0, :]
+                position = position_out(chosen)
+            logits = jnp.concatenate([logits, target, position], axis=-1)
 
         # -- critic --------------------------------------------------------------------------
         # One layer: the value only weighs the reversed actions (AWR) or baselines PPO,

@@ -12,14 +12,14 @@ weight of 0 removes a sample from every term.
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any
+from typing import Any, cast
 
 import jax
 import jax.numpy as jnp
 from flax import struct
 
 from reverse_rl.agents.config import PPOConfig
-from reverse_rl.agents.distributions import ActionHead
+from reverse_rl.agents.distributions import ActionHead, AutoregressiveHead
 from reverse_rl.agents.networks import ActorCritic, forward
 
 # --------------------------------------------------------------------------------------------
@@ -130,15 +130,45 @@ LossFn = Callable[
 are the ``losses/*`` names of :func:`ppo_loss`."""
 
 
+def action_terms(
+    network: ActorCritic, head: ActionHead, params: Any, features: jax.Array,
+    mask: jax.Array, action: jax.Array, exact_entropy: bool = True,
+) -> tuple[jax.Array, jax.Array, jax.Array]:  # fmt: skip
+    """``(log_prob, entropy, value)`` ``[...]`` of ``action`` ``[..., 3]`` in states
+    ``features`` ``[..., F]`` with masks ``[..., *head.mask_shape]``.
+
+    Where the entropy only needs reporting (not ``exact_entropy``) and the network can
+    give the logits along an action's prefix (the entity network with the
+    autoregressive head), only those are computed: the log-probabilities are the same
+    numbers, and the entropy is the prefix entropy of
+    :meth:`~reverse_rl.agents.distributions.AutoregressiveHead.along`.
+    """
+    lead = action.shape[:-1]
+
+    def flat(x: jax.Array, tail: int) -> jax.Array:
+        return x.reshape(-1, *x.shape[x.ndim - tail :])
+
+    mask_tail = len(head.mask_shape)
+    if not exact_entropy and network.along_action and type(head) is AutoregressiveHead:
+        out = network.apply(params, features, action)
+        logits, value = cast(tuple[jax.Array, jax.Array], out)
+        log_prob, entropy = jax.vmap(head.along)(flat(logits, 1), flat(mask, mask_tail),
+                                                 flat(action, 1))  # fmt: skip
+    else:
+        logits, value = forward(network, params, features)
+        logits, masks, actions = flat(logits, 1), flat(mask, mask_tail), flat(action, 1)
+        log_prob = jax.vmap(head.log_prob)(logits, masks, actions)
+        entropy = jax.vmap(head.entropy)(logits, masks)
+    return log_prob.reshape(lead), entropy.reshape(lead), value
+
+
 def _evaluate(
-    params: Any, batch: Batch, network: ActorCritic, head: ActionHead
+    params: Any, batch: Batch, network: ActorCritic, head: ActionHead, config: PPOConfig
 ) -> tuple[jax.Array, jax.Array, jax.Array]:
     """``(log_prob, entropy, value)`` [B] of the batch's actions under ``params``, with
-    the stored masks."""
-    logits, value = forward(network, params, batch.features)
-    log_prob = jax.vmap(head.log_prob)(logits, batch.mask, batch.action)
-    entropy = jax.vmap(head.entropy)(logits, batch.mask)
-    return log_prob, entropy, value
+    the stored masks; the entropy is exact where the loss has a bonus for it."""
+    return action_terms(network, head, params, batch.features, batch.mask, batch.action,
+                        exact_entropy=bool(config.ent_coef))  # fmt: skip
 
 
 def _total(
@@ -172,7 +202,7 @@ def ppo_loss(
     targets, unclipped (SB3's default); ``approx_kl`` is SB3's
     ``mean((ratio - 1) - log ratio)``.
     """
-    log_prob, entropy, value = _evaluate(params, batch, network, head)
+    log_prob, entropy, value = _evaluate(params, batch, network, head, config)
     w = batch.weight
     adv = standardize(batch.advantage, w) if config.normalize_advantages else batch.advantage
     log_ratio = log_prob - batch.log_prob
@@ -208,7 +238,7 @@ def regression_loss(
     ``clip_fraction``. Bind ``beta`` and ``max_weight`` (``functools.partial``)
     to get a :data:`LossFn`.
     """
-    log_prob, entropy, value = _evaluate(params, batch, network, head)
+    log_prob, entropy, value = _evaluate(params, batch, network, head, config)
     if beta is None:
         coef = jnp.ones_like(log_prob)
     else:

@@ -11,7 +11,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Callable, Sequence
-from typing import Any, cast
+from typing import Any, ClassVar, cast
 
 import flax.linen as nn
 import jax
@@ -92,6 +92,11 @@ class ActorCritic(nn.Module):
     num_logits: int
     hidden: tuple[int, ...] = (64, 64)
     activation: str = "tanh"
+
+    along_action: ClassVar[bool] = False
+    """Whether ``apply(params, features, action)`` gives the logits along the action's
+    prefix only (:meth:`AutoregressiveHead.along`); the MLP's output layer has no rows
+    to skip."""
 
     @nn.compact
     def __call__(self, features: jax.Array) -> tuple[jax.Array, jax.Array]:

@@ -29,7 +29,14 @@ import jax.numpy as jnp
 from flax import struct
 
 from reverse_rl.agents.config import RRLConfig
-from reverse_rl.agents.losses import Batch, LossFn, compute_gae, ppo_loss, regression_loss
+from reverse_rl.agents.losses import (
+    Batch,
+    LossFn,
+    action_terms,
+    compute_gae,
+    ppo_loss,
+    regression_loss,
+)
 from reverse_rl.agents.networks import PolicySpec, forward
 from reverse_rl.agents.ppo import Learner, LearnerState
 from reverse_rl.agents.rollout import EpisodeWindow, Transition, reset_envs
@@ -338,8 +345,11 @@ def corrected_batch(
         )
         fixed = fix.weight
         rev = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), rev, fix)
-    logits, values = forward(network, params, rev.obs.features)
-    log_prob = jax.vmap(jax.vmap(head.log_prob))(logits, rev.obs.action_mask, rev.action)
+    # Only the log-probabilities are kept: the logits along each stored action suffice.
+    log_prob, _, values = action_terms(
+        network, head, params, rev.obs.features, rev.obs.action_mask, rev.action,
+        exact_entropy=False,
+    )  # fmt: skip
     _, next_values = forward(network, params, rev.next_features)
     advantages, targets = compute_gae(
         rev.reward, values, next_values, rev.terminated, rev.cut, cfg.gamma, cfg.gae_lambda

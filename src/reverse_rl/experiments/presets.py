@@ -110,13 +110,17 @@ RANDOM_WORLD_EVAL_EPISODES = 20
 random (``--slip``, ``--drag``); a deterministic world needs one."""
 
 FAST_DISTRIBUTION: dict[str, Any] = {
-    "network": "entity",
+    "network": "entity-studs",
     "head": "autoregressive",
     "hidden": (32, 32),
 }
 """What the ``fast`` preset changes when it trains on a structure distribution
 (``--structures``): the entity network (one token per brick, pointer heads; its
-weights fit every size) with the autoregressive head, whose factors it produces."""
+weights fit every size) with the autoregressive head, whose factors it produces, and
+with the goal's stud relations (``entity-studs``): without them, under ``physical``
+rules, the policy placed bricks over the footprint of bricks still loose (9 and 3 of 20
+unseen 15- and 20-brick structures built, against 20 and 20 with them; one seed, 100k
+steps each, docs/results/zero_shot.md)."""
 
 FAST_DISTRIBUTION_BUDGETS = {"ppo": 1_000_000, "rrl": 100_000}
 """The fast preset's environment steps per run on a structure distribution."""

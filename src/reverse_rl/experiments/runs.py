@@ -313,7 +313,8 @@ def _progress(cfg: TrainConfig, total: int) -> run_logging.Progress:
     assert cfg.ppo is not None  # resolved
     steps = cfg.ppo.num_envs * cfg.ppo.num_steps * cfg.seeds
     quiet = cfg.quiet or cfg.progress is False
-    return run_logging.Progress(f"{cfg.algo} {cfg.structure}", total, steps, quiet=quiet)
+    what = cfg.structures if cfg.structures is not None else cfg.structure
+    return run_logging.Progress(f"{cfg.algo} {what}", total, steps, quiet=quiet)
 
 
 def _summary(

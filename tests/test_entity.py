@@ -252,28 +252,48 @@ def test_bank_draws_a_structure_at_every_reset() -> None:
     assert done.sum() > 32 and set(ended.tolist()) == {4, 5, 6}
 
 
-@pytest.mark.timeout(900)  # about half a minute on a quiet 2-core machine, mostly compiling
-def test_goal_conditioned_reverse_rl_learns_a_distribution() -> None:
+def _learns_a_distribution(rules: str, sizes: tuple[int, ...], unseen_size: int,
+                           updates: int) -> tuple[float, float]:  # fmt: skip
+    """Goal-conditioned Reverse RL (the fast distribution preset's network) on random
+    structures of ``sizes``: its first evaluations' success and its greedy success on six
+    unseen structures of ``unseen_size``."""
     from reverse_rl.agents.reverse import make_rrl_train
     from reverse_rl.experiments.evaluate import _evaluate_group
+    from reverse_rl.experiments.presets import FAST_DISTRIBUTION
 
-    train = [random_structure(n, 1000 + i) for i in range(24) for n in (4, 5, 6)]
-    unseen = [random_structure(6, 5000 + i) for i in range(6)]
+    train = [random_structure(n, 1000 + i) for i in range(24) for n in sizes]
+    unseen = [random_structure(unseen_size, 5000 + i) for i in range(6)]
     ppo = PPOConfig(
-        total_timesteps=16 * 32 * 16, num_envs=16, num_steps=32, minibatch_size=128,
-        update_epochs=4, learning_rate=1e-3, head="autoregressive", network="entity",
-        hidden=(32, 32), eval_episodes=2,
+        total_timesteps=16 * 32 * updates, num_envs=16, num_steps=32, minibatch_size=128,
+        update_epochs=4, learning_rate=1e-3, head="autoregressive",
+        network=FAST_DISTRIBUTION["network"], hidden=(32, 32), eval_episodes=2,
     )  # fmt: skip
     config = RRLConfig(ppo=ppo, disassembly_head="brick", assembly_head="autoregressive")
-    env = make_env("disassembly", 6, mask="feasible", goal_in_obs=True)
+    env = make_env("disassembly", max(sizes), mask="feasible", goal_in_obs=True, rules=rules)
     trainer = make_rrl_train(config, env, make_bank(train))
     runner, metrics, _ = trainer(jax.random.key(0))
-    asm = dataclasses.replace(trainer.learner("assembly").spec, max_bricks=6)
+    asm = dataclasses.replace(trainer.learner("assembly").spec, max_bricks=unseen_size)
     params = runner.assembly.params
-    stats = _evaluate_group(asm, params, [0], unseen, "reference", "feasible", 1)
+    stats = _evaluate_group(asm, params, [0], unseen, rules, "feasible", 1)
     success = np.mean([np.asarray(s.success).mean() for s in stats])
     first = float(np.asarray(metrics["assembly/eval/success_rate"])[0, :3].mean())
+    return first, float(success)
+
+
+@pytest.mark.timeout(900)  # about half a minute on a quiet 2-core machine, mostly compiling
+def test_goal_conditioned_reverse_rl_learns_a_distribution() -> None:
+    first, success = _learns_a_distribution("reference", (4, 5, 6), 6, updates=16)
     assert first < 0.5  # untrained, it rarely builds one
+    assert success >= 5 / 6, success
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(1800)
+def test_goal_conditioned_reverse_rl_learns_the_order_of_physical_rules() -> None:
+    # Under physical rules a brick cannot slide in under one that covers it: the policy
+    # must place bricks before those that cover them, on structures it has not seen.
+    first, success = _learns_a_distribution("physical", (8, 9, 10, 11, 12), 12, updates=40)
+    assert first < 0.5
     assert success >= 5 / 6, success
 
 

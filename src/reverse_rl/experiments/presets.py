@@ -122,8 +122,11 @@ rules, the policy placed bricks over the footprint of bricks still loose (9 and 
 unseen 15- and 20-brick structures built, against 20 and 20 with them; one seed, 100k
 steps each, docs/results/zero_shot.md)."""
 
-FAST_DISTRIBUTION_BUDGETS = {"ppo": 1_000_000, "rrl": 100_000}
-"""The fast preset's environment steps per run on a structure distribution."""
+FAST_DISTRIBUTION_BUDGETS = {"ppo": 1_000_000, "rrl": 60_000}
+"""The fast preset's environment steps per run on a structure distribution. Reverse RL's
+60k (30 updates) is where 8 seeds on random:5-16 train in under 10 minutes on a 2-core
+CPU and build 99-100% of unseen 15- to 40-brick structures under either rule set; at
+100k they built as many (docs/results/zero_shot.md)."""
 
 _ENV_KEYS = ("mask", "rules")
 

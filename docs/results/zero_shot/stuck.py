@@ -1,11 +1,13 @@
 """Where a zero-shot assembly fails: for each unseen structure of one size that the run's
-greedy policy (seed 100, ``models/last``) does not build in 60 decisions, whether some
-correct placement was still possible when it stopped making progress (the policy repeats
-an action that does nothing) or none was (it blocked itself: a dead end).
+greedy policy (seed 100, ``models/last``) does not build in 60 decisions, whether it
+reached a dead end (a loose brick whose goal slot a placed brick now covers: under
+``physical`` rules nothing slides in under a brick, and assembly never removes one) or
+stalled with every loose brick still placeable, and the action it kept repeating.
 
     python stuck.py RUN BRICKS RULES      # python stuck.py runs/any-physical 15 physical
 """
 
+import dataclasses
 import sys
 from pathlib import Path
 
@@ -23,23 +25,29 @@ spec, params, _ = load_policy(Path(run) / "models" / "last" / "assembly.msgpack"
 weights = jax.tree.map(lambda x: x[0], params)
 network, head = spec.resized(bricks).build()
 policy = jax.jit(greedy_policy(network, head, weights))
-counts = {"built": 0, "a correct placement possible": 0, "dead end": 0}
+counts = {"built": 0, "dead end: a loose brick's slot is covered": 0, "stalled": 0}
 folder = Path(__file__).parents[3] / "benchmarks" / "zero_shot"
 for path in sorted(folder.glob(f"random-{bricks}-seed*.json")):
     structure = load(path, rules=rules)
     env, task = make("assembly", structure, rules=rules, mask="feasible", goal_in_obs=True)
+    # A slot is covered for good when it is not free even with its target in place.
+    unsupported = dataclasses.replace(env.rules, placement_needs_support=False)
     step = jax.jit(env.step)
     state, ts = env.reset(jax.random.key(0), task)
+    action = None
     for t in range(60):
-        state, ts = step(state, policy(jax.random.key(t), ts.observation), task)
+        action = policy(jax.random.key(t), ts.observation)
+        state, ts = step(state, action, task)
         if ts.done:
             break
     if bool(ts.terminated):
         counts["built"] += 1
         continue
-    possible = [b for b in range(1, bricks) if bool(R.can_place(
-        state, task, b, int(task.goal_parent[b]), int(task.goal_position[b]), env.rules))]  # fmt: skip
-    counts["a correct placement possible" if possible else "dead end"] += 1
-    print(f"{path.name}: loose {int((np.asarray(state.parent[1:bricks]) < 0).sum())}, "
-          f"correct placements possible: {possible}")
+    loose = [b for b in range(1, bricks) if int(state.parent[b]) < 0]
+    covered = [b for b in loose if not bool(R.slot_free(
+        state, task, int(task.goal_parent[b]), int(task.goal_position[b]), unsupported))]  # fmt: skip
+    counts["dead end: a loose brick's slot is covered" if covered else "stalled"] += 1
+    b = int(np.asarray(action)[0])
+    print(f"{path.name}: loose {len(loose)}, covered {covered}, repeats {np.asarray(action)}"
+          f" (brick {b}'s goal slot {'covered' if b in covered else 'not covered'})")
 print(counts)

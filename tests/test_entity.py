@@ -174,8 +174,13 @@ def test_logits_along_an_action_give_its_log_probability(network: str) -> None:
     actions = jnp.swapaxes(sampled, 0, 1)  # [16, 3 states, 3]
     tiled = (jnp.broadcast_to(features, (16, *features.shape)),
              jnp.broadcast_to(masks, (16, *masks.shape)))  # fmt: skip
-    fast = action_terms(net, head, params, *tiled, actions, exact_entropy=False)
-    full = action_terms(net, head, params, *tiled, actions, exact_entropy=True)
+
+    def terms(exact: bool) -> tuple[jax.Array, ...]:
+        return jax.vmap(lambda f, m, a: action_terms(net, head, params, f, m, a, exact))(
+            *tiled, actions
+        )
+
+    fast, full = terms(False), terms(True)
     assert fast[0].shape == (16, 3) and float(jnp.std(full[0])) > 1e-3
     np.testing.assert_allclose(fast[0], full[0], rtol=1e-5, atol=1e-5)  # log-probabilities
     np.testing.assert_allclose(fast[2], full[2], rtol=1e-6, atol=1e-6)  # values

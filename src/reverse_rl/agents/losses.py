@@ -134,8 +134,8 @@ def action_terms(
     network: ActorCritic, head: ActionHead, params: Any, features: jax.Array,
     mask: jax.Array, action: jax.Array, exact_entropy: bool = True,
 ) -> tuple[jax.Array, jax.Array, jax.Array]:  # fmt: skip
-    """``(log_prob, entropy, value)`` ``[...]`` of ``action`` ``[..., 3]`` in states
-    ``features`` ``[..., F]`` with masks ``[..., *head.mask_shape]``.
+    """``(log_prob, entropy, value)`` ``[B]`` of ``action`` ``[B, 3]`` in states
+    ``features`` ``[B, F]`` with masks ``[B, ...]`` (the joint mask or the head's compact one).
 
     Where the entropy only needs reporting (not ``exact_entropy``) and the network can
     give the logits along an action's prefix (the entity network with the
@@ -143,23 +143,15 @@ def action_terms(
     numbers, and the entropy is the prefix entropy of
     :meth:`~reverse_rl.agents.distributions.AutoregressiveHead.along`.
     """
-    lead = action.shape[:-1]
-
-    def flat(x: jax.Array, tail: int) -> jax.Array:
-        return x.reshape(-1, *x.shape[x.ndim - tail :])
-
-    mask_tail = len(head.mask_shape)
     if not exact_entropy and network.along_action and type(head) is AutoregressiveHead:
         out = network.apply(params, features, action)
         logits, value = cast(tuple[jax.Array, jax.Array], out)
-        log_prob, entropy = jax.vmap(head.along)(flat(logits, 1), flat(mask, mask_tail),
-                                                 flat(action, 1))  # fmt: skip
-    else:
-        logits, value = forward(network, params, features)
-        logits, masks, actions = flat(logits, 1), flat(mask, mask_tail), flat(action, 1)
-        log_prob = jax.vmap(head.log_prob)(logits, masks, actions)
-        entropy = jax.vmap(head.entropy)(logits, masks)
-    return log_prob.reshape(lead), entropy.reshape(lead), value
+        log_prob, entropy = jax.vmap(head.along)(logits, mask, action)
+        return log_prob, entropy, value
+    logits, value = forward(network, params, features)
+    log_prob = jax.vmap(head.log_prob)(logits, mask, action)
+    entropy = jax.vmap(head.entropy)(logits, mask)
+    return log_prob, entropy, value
 
 
 def _evaluate(

@@ -346,10 +346,9 @@ def corrected_batch(
         fixed = fix.weight
         rev = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), rev, fix)
     # Only the log-probabilities are kept: the logits along each stored action suffice.
-    log_prob, _, values = action_terms(
-        network, head, params, rev.obs.features, rev.obs.action_mask, rev.action,
-        exact_entropy=False,
-    )  # fmt: skip
+    log_prob, _, values = jax.vmap(
+        lambda f, m, a: action_terms(network, head, params, f, m, a, exact_entropy=False)
+    )(rev.obs.features, rev.obs.action_mask, rev.action)
     _, next_values = forward(network, params, rev.next_features)
     advantages, targets = compute_gae(
         rev.reward, values, next_values, rev.terminated, rev.cut, cfg.gamma, cfg.gae_lambda

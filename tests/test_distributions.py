@@ -20,6 +20,7 @@ from reverse_rl.agents.distributions import (
     branch_masks,
     make_head,
     mask_logits,
+    masked_argmax,
     masked_entropy,
     masked_log_softmax,
 )
@@ -214,6 +215,22 @@ def test_masked_categorical_rule() -> None:
     rows = jnp.stack([logits, logits[::-1]])
     row_masks = jnp.stack([mask, mask[::-1]])
     np.testing.assert_allclose(masked_entropy(rows, row_masks), [expected, expected], rtol=1e-6)
+
+
+@given(
+    hnp.arrays(np.float32, (6, 9), elements=st.sampled_from([-3.0, 0.0, 1.5, 2.0, -np.inf])),
+    hnp.arrays(bool, (6, 9)),
+)
+@SETTINGS
+def test_masked_argmax_is_the_first_allowed_maximum(logits: np.ndarray, mask: np.ndarray) -> None:
+    # Few distinct values, so ties are common: the first of equal maxima wins, as in numpy,
+    # and a row with nothing allowed (or only -inf) gives index 0.
+    scores = np.where(mask, np.maximum(logits, np.finfo(np.float32).min), -np.inf)
+    expected = np.argmax(scores, axis=-1)
+    got = masked_argmax(jnp.asarray(logits), jnp.asarray(mask))
+    assert got.dtype == jnp.int32
+    np.testing.assert_array_equal(got, expected)
+    np.testing.assert_array_equal(jax.jit(jax.vmap(masked_argmax))(logits, mask), expected)
 
 
 @pytest.mark.parametrize("kind", KINDS)

@@ -87,8 +87,18 @@ def _scores(logits: ArrayLike, mask: ArrayLike) -> jax.Array:
 
 
 def masked_argmax(logits: ArrayLike, mask: ArrayLike) -> jax.Array:
-    """Index (int32) of the largest allowed logit in each row."""
-    return jnp.argmax(_scores(logits, mask), axis=-1).astype(jnp.int32)
+    """Index (int32) of the largest allowed logit in each row (the first of equals, as
+    ``jnp.argmax``)."""
+    scores = _scores(logits, mask)
+    # XLA's CPU argmax is a reduction over (value, index) pairs that does not vectorize:
+    # on 128 rows of the joint head's 700 logits it took 0.39 ms where a max followed by
+    # a min over the indices of the maximum takes 0.11 ms, with the same result.
+    top = jnp.max(scores, axis=-1, keepdims=True)
+    size = scores.shape[-1]
+    index = jnp.arange(size, dtype=jnp.int32)
+    first = jnp.min(jnp.where(scores == top, index, size), axis=-1)
+    # A NaN score matches nothing; keep the index in range.
+    return jnp.minimum(first, size - 1)
 
 
 def masked_sample(key: jax.Array, logits: ArrayLike, mask: ArrayLike) -> jax.Array:

@@ -15,6 +15,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from reverse_rl.env import rules as R
 from reverse_rl.env.bank import StructureBank
 from reverse_rl.env.base import BrickEnv
 from reverse_rl.env.types import EnvParams, Observation
@@ -44,48 +45,61 @@ def normalized(total_reward: jax.Array, params: EnvParams) -> jax.Array:
 
 
 def run_episode(
-    env: BrickEnv, params: EnvParams | StructureBank, policy: Policy, key: jax.Array
-) -> EpisodeStats:
+    env: BrickEnv, params: EnvParams | StructureBank, policy: Policy, key: jax.Array,
+    deterministic: bool = False,
+) -> EpisodeStats:  # fmt: skip
     """Play one episode to its end (at most ``params.max_steps`` decisions); given a
-    bank, on a structure drawn from it."""
+    bank, on a structure drawn from it.
+
+    ``deterministic`` says that ``policy`` ignores its key (a greedy policy). In a world
+    without chances (no slips, no drag) such a policy that takes a step without effect
+    is then stuck: the state and so the observation are unchanged, it chooses the same
+    action again, and nothing changes until the time limit. The episode is scored at that
+    step as the time limit would score it (no success, no more reward, the full length)
+    instead of being played out: a failing greedy policy costs a few steps instead of
+    ``max_steps``, with the same statistics."""
     if isinstance(params, StructureBank):
         key, draw_key = jax.random.split(key)
         params = params.draw(draw_key)
     reset_key, key = jax.random.split(key)
     state, ts = env.reset(reset_key, params)
 
+    can_stick = deterministic & ~R.effects_on(params)
+
     def cond(carry: tuple[Any, ...]) -> jax.Array:
-        return ~carry[1].done
+        return ~carry[1].done & ~carry[5]
 
     def body(carry: tuple[Any, ...]) -> tuple[Any, ...]:
-        state, ts, total, last, key = carry
+        state, ts, total, last, key, _ = carry
         key, act_key = jax.random.split(key)
         state, ts = env.step(state, policy(act_key, ts.observation), params)
         last = jnp.where(ts.extras["effective"], ts.extras["augmented_action"], last)
-        return state, ts, total + ts.reward, last, key
+        stuck = can_stick & ~ts.extras["effective"] & ~ts.done
+        return state, ts, total + ts.reward, last, key, stuck
 
-    start = (state, ts, jnp.float32(0.0), ts.extras["augmented_action"], key)
-    state, ts, total, last, _ = jax.lax.while_loop(cond, body, start)
+    start = (state, ts, jnp.float32(0.0), ts.extras["augmented_action"], key, jnp.bool_(False))
+    state, ts, total, last, _, stuck = jax.lax.while_loop(cond, body, start)
     return EpisodeStats(
         return_normalized=normalized(total, params),
-        length=state.step_count,
+        length=jnp.where(stuck, params.max_steps, state.step_count).astype(state.step_count.dtype),
         success=ts.terminated,
         last_effect=last,
     )
 
 
 def evaluate(
-    env: BrickEnv, params: EnvParams | StructureBank, policy: Policy, key: jax.Array, episodes: int
-) -> EpisodeStats:
+    env: BrickEnv, params: EnvParams | StructureBank, policy: Policy, key: jax.Array, episodes: int,
+    deterministic: bool = False,
+) -> EpisodeStats:  # fmt: skip
     """``episodes`` episodes in parallel (each on its own draw from a bank); fields have
-    shape ``[episodes]``."""
+    shape ``[episodes]``. ``deterministic`` as in :func:`run_episode`."""
     keys = jax.random.split(key, episodes)
-    return jax.vmap(lambda k: run_episode(env, params, policy, k))(keys)
+    return jax.vmap(lambda k: run_episode(env, params, policy, k, deterministic))(keys)
 
 
 def bucket_metrics(
     env: BrickEnv, params: EnvParams | StructureBank, policy: Policy, key: jax.Array,
-    prefix: str = "eval",
+    prefix: str = "eval", deterministic: bool = False,
 ) -> dict[str, jax.Array]:  # fmt: skip
     """Given a bank, one episode on a structure drawn from each of its size buckets:
     ``{prefix}/success_rate/bricks_LOW-HIGH`` and ``{prefix}/return_normalized/...``;
@@ -95,7 +109,8 @@ def bucket_metrics(
     out = {}
     for low, high in params.buckets:
         key, draw_key, run_key = jax.random.split(key, 3)
-        stats = run_episode(env, params.draw_sized(draw_key, low, high), policy, run_key)
+        stats = run_episode(env, params.draw_sized(draw_key, low, high), policy, run_key,
+                            deterministic)  # fmt: skip
         out[f"{prefix}/success_rate/bricks_{low}-{high}"] = stats.success.astype(jnp.float32)
         out[f"{prefix}/return_normalized/bricks_{low}-{high}"] = stats.return_normalized
     return out

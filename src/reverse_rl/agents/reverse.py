@@ -578,12 +578,13 @@ class RRLTrainer(TrainerBase):
         for direction, state in self.states(runner).items():
             eval_key, sub = jax.random.split(eval_key)
             policy = self.learner(direction).policy(state.params)
-            stats = run_episode(self.env(direction), self.env_params, policy, sub)
+            stats = run_episode(self.env(direction), self.env_params, policy, sub,
+                                deterministic=True)  # fmt: skip
             metrics.update(eval_metrics(stats, prefix=f"{direction}/eval"))
             if direction == "assembly":  # by size, where the structures are drawn
                 eval_key, sub = jax.random.split(eval_key)
                 metrics.update(bucket_metrics(self.env(direction), self.env_params, policy, sub,
-                                              prefix=f"{direction}/eval"))  # fmt: skip
+                                              f"{direction}/eval", deterministic=True))  # fmt: skip
             evaluation[direction] = stats.last_effect
         removal = evaluation["disassembly"]
 

@@ -3,7 +3,9 @@
 For every group of experiments that shares a compiled program (as ``rrl reproduce``
 groups them), the trainers are built and their parameters initialized (``setup``),
 the program is lowered to StableHLO (``lower``) and compiled by XLA (``compile``),
-then run to the end with the final evaluations (``run``). Each phase is reported in
+then run to the end with the final evaluations (``run``), whose outputs are hashed
+(``digest``: equal digests, equal bits, so that a setting can be checked not to change
+the results). Each phase is reported in
 wall seconds and in this process's CPU seconds: on a machine that other jobs share,
 wall times grow with their load while CPU seconds mostly do not. Programs run one
 after another in this one process, on one core (``--core``), with no compilation
@@ -11,6 +13,9 @@ cache; the StableHLO text's line count says how big each program is::
 
     python benchmarks/program_timing.py --preset fast
     python benchmarks/program_timing.py --preset paper --only ppo-10
+    XLA_FLAGS=--xla_backend_optimization_level=3 python benchmarks/program_timing.py
+
+(the last with XLA's own LLVM level instead of the package's 1: ``reverse_rl._xla``).
 
 ``rrl reproduce`` prints the same phases per program as it trains (on two workers).
 """
@@ -51,7 +56,7 @@ def time_group(group: list[Any]) -> dict[str, Any]:
     marks.append(_clock())
     program = lowered.compile()
     marks.append(_clock())
-    jax.block_until_ready(program(batched, runner))
+    out = jax.block_until_ready(program(batched, runner))
     marks.append(_clock())
     phases = ("setup", "lower", "compile", "run")
     return {
@@ -61,7 +66,24 @@ def time_group(group: list[Any]) -> dict[str, Any]:
         "wall_seconds": {p: round(marks[i + 1][0] - marks[i][0], 2) for i, p in enumerate(phases)},
         "cpu_seconds": {p: round(marks[i + 1][1] - marks[i][1], 2) for i, p in enumerate(phases)},
         "stablehlo_lines": lowered.as_text().count("\n"),
+        "digest": digest(out),
     }
+
+
+def digest(tree: Any) -> str:
+    """A short hash of every array in ``tree`` (keys as their data): two settings that
+    give the same digest computed the same bits."""
+    import hashlib
+
+    import jax
+    import numpy as np
+
+    h = hashlib.sha256()
+    for leaf in jax.tree.leaves(tree):
+        if jax.dtypes.issubdtype(leaf.dtype, jax.dtypes.prng_key):
+            leaf = jax.random.key_data(leaf)
+        h.update(np.asarray(leaf).tobytes())
+    return h.hexdigest()[:12]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -100,7 +122,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{', '.join(row['experiments'])}: compile {w['compile']:.1f} s "
               f"(cpu {c['lower'] + c['compile']:.1f} s with lowering), run {w['run']:.1f} s "
               f"(cpu {c['run']:.1f} s), setup {w['setup']:.1f} s; "
-              f"{row['stablehlo_lines']} StableHLO lines", flush=True)  # fmt: skip
+              f"{row['stablehlo_lines']} StableHLO lines; results {row['digest']}",
+              flush=True)  # fmt: skip
     if args.out:
         from reverse_rl.io import atomic_write_text
 

@@ -13,9 +13,9 @@ cache; the StableHLO text's line count says how big each program is::
 
     python benchmarks/program_timing.py --preset fast
     python benchmarks/program_timing.py --preset paper --only ppo-10
-    XLA_FLAGS=--xla_backend_optimization_level=3 python benchmarks/program_timing.py
+    XLA_FLAGS=--xla_backend_optimization_level=1 python benchmarks/program_timing.py
 
-(the last with XLA's own LLVM level instead of the package's 1: ``reverse_rl._xla``).
+(the last with LLVM's level 1 for XLA's kernels instead of XLA's 3: see ``reverse_rl._xla``).
 
 ``rrl reproduce`` prints the same phases per program as it trains (on two workers).
 """

@@ -16,12 +16,11 @@ def test_defaults_are_added_to_an_empty_environment() -> None:
 
 
 def test_the_users_own_flags_and_values_are_kept() -> None:
-    env = {"XLA_FLAGS": "--xla_backend_optimization_level=3 --xla_dump_to=somewhere"}
+    env = {"XLA_FLAGS": "--xla_cpu_enable_concurrency_optimized_scheduler=true --xla_dump_to=x"}
     value = ensure_safe_xla_flags(env).split()
-    assert "--xla_backend_optimization_level=3" in value
-    assert "--xla_backend_optimization_level=1" not in value
-    assert "--xla_dump_to=somewhere" in value
-    assert "--xla_cpu_enable_concurrency_optimized_scheduler=false" in value
+    assert "--xla_cpu_enable_concurrency_optimized_scheduler=true" in value
+    assert "--xla_cpu_enable_concurrency_optimized_scheduler=false" not in value
+    assert "--xla_dump_to=x" in value
     # Idempotent: a second call adds nothing.
     assert ensure_safe_xla_flags(env).split() == value
 

@@ -16,16 +16,16 @@ deadlock its own thread pool: two threads each wait for work the other one holds
 Turning it off removed the hang in every run we tried, while
 ``--xla_cpu_multi_thread_eigen=false`` did not."""
 
-OPT_LEVEL_FLAG = "--xla_backend_optimization_level"
-"""LLVM's optimization level for XLA's CPU kernels (XLA's default: 3). Compiling our
-programs is mostly LLVM work on a thousand small kernels (1,185 fusions in the fast
-preset's published-RRL program), and level 1 halves it (that program: 51 s of CPU to
-23 s) while every program of Table 1 we checked computed the same bits and ran as
-fast (``benchmarks/program_timing.py``, docs/results/README.md). Level 0 changed the
-results and ran 2.5x slower."""
+DEFAULT_FLAGS = {SAFE_FLAG: "false"}
+"""The flags set unless the user set them, with their values.
 
-DEFAULT_FLAGS = {SAFE_FLAG: "false", OPT_LEVEL_FLAG: "1"}
-"""The flags set unless the user set them, with their values."""
+Not among them, though it cuts compilation by a third to a half:
+``--xla_backend_optimization_level=1`` (LLVM's level for XLA's CPU kernels; XLA's default
+is 3). It computed the same bits as
+level 3 on the fast preset's four programs and the paper preset's 5-brick PPO, but not on
+the paper preset's 10-brick programs, whose results then differ from the published
+tables' (docs/results/README.md, "Speed"). Set it in ``XLA_FLAGS`` for quicker
+exploratory runs."""
 
 
 def ensure_safe_xla_flags(environ: dict[str, str] | None = None) -> str:

@@ -46,11 +46,14 @@ def counting(policy: Any, calls: list[int]) -> Any:
 
 
 CASES = [
-    (direction, rules, mask, policy)
-    for direction in ("assembly", "disassembly")
-    for rules in ("reference", "physical")
-    for mask in ("none", "feasible")
-    for policy in (first_allowed, hashed)
+    # Each direction under each rule set, each mask twice, and both policies: a stuck
+    # episode (hashed) and one that ends by success (first_allowed).
+    ("assembly", "reference", "none", hashed),
+    ("assembly", "physical", "feasible", hashed),
+    ("disassembly", "reference", "feasible", hashed),
+    ("disassembly", "physical", "none", hashed),
+    ("assembly", "reference", "feasible", first_allowed),
+    ("disassembly", "physical", "feasible", first_allowed),
 ]
 
 

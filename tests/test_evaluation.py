@@ -11,7 +11,7 @@ import pytest
 
 from reverse_rl.env import make
 from reverse_rl.env.types import Observation
-from reverse_rl.evaluation import run_episode
+from reverse_rl.evaluation import DeterministicPolicy, run_episode
 
 pytestmark = pytest.mark.timeout(300)
 
@@ -63,7 +63,8 @@ def test_stuck_episodes_score_as_played_out(direction: str, rules: str, mask: st
     env, params = make(direction, "10", rules=rules, mask=mask, max_steps=60)
     keys = jax.random.split(jax.random.key(0), 4)
     played = jax.jit(jax.vmap(lambda k: run_episode(env, params, policy, k)))(keys)
-    scored = jax.jit(jax.vmap(lambda k: run_episode(env, params, policy, k, True)))(keys)
+    greedy = DeterministicPolicy(policy)
+    scored = jax.jit(jax.vmap(lambda k: run_episode(env, params, greedy, k)))(keys)
     for name in ("return_normalized", "length", "success", "last_effect"):
         np.testing.assert_array_equal(getattr(scored, name), getattr(played, name), err_msg=name)
 
@@ -71,7 +72,8 @@ def test_stuck_episodes_score_as_played_out(direction: str, rules: str, mask: st
 def test_a_stuck_policy_is_asked_once_more_only() -> None:
     env, params = make("assembly", "10", max_steps=500)
     calls = [0]
-    stats = run_episode(env, params, counting(hashed, calls), jax.random.key(0), True)
+    stats = run_episode(env, params, DeterministicPolicy(counting(hashed, calls)),
+                        jax.random.key(0))  # fmt: skip
     jax.block_until_ready(stats)
     assert int(stats.length) == 500 and not bool(stats.success)
     effective = round(float(stats.return_normalized) * 9)  # 9 connections in all
@@ -88,8 +90,10 @@ def test_worlds_with_chances_are_played_out() -> None:
     runs = {}
     for deterministic in (False, True):
         calls = [0]
-        stats = run_episode(env, params, counting(hashed, calls), jax.random.key(1),
-                            deterministic)  # fmt: skip
+        policy = counting(hashed, calls)
+        if deterministic:
+            policy = DeterministicPolicy(policy)
+        stats = run_episode(env, params, policy, jax.random.key(1))
         runs[deterministic] = (jax.device_get(stats), calls[0])
     (played, asked), (scored, asked_again) = runs[False], runs[True]
     assert asked_again == asked == int(played.length)

@@ -20,12 +20,11 @@ DEFAULT_FLAGS = {SAFE_FLAG: "false"}
 """The flags set unless the user set them, with their values.
 
 Not among them, though it cuts compilation by a third to a half:
-``--xla_backend_optimization_level=1`` (LLVM's level for XLA's CPU kernels; XLA's default
-is 3). It computed the same bits as
-level 3 on the fast preset's four programs and the paper preset's 5-brick PPO, but not on
-the paper preset's 10-brick programs, whose results then differ from the published
-tables' (docs/results/README.md, "Speed"). Set it in ``XLA_FLAGS`` for quicker
-exploratory runs."""
+``--xla_backend_optimization_level=1`` (LLVM's level for XLA's CPU kernels; XLA's
+default is 3). It computed the same bits as level 3 on the fast preset's four programs
+and the paper preset's 5-brick PPO, but not on the paper preset's 10-brick programs,
+whose results then differ from the published tables' (docs/results/README.md, "Speed").
+Set it in ``XLA_FLAGS`` for quicker exploratory runs."""
 
 
 def ensure_safe_xla_flags(environ: dict[str, str] | None = None) -> str:

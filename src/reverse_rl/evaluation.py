@@ -8,6 +8,7 @@ reference's ``EvalCallback`` and to cover stochastic policies.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from typing import Any
 
@@ -22,6 +23,19 @@ from reverse_rl.env.types import EnvParams, Observation
 
 Policy = Callable[[jax.Array, Observation], jax.Array]
 """``policy(key, observation) -> action int32 [3]`` for one environment."""
+
+
+@dataclasses.dataclass(frozen=True)
+class DeterministicPolicy:
+    """A :data:`Policy` that ignores its key (a greedy one), so that :func:`run_episode`
+    may end its episode when it is stuck."""
+
+    act: Policy
+    """The policy itself."""
+
+    def __call__(self, key: jax.Array, obs: Observation) -> jax.Array:
+        """``act(key, obs)``."""
+        return self.act(key, obs)
 
 
 @struct.dataclass
@@ -45,13 +59,12 @@ def normalized(total_reward: jax.Array, params: EnvParams) -> jax.Array:
 
 
 def run_episode(
-    env: BrickEnv, params: EnvParams | StructureBank, policy: Policy, key: jax.Array,
-    deterministic: bool = False,
-) -> EpisodeStats:  # fmt: skip
+    env: BrickEnv, params: EnvParams | StructureBank, policy: Policy, key: jax.Array
+) -> EpisodeStats:
     """Play one episode to its end (at most ``params.max_steps`` decisions); given a
     bank, on a structure drawn from it.
 
-    ``deterministic`` says that ``policy`` ignores its key (a greedy policy). In a world
+    A :class:`DeterministicPolicy` (every greedy policy) ignores its key. In a world
     without chances (no slips, no drag) such a policy that takes a step without effect
     is then stuck: the state and so the observation are unchanged, it chooses the same
     action again, and nothing changes until the time limit. The episode is scored at that
@@ -64,7 +77,8 @@ def run_episode(
     reset_key, key = jax.random.split(key)
     state, ts = env.reset(reset_key, params)
 
-    can_stick = deterministic & ~R.effects_on(params)
+    deterministic = isinstance(policy, DeterministicPolicy)
+    can_stick = ~R.effects_on(params) if deterministic else jnp.bool_(False)
 
     def cond(carry: tuple[Any, ...]) -> jax.Array:
         return ~carry[1].done & ~carry[5]
@@ -88,18 +102,17 @@ def run_episode(
 
 
 def evaluate(
-    env: BrickEnv, params: EnvParams | StructureBank, policy: Policy, key: jax.Array, episodes: int,
-    deterministic: bool = False,
-) -> EpisodeStats:  # fmt: skip
+    env: BrickEnv, params: EnvParams | StructureBank, policy: Policy, key: jax.Array, episodes: int
+) -> EpisodeStats:
     """``episodes`` episodes in parallel (each on its own draw from a bank); fields have
-    shape ``[episodes]``. ``deterministic`` as in :func:`run_episode`."""
+    shape ``[episodes]``."""
     keys = jax.random.split(key, episodes)
-    return jax.vmap(lambda k: run_episode(env, params, policy, k, deterministic))(keys)
+    return jax.vmap(lambda k: run_episode(env, params, policy, k))(keys)
 
 
 def bucket_metrics(
     env: BrickEnv, params: EnvParams | StructureBank, policy: Policy, key: jax.Array,
-    prefix: str = "eval", deterministic: bool = False,
+    prefix: str = "eval",
 ) -> dict[str, jax.Array]:  # fmt: skip
     """Given a bank, one episode on a structure drawn from each of its size buckets:
     ``{prefix}/success_rate/bricks_LOW-HIGH`` and ``{prefix}/return_normalized/...``;
@@ -109,8 +122,7 @@ def bucket_metrics(
     out = {}
     for low, high in params.buckets:
         key, draw_key, run_key = jax.random.split(key, 3)
-        stats = run_episode(env, params.draw_sized(draw_key, low, high), policy, run_key,
-                            deterministic)  # fmt: skip
+        stats = run_episode(env, params.draw_sized(draw_key, low, high), policy, run_key)
         out[f"{prefix}/success_rate/bricks_{low}-{high}"] = stats.success.astype(jnp.float32)
         out[f"{prefix}/return_normalized/bricks_{low}-{high}"] = stats.return_normalized
     return out

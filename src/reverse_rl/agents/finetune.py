@@ -107,8 +107,7 @@ class FinetuneTrainer(RRLTrainer):
         key, eval_key, rollout_key, ppo_key, rev_key, aux_key = jax.random.split(runner.key, 6)
         learner = self.learner("assembly")
         stats = run_episode(self.assembly_env, self.env_params,
-                            learner.policy(runner.assembly.params), eval_key,
-                            deterministic=True)  # fmt: skip
+                            learner.policy(runner.assembly.params), eval_key)  # fmt: skip
         metrics: dict[str, Any] = {
             "charts/global_step": (runner.update + 1) * cfg.ppo.batch_size,
             "charts/finetuning": jnp.float32(1.0),

@@ -197,7 +197,7 @@ class Learner:
         self, params: Any, env: BrickEnv, env_params: Tasks, key: jax.Array, episodes: int
     ) -> EpisodeStats:
         """``episodes`` deterministic episodes of the greedy policy on ``env``."""
-        return evaluate(env, env_params, self.policy(params), key, episodes, deterministic=True)
+        return evaluate(env, env_params, self.policy(params), key, episodes)
 
     def own_batch(self, params: Any, traj: Transition, action: jax.Array | None = None) -> Batch:
         """The flat PPO batch of a rollout ``[T, E]`` this learner collected with
@@ -319,11 +319,10 @@ class PPOTrainer(TrainerBase):
         # step inside it would see, so evaluating it here gives the curve on
         # SB3's every-K-steps grid exactly.
         policy = learner.policy(runner.learner.params)
-        stats = run_episode(self.env, self.env_params, policy, eval_key, deterministic=True)
+        stats = run_episode(self.env, self.env_params, policy, eval_key)
         # By size, where the structures are drawn (a key of its own: one task's runs keep
         # theirs).
-        sizes = bucket_metrics(self.env, self.env_params, policy, jax.random.fold_in(eval_key, 1),
-                               deterministic=True)  # fmt: skip
+        sizes = bucket_metrics(self.env, self.env_params, policy, jax.random.fold_in(eval_key, 1))
         state, runner, _, metrics = learner.learn(
             runner.learner, runner, AutoReset(self.env), self.env_params, rollout_key, update_key
         )

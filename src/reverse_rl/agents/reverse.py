@@ -578,13 +578,12 @@ class RRLTrainer(TrainerBase):
         for direction, state in self.states(runner).items():
             eval_key, sub = jax.random.split(eval_key)
             policy = self.learner(direction).policy(state.params)
-            stats = run_episode(self.env(direction), self.env_params, policy, sub,
-                                deterministic=True)  # fmt: skip
+            stats = run_episode(self.env(direction), self.env_params, policy, sub)
             metrics.update(eval_metrics(stats, prefix=f"{direction}/eval"))
             if direction == "assembly":  # by size, where the structures are drawn
                 eval_key, sub = jax.random.split(eval_key)
                 metrics.update(bucket_metrics(self.env(direction), self.env_params, policy, sub,
-                                              f"{direction}/eval", deterministic=True))  # fmt: skip
+                                              prefix=f"{direction}/eval"))  # fmt: skip
             evaluation[direction] = stats.last_effect
         removal = evaluation["disassembly"]
 

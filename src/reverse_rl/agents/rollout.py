@@ -23,7 +23,7 @@ from reverse_rl.agents.networks import ActorCritic, forward
 from reverse_rl.env.bank import Tasks
 from reverse_rl.env.types import EnvParams, Observation, State, TimeStep
 from reverse_rl.env.wrappers import AutoReset, AutoResetState
-from reverse_rl.evaluation import normalized
+from reverse_rl.evaluation import DeterministicPolicy, normalized
 
 # --------------------------------------------------------------------------------------------
 # One step
@@ -208,7 +208,7 @@ def greedy_policy(
         logits, _ = forward(network, params, obs.features)
         return head.mode(logits, obs.action_mask)
 
-    return act
+    return DeterministicPolicy(act)
 
 
 # --------------------------------------------------------------------------------------------

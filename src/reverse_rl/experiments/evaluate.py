@@ -80,8 +80,7 @@ def evaluate_policies(
     network, head = spec.build()
 
     def one(p: Any, key: jax.Array) -> EpisodeStats:
-        return evaluate(env, env_params, greedy_policy(network, head, p), key, episodes,
-                        deterministic=True)  # fmt: skip
+        return evaluate(env, env_params, greedy_policy(network, head, p), key, episodes)
 
     return jax.device_get(jax.jit(jax.vmap(one))(params, seed_keys(seeds)))
 
@@ -205,8 +204,7 @@ def _evaluate_group(
     network, head = spec.build()
 
     def one(task: Any, p: Any, key: jax.Array) -> EpisodeStats:
-        return evaluate(env, task, greedy_policy(network, head, p), key, episodes,
-                        deterministic=True)  # fmt: skip
+        return evaluate(env, task, greedy_policy(network, head, p), key, episodes)
 
     per_seed = jax.vmap(one, in_axes=(None, 0, 0))
     per_task = jax.vmap(per_seed, in_axes=(0, None, None))

@@ -1,3 +1,17 @@
-"""Shared test setup: the package (and with it the safe XLA flag) before JAX."""
+"""Shared test setup: the package (and with it the safe XLA flag) before JAX.
 
-import reverse_rl  # noqa: F401  (sets XLA_FLAGS before any test imports JAX)
+The suite compiles far more than it runs, so it asks LLVM for its level 1 (XLA's CPU
+default is 3) unless ``XLA_FLAGS`` already names a level: on two cores the default suite
+took 9 min 26 s instead of 13 min 15 s, every test passing at both levels. The tests
+check behaviour and tolerances, not bits; results pages are made at the default level
+(``reverse_rl._xla`` says why it stays the default). Subprocesses the tests start
+inherit the setting.
+"""
+
+import os
+
+_LEVEL = "--xla_backend_optimization_level"
+if _LEVEL not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {_LEVEL}=1".strip()
+
+import reverse_rl  # noqa: E402, F401  (sets XLA_FLAGS before any test imports JAX)

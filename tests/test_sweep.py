@@ -1,5 +1,6 @@
-"""``rrl sweep``: specs checked before anything starts, and a real local Ray running a
-4-cell grid with a cell that fails on purpose, then a rerun that skips."""
+"""``rrl sweep``: specs checked before anything starts, and a 4-cell grid with a cell
+that fails on purpose, then a rerun that skips: on an in-process stand-in for Ray, and
+(slow) on a real local Ray."""
 
 from __future__ import annotations
 
@@ -9,6 +10,7 @@ import subprocess
 import sys
 import textwrap
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -104,19 +106,102 @@ print(main(["sweep", {str(bad)!r}]), "jax" in sys.modules, "ray" in sys.modules)
     assert "ppo.num_envs: must be at least 1" in done.stderr or "num_envs" in done.stderr
 
 
-# Two local Ray starts and three compiled runs: about 40 s on a quiet 2-core machine.
-# Ray starts its processes with subprocess (fork, then exec at once), which JAX's fork hook
-# warns about when this test process already loaded JAX for other tests; an exec'd child
-# never runs JAX's threads, and `rrl sweep` itself starts Ray before JAX.
+class InProcessRay:
+    """What ``rrl sweep`` uses of Ray, run in this process: a task runs when it is
+    submitted, and ``wait`` hands back the oldest pending one. The cells' runs, the
+    retries and the summary are the sweep's own code; only the scheduling is not Ray's."""
+
+    def __init__(self) -> None:
+        self.outcomes: dict[int, tuple[bool, Any]] = {}
+        self.shut = False
+
+    def cluster_resources(self) -> dict[str, float]:
+        return {"CPU": 1.0}
+
+    def remote(self, fn):
+        ray = self
+
+        class Task:
+            def options(self, **_: object) -> Task:
+                return self
+
+            def remote(self, *args: object) -> int:
+                ref = len(ray.outcomes)
+                try:
+                    ray.outcomes[ref] = (True, fn(*args))
+                except Exception as exc:  # what Ray would raise from ray.get
+                    ray.outcomes[ref] = (False, exc)
+                return ref
+
+        return Task()
+
+    def wait(self, refs: list[int], num_returns: int = 1) -> tuple[list[int], list[int]]:
+        refs = sorted(refs)
+        return refs[:num_returns], refs[num_returns:]
+
+    def get(self, ref: int) -> object:
+        ok, value = self.outcomes[ref]
+        if not ok:
+            raise value
+        return value
+
+    def shutdown(self) -> None:
+        self.shut = True
+
+
+def broken_grid(tmp_path: Path) -> tuple[sweep.Spec, Path, sweep.Cell]:
+    """The TINY grid in ``tmp_path / "out"``, with the folder of its last cell taken by a
+    file, so that its run cannot start (twice)."""
+    spec = sweep.load_spec(write(tmp_path, TINY))
+    out = tmp_path / "out"
+    broken = spec.cells[3]
+    sweep.cell_folder(out, broken).parent.mkdir(parents=True)
+    sweep.cell_folder(out, broken).write_text("in the way")
+    return spec, out, broken
+
+
+def test_the_grid_runs_retries_a_failure_and_skips_on_rerun(tmp_path, monkeypatch):
+    # The sweep's own logic on a stand-in for Ray (the real one: the slow test below).
+    ray = InProcessRay()
+    monkeypatch.setattr(sweep, "_start_ray", lambda *a: ray)
+    spec, out, broken = broken_grid(tmp_path)
+    lines: list[str] = []
+    summary = sweep.run_sweep(spec, out, log=lines.append)
+    assert ray.shut
+    assert summary["failed"] == 1 and summary["skipped"] == 0
+    by_cell = {c["cell"]: c for c in summary["cells"]}
+    assert by_cell[broken.name]["status"] == "failed" and by_cell[broken.name]["attempts"] == 2
+    assert "is a file" in by_cell[broken.name]["error"]
+    assert any("trying once more" in line for line in lines)
+    for cell in spec.cells[:3]:
+        assert by_cell[cell.name]["status"] == "done" and by_cell[cell.name]["attempts"] == 1
+        assert sweep.cell_status(out, cell) == "done"
+        assert by_cell[cell.name]["cpu_seconds"] > 0
+    with (out / "sweep.csv").open(newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert {(r["max_steps"], r["seed0"]) for r in rows} == {("20", "100"), ("20", "1000"),
+                                                           ("30", "100")}  # fmt: skip
+    assert {r["seed"] for r in rows} == {"100", "200", "1000", "2000"}
+
+    sweep.cell_folder(out, broken).unlink()
+    again = sweep.run_sweep(spec, out, log=lines.append)
+    assert again["skipped"] == 3 and again["failed"] == 0
+    assert [c["cell"] for c in again["cells"] if not c.get("skipped")] == [broken.name]
+    with (out / "sweep.csv").open(newline="") as f:
+        assert len(list(csv.DictReader(f))) == 4 * 2
+
+
+# Two local Ray starts and three compiled runs: about 40 s on a quiet 2-core machine, over
+# two minutes beside the rest of the suite. Ray starts its processes with subprocess (fork,
+# then exec at once), which JAX's fork hook warns about when this test process already
+# loaded JAX for other tests; an exec'd child never runs JAX's threads, and `rrl sweep`
+# itself starts Ray before JAX.
+@pytest.mark.slow
 @pytest.mark.filterwarnings("ignore:os.fork\\(\\) was called:RuntimeWarning")
 @pytest.mark.timeout(1200)
 def test_local_ray_runs_the_grid_retries_a_failure_and_skips_on_rerun(tmp_path):
     pytest.importorskip("ray")
-    spec = sweep.load_spec(write(tmp_path, TINY))
-    out = tmp_path / "out"
-    broken = spec.cells[3]  # its folder is a file: its run cannot start, twice
-    sweep.cell_folder(out, broken).parent.mkdir(parents=True)
-    sweep.cell_folder(out, broken).write_text("in the way")
+    spec, out, broken = broken_grid(tmp_path)
     lines: list[str] = []
     cache = str(tmp_path / "cache")
     summary = sweep.run_sweep(spec, out, cpus=2, cache_dir=cache, log=lines.append)

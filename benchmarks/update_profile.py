@@ -6,6 +6,10 @@ called on the same inputs: ``rollout`` (one rollout of every environment), ``upd
 (GAE and every minibatch step of the learner's update on that rollout), ``evaluation``
 (one greedy episode, what each update evaluates) and ``whole`` (the trainer's own
 update, all of it; for Reverse RL it also holds the reversal and the second learner).
+For PPO, ``networks`` is the update's arithmetic floor: the actor's and critic's own
+forward and backward passes on as many minibatches of the rollout as the update takes,
+one after another, and nothing else (no distribution, loss, clipping, optimizer, GAE or
+shuffling); ``update`` minus ``networks`` is what the learner adds around them.
 Reported per call: the best of ``--repeats`` in this process's CPU seconds, which
 other jobs on a shared machine inflate far less than wall seconds, with compile
 seconds and the jaxpr's equation count::
@@ -64,6 +68,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.core >= 0 and hasattr(os, "sched_setaffinity"):
         cores = sorted(os.sched_getaffinity(0))
         os.sched_setaffinity(0, {cores[args.core % len(cores)]})
+    import jax
+
+    from reverse_rl.agents.networks import forward
     from reverse_rl.agents.ppo import PPOTrainer
     from reverse_rl.agents.rollout import collect_rollout
     from reverse_rl.env.wrappers import AutoReset
@@ -90,8 +97,31 @@ def main(argv: list[str] | None = None) -> int:
         def evaluation(t: Any, r: Any) -> Any:
             return run_episode(t.env, t.env_params, learner.policy(r.learner.params), r.key)
 
+        def networks(r: Any, traj: Any) -> Any:
+            features = traj.features.reshape(-1, traj.features.shape[-1])
+            per_epoch = features.shape[0] // cfg.minibatch_size
+            batches = features[: per_epoch * cfg.minibatch_size].reshape(
+                per_epoch, cfg.minibatch_size, -1
+            )
+
+            def total(params: Any, x: Any) -> Any:
+                logits, value = forward(learner.network, params, x)
+                return logits.sum() + value.sum()
+
+            def step(params: Any, x: Any) -> tuple[Any, None]:
+                # Each step's parameters depend on the last step's gradient, as in the
+                # update, so that XLA cannot run the minibatches side by side.
+                grad = jax.grad(total)(params, x)
+                return jax.tree.map(lambda p, g: p - 1e-9 * g, params, grad), None
+
+            def epoch(params: Any, _: Any) -> tuple[Any, None]:
+                return jax.lax.scan(step, params, batches)[0], None
+
+            return jax.lax.scan(epoch, r.learner.params, None, length=cfg.update_epochs)[0]
+
         traj = profile("rollout", rollout, (batched, runner), args.repeats)
         profile("update", update, (runner, traj), args.repeats)
+        profile("networks", networks, (runner, traj), args.repeats)
         profile("evaluation", evaluation, (batched, runner), args.repeats)
     profile("whole", lambda t, r: t.update(r), (batched, runner), args.repeats)
     return 0

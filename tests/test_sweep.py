@@ -160,6 +160,19 @@ def broken_grid(tmp_path: Path) -> tuple[sweep.Spec, Path, sweep.Cell]:
     return spec, out, broken
 
 
+def check_broken_cell_failed(
+    summary: dict[str, Any], broken: sweep.Cell, lines: list[str]
+) -> dict[str, Any]:
+    """The first sweep of :func:`broken_grid`: its broken cell tried twice and reported,
+    nothing skipped. Returns the summary's cells by name."""
+    assert summary["failed"] == 1 and summary["skipped"] == 0
+    by_cell = {c["cell"]: c for c in summary["cells"]}
+    assert by_cell[broken.name]["status"] == "failed" and by_cell[broken.name]["attempts"] == 2
+    assert "is a file" in by_cell[broken.name]["error"]
+    assert any("trying once more" in line for line in lines)
+    return by_cell
+
+
 def test_the_grid_runs_retries_a_failure_and_skips_on_rerun(tmp_path, monkeypatch):
     # The sweep's own logic on a stand-in for Ray (the real one: the slow test below).
     ray = InProcessRay()
@@ -168,11 +181,7 @@ def test_the_grid_runs_retries_a_failure_and_skips_on_rerun(tmp_path, monkeypatc
     lines: list[str] = []
     summary = sweep.run_sweep(spec, out, log=lines.append)
     assert ray.shut
-    assert summary["failed"] == 1 and summary["skipped"] == 0
-    by_cell = {c["cell"]: c for c in summary["cells"]}
-    assert by_cell[broken.name]["status"] == "failed" and by_cell[broken.name]["attempts"] == 2
-    assert "is a file" in by_cell[broken.name]["error"]
-    assert any("trying once more" in line for line in lines)
+    by_cell = check_broken_cell_failed(summary, broken, lines)
     for cell in spec.cells[:3]:
         assert by_cell[cell.name]["status"] == "done" and by_cell[cell.name]["attempts"] == 1
         assert sweep.cell_status(out, cell) == "done"
@@ -206,11 +215,7 @@ def test_local_ray_runs_the_grid_retries_a_failure_and_skips_on_rerun(tmp_path):
     cache = str(tmp_path / "cache")
     summary = sweep.run_sweep(spec, out, cpus=2, cache_dir=cache, log=lines.append)
 
-    assert summary["failed"] == 1 and summary["skipped"] == 0
-    by_cell = {c["cell"]: c for c in summary["cells"]}
-    assert by_cell[broken.name]["status"] == "failed" and by_cell[broken.name]["attempts"] == 2
-    assert "is a file" in by_cell[broken.name]["error"]
-    assert any("trying once more" in line for line in lines)
+    by_cell = check_broken_cell_failed(summary, broken, lines)
     for cell in spec.cells[:3]:
         assert by_cell[cell.name]["status"] == "done"
         assert sweep.cell_status(out, cell) == "done"

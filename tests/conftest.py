@@ -8,10 +8,6 @@ check behaviour and tolerances, not bits; results pages are made at the default 
 inherit the setting.
 """
 
-import os
+from reverse_rl import _xla  # the package sets its own flags; it imports no JAX
 
-_LEVEL = "--xla_backend_optimization_level"
-if _LEVEL not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {_LEVEL}=1".strip()
-
-import reverse_rl  # noqa: E402, F401  (sets XLA_FLAGS before any test imports JAX)
+_xla.ensure_safe_xla_flags(flags={_xla.OPT_LEVEL_FLAG: "1"})

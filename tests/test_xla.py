@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import os
 
-from reverse_rl._xla import DEFAULT_FLAGS, ensure_safe_xla_flags
+from reverse_rl._xla import DEFAULT_FLAGS, OPT_LEVEL_FLAG, ensure_safe_xla_flags
 
 
 def test_defaults_are_added_to_an_empty_environment() -> None:
@@ -29,3 +29,10 @@ def test_this_process_got_them() -> None:
     # conftest imports reverse_rl before JAX, so the test process runs with the flags.
     for flag in DEFAULT_FLAGS:
         assert flag in os.environ["XLA_FLAGS"]
+
+
+def test_other_flags_follow_the_same_rule() -> None:
+    # What the test suite does with the LLVM level: added where absent, a user's kept.
+    assert ensure_safe_xla_flags({}, flags={OPT_LEVEL_FLAG: "1"}) == f"{OPT_LEVEL_FLAG}=1"
+    mine = {"XLA_FLAGS": f"{OPT_LEVEL_FLAG}=3"}
+    assert ensure_safe_xla_flags(mine, flags={OPT_LEVEL_FLAG: "1"}) == f"{OPT_LEVEL_FLAG}=3"

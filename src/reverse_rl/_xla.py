@@ -16,24 +16,29 @@ deadlock its own thread pool: two threads each wait for work the other one holds
 Turning it off removed the hang in every run we tried, while
 ``--xla_cpu_multi_thread_eigen=false`` did not."""
 
+OPT_LEVEL_FLAG = "--xla_backend_optimization_level"
+"""LLVM's optimization level for XLA's CPU kernels (XLA's default: 3)."""
+
 DEFAULT_FLAGS = {SAFE_FLAG: "false"}
 """The flags set unless the user set them, with their values.
 
-Not among them, though it cuts compilation by a third to a half:
-``--xla_backend_optimization_level=1`` (LLVM's level for XLA's CPU kernels; XLA's
-default is 3). It computed the same bits as level 3 on the fast preset's four programs
-and the paper preset's 5-brick PPO, but not on the paper preset's 10-brick programs,
-whose results then differ from the published tables' (docs/results/README.md, "Speed").
-Set it in ``XLA_FLAGS`` for quicker exploratory runs."""
+Not among them, though it cuts compilation by a third to a half: :data:`OPT_LEVEL_FLAG`
+at 1 (the test suite sets it, ``tests/conftest.py``). It computed the same bits as level
+3 on the fast preset's four programs and the paper preset's 5-brick PPO, but not on the
+paper preset's 10-brick programs, whose results then differ from the published tables'
+(docs/results/README.md, "Speed"). Set it in ``XLA_FLAGS`` for quicker exploratory runs."""
 
 
-def ensure_safe_xla_flags(environ: dict[str, str] | None = None) -> str:
-    """Add each of :data:`DEFAULT_FLAGS` to ``XLA_FLAGS`` unless the user set it.
+def ensure_safe_xla_flags(
+    environ: dict[str, str] | None = None, flags: dict[str, str] = DEFAULT_FLAGS
+) -> str:
+    """Add each of ``flags`` (:data:`DEFAULT_FLAGS`) to ``XLA_FLAGS`` unless the user set
+    it.
 
     Returns the resulting value."""
     env = os.environ if environ is None else environ
     current = env.get("XLA_FLAGS", "")
-    for flag, value in DEFAULT_FLAGS.items():
+    for flag, value in flags.items():
         if flag not in current:
             current = f"{current} {flag}={value}".strip()
     env["XLA_FLAGS"] = current

@@ -1,0 +1,200 @@
+"""Work that cannot finish, refused before anything compiles: :func:`check_fits`.
+
+A run is refused in one line, naming the option and the largest value that fits,
+when it would
+
+- overflow a counter: the environment and the learners count steps and updates in
+  int32, so the steps of one seed (whole rollouts), ``--checkpoint-every``,
+  ``--ppo.eval-on-train-env`` and ``--rrl.finetune`` stay at most
+  :data:`INT32_MAX`;
+- not fit in memory: :func:`bytes_per_seed` is a lower bound of what one seed
+  keeps while it trains, from the config alone. For each learner, its rollout
+  buffer (``num_envs x num_steps`` stored steps, each holding the float32
+  observation, the acting head's action mask, one bool per logit, and
+  :data:`STEP_SCALARS` float32 numbers: action, log-probability, value, reward,
+  flags) and :data:`STATE_COPIES` float32 copies of its actor's and critic's
+  parameters (parameters, gradient, Adam's two moments); XLA's working memory comes
+  on top. Times the seeds, it must stay below the machine's physical memory;
+- not finish: its environment steps over all seeds, at
+  :data:`FASTEST_STEPS_PER_SECOND` (a floor on the time: faster than any machine
+  trains this package), must take at most :data:`LONGEST_SECONDS`.
+
+The sizes of a structure distribution are bounded where it is parsed, before any
+structure is generated (:data:`reverse_rl.distributions.MAX_RANDOM_BRICKS`).
+Nothing here imports JAX.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import os
+
+from reverse_rl.agents.config import PPOConfig
+from reverse_rl.errors import UsageError
+from reverse_rl.experiments.config import TrainConfig
+from reverse_rl.world import World
+
+__all__ = [
+    "FASTEST_STEPS_PER_SECOND",
+    "INT32_MAX",
+    "LONGEST_SECONDS",
+    "bytes_per_seed",
+    "check_fits",
+    "memory_bytes",
+]
+
+INT32_MAX = 2**31 - 1
+"""The largest count an int32 counter holds."""
+FASTEST_STEPS_PER_SECOND = 10_000_000
+"""Environment steps per second (all seeds together) that no training here reaches: 250
+times the paper preset's 40 thousand on the 2-core CPU of the speed page
+(docs/results/README.md: 8 seeds x 100k steps trained in 20 s), about what the vmapped
+environment alone steps there without any learning."""
+LONGEST_SECONDS = 30 * 24 * 3600
+"""The longest run accepted, at :data:`FASTEST_STEPS_PER_SECOND`: 30 days."""
+STEP_SCALARS = 8
+"""float32 numbers a rollout stores per step besides its observation and mask."""
+STATE_COPIES = 4
+"""float32 copies of a learner's parameters while it trains."""
+NUM_POSITIONS = 7
+"""Positions of a brick on another (as the environment's ``NUM_POSITIONS``)."""
+
+
+def memory_bytes() -> int | None:
+    """The machine's physical memory, or None where the system does not say."""
+    try:
+        return int(os.sysconf("SC_PAGE_SIZE")) * int(os.sysconf("SC_PHYS_PAGES"))
+    except (AttributeError, ValueError, OSError):
+        return None
+
+
+def _logits(head: str, n: int) -> int:
+    """The number of logits of an action head over ``n`` bricks."""
+    p = NUM_POSITIONS
+    return {
+        "factorized": 2 * n + p,
+        "joint": n * n * p,
+        "autoregressive": n + n * n + n * n * p,
+        "brick-conditioned": n + n * n + n * p,
+        "brick": n,
+    }.get(head, n * n * p)
+
+
+def _mlp(inputs: int, hidden: tuple[int, ...], outputs: int) -> int:
+    widths = (inputs, *hidden, outputs)
+    return sum((a + 1) * b for a, b in itertools.pairwise(widths))
+
+
+def _learner_bytes(ppo: PPOConfig, head: str, n: int, observation: int) -> int:
+    logits = _logits(head, n)
+    # An entity network reads one token per brick: its weights do not grow with n.
+    inputs = observation if ppo.network == "mlp" else observation // max(n, 1)
+    outputs = logits if ppo.network == "mlp" else NUM_POSITIONS
+    params = _mlp(inputs, ppo.hidden, outputs) + _mlp(inputs, ppo.hidden, 1)
+    step = 4 * observation + logits + 4 * STEP_SCALARS
+    return ppo.batch_size * step + 4 * STATE_COPIES * params
+
+
+def _bricks(world: World) -> int:
+    if world.structures is not None:
+        from reverse_rl.distributions import parse
+
+        return parse(world.structures, rules=world.rules or "reference").max_bricks
+    return world.load().n_bricks
+
+
+def bytes_per_seed(cfg: TrainConfig) -> int:
+    """A lower bound of the memory one seed of the resolved ``cfg`` trains in (see the
+    module docstring)."""
+    assert cfg.ppo is not None  # resolved
+    n = _bricks(cfg.world)
+    goal = cfg.world.structures is not None or cfg.ppo.network != "mlp"
+    observation = (6 if goal else 3) * n
+    if cfg.algo == "rrl" and cfg.rrl is not None:
+        heads = (cfg.rrl.disassembly_head, cfg.rrl.assembly_head)
+    else:
+        heads = (cfg.ppo.head,)
+    return sum(_learner_bytes(cfg.ppo, h, n, observation) for h in heads)
+
+
+def _steps_per_seed(cfg: TrainConfig) -> int:
+    """Environment steps of one seed: whole rollouts, fine-tuning's included."""
+    assert cfg.ppo is not None
+    batch = cfg.ppo.batch_size
+    finetune = cfg.rrl.finetune if cfg.algo == "rrl" and cfg.rrl is not None else 0
+    return (cfg.ppo.num_updates + math.ceil(finetune / batch)) * batch
+
+
+def _size(n: float) -> str:
+    for unit, scale in (("TiB", 2**40), ("GiB", 2**30), ("MiB", 2**20), ("KiB", 2**10)):
+        if n >= scale:
+            return f"{n / scale:.1f} {unit}"
+    return f"{int(n)} bytes"
+
+
+def _duration(seconds: float) -> str:
+    days = seconds / 86400
+    return f"{days / 365:.3g} years" if days >= 365 else f"{days:.3g} days"
+
+
+def _refuse(option: str, value: int, reason: str, most: int) -> UsageError:
+    fits = f"at most {most} fits" if most >= 1 else "no value fits"
+    return UsageError(f"{option} {value}: {reason}; {fits}")
+
+
+def check_fits(cfg: TrainConfig) -> None:
+    """:class:`UsageError` in one line, naming the option and what would fit, when the
+    resolved ``cfg`` would overflow a counter, not fit in memory or not finish (see
+    the module docstring)."""
+    assert cfg.ppo is not None  # resolved
+    _check_counters(cfg, cfg.ppo)
+    _check_time(cfg, cfg.ppo)
+    _check_memory(cfg, cfg.ppo)
+
+
+def _check_counters(cfg: TrainConfig, ppo: PPOConfig) -> None:
+    counts = [("--checkpoint-every", cfg.checkpoint_every),
+              ("--ppo.eval-on-train-env", ppo.eval_on_train_env)]  # fmt: skip
+    if cfg.rrl is not None:
+        counts.append(("--rrl.finetune", cfg.rrl.finetune))
+    for option, value in counts:
+        if value > INT32_MAX:
+            raise _refuse(option, value, "more than an int32 counter holds", INT32_MAX)
+    steps = _steps_per_seed(cfg)
+    if steps > INT32_MAX:
+        most = (INT32_MAX // ppo.batch_size) * ppo.batch_size
+        raise _refuse("--total-timesteps", ppo.total_timesteps,
+                      f"{steps} env steps per seed (whole rollouts of {ppo.batch_size}) "
+                      "overflow the int32 step counters", most)  # fmt: skip
+
+
+def _check_time(cfg: TrainConfig, ppo: PPOConfig) -> None:
+    steps = _steps_per_seed(cfg)
+    floor = cfg.seeds * steps / FASTEST_STEPS_PER_SECOND
+    if floor <= LONGEST_SECONDS:
+        return
+    budget = FASTEST_STEPS_PER_SECOND * LONGEST_SECONDS
+    why = (f"{cfg.seeds} seeds x {steps} env steps would take at least {_duration(floor)} "
+           f"(at {FASTEST_STEPS_PER_SECOND:.0e} steps/s, faster than any machine trains; "
+           f"the limit is {_duration(LONGEST_SECONDS)})")  # fmt: skip
+    if steps <= budget:  # fewer seeds would do
+        raise _refuse("--seeds", cfg.seeds, why, budget // steps)
+    raise _refuse("--total-timesteps", ppo.total_timesteps, why, budget // cfg.seeds)
+
+
+def _check_memory(cfg: TrainConfig, ppo: PPOConfig) -> None:
+    memory = memory_bytes()
+    if memory is None:
+        return
+    one = bytes_per_seed(cfg)
+    if one > memory:
+        raise UsageError(
+            f"--ppo.num-envs {ppo.num_envs} x --ppo.num-steps {ppo.num_steps}: one seed's "
+            f"rollouts and learners need at least {_size(one)}, more than this machine's "
+            f"{_size(memory)} of memory; make the rollouts shorter"
+        )
+    if cfg.seeds * one > memory:
+        why = (f"{cfg.seeds} seeds need at least {_size(cfg.seeds * one)} ({_size(one)} each), "
+               f"more than this machine's {_size(memory)} of memory")  # fmt: skip
+        raise _refuse("--seeds", cfg.seeds, why, memory // one)

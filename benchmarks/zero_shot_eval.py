@@ -23,7 +23,7 @@ from pathlib import Path
 
 import reverse_rl  # noqa: F401  (the safe XLA flag before any JAX import)
 from reverse_rl.distributions import parse
-from reverse_rl.experiments.config import saved_config
+from reverse_rl.experiments.resolve import saved_config
 from reverse_rl.experiments.evaluate import zero_shot
 from reverse_rl.experiments.provenance import machine, versions
 from reverse_rl.io import atomic_write_text
@@ -40,13 +40,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", default=None, help="JSON file for every row")
     args = parser.parse_args(argv)
     cfg = saved_config(args.run)
-    if cfg is None or cfg.structures is None:
+    if cfg is None or cfg.world.structures is None:
         print(f"{args.run}: not a run trained on a structure distribution", file=sys.stderr)
         return 2
-    rules = args.rules or cfg.rules or "reference"
+    rules = args.rules or cfg.world.rules or "reference"
     files = sorted(SET.glob("*.json"))
     structures = [load(f, rules=rules) for f in files] + [load("25", rules=rules)]
-    bank = parse(cfg.structures, rules=cfg.rules or rules).structures
+    bank = parse(cfg.world.structures, rules=cfg.world.rules or rules).structures
     seen = {(s.parent, s.position) for s in bank}
     drawn = [s.name for s in structures if (s.parent, s.position) in seen]
     if drawn:

@@ -8,8 +8,8 @@ import pytest
 from PIL import Image
 
 from reverse_rl.cli import main
-from reverse_rl.experiments.reference import paper_table
-from reverse_rl.experiments.tables import TABLE1_COLUMNS
+from reverse_rl.studies.reference import paper_table
+from reverse_rl.studies.tables import TABLE1_COLUMNS
 
 
 def test_paper_table_matches_the_published_numbers():

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from reverse_rl.experiments.stats import iqm, stratified_bootstrap_ci
+from reverse_rl.studies.stats import iqm, stratified_bootstrap_ci
 
 
 def test_iqm_by_hand():
@@ -44,7 +44,7 @@ def test_bootstrap_resamples_runs_within_each_task():
 
 
 def test_fisher_exact_matches_known_values() -> None:
-    from reverse_rl.experiments.stats import fisher_exact
+    from reverse_rl.studies.stats import fisher_exact
 
     # scipy.stats.fisher_exact([[2, 6], [8, 0]]) and [[3, 6], [0, 8]], two-sided.
     assert fisher_exact(2, 8, 8, 8) == pytest.approx(0.006993, abs=1e-6)
@@ -53,7 +53,7 @@ def test_fisher_exact_matches_known_values() -> None:
 
 
 def test_bricks_short_counts_each_failed_seed() -> None:
-    from reverse_rl.experiments.stats import bricks_short
+    from reverse_rl.studies.stats import bricks_short
 
     returns = np.array([[1.0, 1.0], [0.75, 0.75], [0.5, 0.5], [1.0, 1.0]])
     assert bricks_short(returns, 5) == [1, 2]
@@ -61,7 +61,7 @@ def test_bricks_short_counts_each_failed_seed() -> None:
 
 
 def test_iqm_band_is_the_bootstrap_of_each_point() -> None:
-    from reverse_rl.experiments.stats import iqm_band, stratified_bootstrap_ci
+    from reverse_rl.studies.stats import iqm_band, stratified_bootstrap_ci
 
     y = np.random.default_rng(3).random((8, 6))
     y[2, 0] = np.nan  # one run had no finished episode yet at the first point

@@ -21,15 +21,18 @@ from typing import Annotated, Any, Union
 
 import tyro
 
-from reverse_rl.agents.config import PPOConfig
+from reverse_rl.agents.config import PPOConfig, RRLSettings
 from reverse_rl.commands import evaluate, pictures, reproduce, sweep, train
 from reverse_rl.errors import StructureError, UsageError
 from reverse_rl.experiments import config as C
+from reverse_rl.experiments.resolve import expand_aliases
 
 __all__ = ["COMMANDS", "EXIT_USAGE", "StructureError", "UsageError", "main", "parse"]
 
 EXIT_USAGE = 2
 """Exit code of bad input: arguments, structures, configs, checkpoints."""
+EXIT_INTERRUPTED = 130
+"""Exit code of a command stopped by Ctrl-C (SIGINT), as a shell reports it."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -45,16 +48,17 @@ class Command:
     """One line for ``rrl --help``."""
     start: Any = None
     """The config whose values the options start from; the class's defaults when None."""
-    base: Callable[[Any], Any] | None = None
-    """For options whose defaults depend on other options (the preset of ``rrl train``):
-    the config to parse the command line over again, from the first parse."""
+    rewrite: Callable[[Sequence[str]], list[str]] | None = None
+    """Spells out short option names before the command line is parsed (``rrl train``'s
+    aliases of nested options)."""
 
 
 COMMANDS = {
     "train": Command(
         C.TrainConfig, train.train_command, "train PPO or Reverse RL into a run folder",
-        # With a PPOConfig to start from, the --ppo.* options exist and show its defaults.
-        start=C.TrainConfig(ppo=PPOConfig()), base=C.command_line_base,
+        # With learner configs to start from, the --ppo.* and --rrl.* options exist and show
+        # their classes' defaults; the preset's values are laid under them after parsing.
+        start=C.TrainConfig(ppo=PPOConfig(), rrl=RRLSettings()), rewrite=expand_aliases,
     ),
     "evaluate": Command(
         C.EvaluateConfig, evaluate.evaluate_command,
@@ -245,9 +249,8 @@ def parse(argv: Sequence[str]) -> tuple[str, Any]:
                 _choices(), argv, "rrl", description="Reverse Reinforcement Learning for assembly."
             )
         name, command = argv[0], COMMANDS[argv[0]]
-        config = _tyro(command.config, argv[1:], f"rrl {name}", default=command.start)
-        if command.base is not None:
-            config = _tyro(command.config, argv[1:], f"rrl {name}", default=command.base(config))
+        options = command.rewrite(argv[1:]) if command.rewrite is not None else argv[1:]
+        config = _tyro(command.config, options, f"rrl {name}", default=command.start)
     return name, config
 
 
@@ -279,6 +282,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except UsageError as exc:
         print(f"{prog}: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
+    except KeyboardInterrupt:  # Ctrl-C before a run's own handlers, or a second one
+        print(f"{prog}: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
 
 
 if __name__ == "__main__":

@@ -1,28 +1,51 @@
 """The learners' hyper-parameters: plain frozen dataclasses, importable without JAX.
 
 The command line, run folders and presets build and save these; the trainers in
-:mod:`reverse_rl.agents.ppo` and :mod:`reverse_rl.agents.reverse` read them.
+:mod:`reverse_rl.agents.ppo` and :mod:`reverse_rl.agents.rrl` read them.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+import typing
+from typing import Literal
 
-HEADS = ("factorized", "joint", "autoregressive", "brick", "brick-conditioned")
-"""Action heads (see :mod:`reverse_rl.agents.distributions`)."""
-ASSEMBLY_HEADS = ("factorized", "joint", "autoregressive", "brick-conditioned")
+# The choices of each field, declared once beside it: the command line shows them, a saved
+# config is checked against them (``from_dict``) and ``validate`` reads them from here.
+Head = Literal["factorized", "joint", "autoregressive", "brick", "brick-conditioned"]
+"""Action heads (see :mod:`reverse_rl.agents.heads`)."""
+AssemblyHead = Literal["joint", "autoregressive", "factorized", "brick-conditioned"]
 """Heads that give all three branches of an assembly action."""
-ASSEMBLY_UPDATES = ("ppo", "awr", "bc")
+DisassemblyHead = Literal["factorized", "brick", "joint", "autoregressive"]
+"""Heads a disassembly learner may use."""
+AssemblyUpdate = Literal["ppo", "awr", "bc"]
 """How Reverse RL trains assembly on reversed experience."""
-REVERSALS = ("corrected", "reference")
+Reversal = Literal["corrected", "reference"]
 """Reverse RL's reversal: the corrected one, or the published one (an ablation)."""
-SIDE_CHANNELS = ("every_step", "removals")
-"""What the published reversal's side channel reported (:attr:`RRLConfig.side_channel`)."""
-NETWORKS = ("mlp", "entity", "entity-studs", "entity-state")
+SideChannel = Literal["every_step", "removals"]
+"""What the published reversal's side channel reported (:attr:`RRLSettings.side_channel`)."""
+Network = Literal["mlp", "entity", "entity-studs", "entity-state"]
 """Actor-critic networks (see :class:`reverse_rl.agents.networks.PolicySpec`)."""
-TIMEOUTS = ("bootstrap", "terminal")
+Timeouts = Literal["bootstrap", "terminal"]
 """What a learner makes of an episode cut by the step limit (:attr:`PPOConfig.timeouts`)."""
+Activation = Literal["tanh", "relu"]
+"""Hidden activations."""
+
+HEADS: tuple[str, ...] = typing.get_args(Head)
+ASSEMBLY_HEADS: tuple[str, ...] = typing.get_args(AssemblyHead)
+DISASSEMBLY_HEADS: tuple[str, ...] = typing.get_args(DisassemblyHead)
+ASSEMBLY_UPDATES: tuple[str, ...] = typing.get_args(AssemblyUpdate)
+REVERSALS: tuple[str, ...] = typing.get_args(Reversal)
+SIDE_CHANNELS: tuple[str, ...] = typing.get_args(SideChannel)
+NETWORKS: tuple[str, ...] = typing.get_args(Network)
+TIMEOUTS: tuple[str, ...] = typing.get_args(Timeouts)
+ACTIVATIONS: tuple[str, ...] = typing.get_args(Activation)
+
+
+def _check_choice(name: str, value: str, allowed: tuple[str, ...]) -> None:
+    if value not in allowed:
+        raise ValueError(f"{name} must be one of {', '.join(allowed)}, got {value!r}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -59,7 +82,7 @@ class PPOConfig:
     """Clip the global gradient norm (actor and critic together) to this."""
     normalize_advantages: bool = True
     """Standardize advantages within each minibatch."""
-    timeouts: str = dataclasses.field(default="bootstrap", metadata={"choices": TIMEOUTS})
+    timeouts: Timeouts = "bootstrap"
     """An episode cut by the step limit: ``bootstrap`` (its last step is bootstrapped
     with the value of its true final observation) or ``terminal`` (the limit is treated
     as a termination, as the published runs did: SB3 1.6.2 never saw a time limit
@@ -71,15 +94,15 @@ class PPOConfig:
     (``EvalCallback(env)``, every 1000 steps; reference README, detail 2): each evaluation
     left it at a fresh episode while the learner acted next on the observation from
     before, and under the published reversal it also moved the side channel's last
-    removal (see :func:`reverse_rl.agents.reverse.stale_augmentation`)."""
+    removal (see :func:`reverse_rl.agents.rrl.published.stale_augmentation`)."""
     hidden: tuple[int, ...] = (64, 64)
     """Hidden layer widths of the actor and of the critic (separate networks)."""
-    activation: str = "tanh"
+    activation: Activation = "tanh"
     """Hidden activation: ``tanh`` or ``relu``."""
-    head: str = "factorized"
+    head: Head = "factorized"
     """Action head: ``factorized`` (SB3 MultiDiscrete), ``joint``, ``autoregressive``, ``brick``
     or ``brick-conditioned`` (autoregressive, positions read per brick: for large ``N``)."""
-    network: str = "mlp"
+    network: Network = "mlp"
     """Actor-critic: ``mlp`` (SB3's layout, over the flat observation) or ``entity`` (a
     graph network over one token per brick with pointer heads, reading the goal in the
     observation, for any number of bricks; heads ``autoregressive`` or ``brick``).
@@ -126,12 +149,10 @@ class PPOConfig:
             raise ValueError("ent_coef and vf_coef must be non-negative")
         if not self.hidden or any(h < 1 for h in self.hidden):
             raise ValueError(f"hidden must be positive widths, got {self.hidden}")
-        if self.activation not in ("tanh", "relu"):
-            raise ValueError(f"activation must be tanh or relu, got {self.activation!r}")
-        if self.head not in HEADS:
-            raise ValueError(f"unknown head kind {self.head!r}; expected one of {sorted(HEADS)}")
-        if self.network not in NETWORKS:
-            raise ValueError(f"network must be one of {', '.join(NETWORKS)}, got {self.network!r}")
+        _check_choice("activation", self.activation, ACTIVATIONS)
+        _check_choice("head", self.head, HEADS)
+        _check_choice("network", self.network, NETWORKS)
+        _check_choice("timeouts", self.timeouts, TIMEOUTS)
         if self.network != "mlp" and self.head not in ("autoregressive", "brick"):
             raise ValueError(
                 f"the {self.network} network's pointer heads are autoregressive or brick, "
@@ -141,35 +162,30 @@ class PPOConfig:
             raise ValueError(
                 f"eval_on_train_env must be 0 (never) or positive, got {self.eval_on_train_env}"
             )
-        if self.timeouts not in TIMEOUTS:
-            raise ValueError(
-                f"timeouts must be one of {', '.join(TIMEOUTS)}, got {self.timeouts!r}"
-            )
 
 
 @dataclasses.dataclass(frozen=True)
-class RRLConfig:
-    """Reverse RL: one PPO config for both learners, and how the reversal trains assembly."""
+class RRLSettings:
+    """Reverse RL's own settings: how the reversal trains assembly, beside the PPO config
+    both learners share (a run's ``--rrl.*`` options; :class:`RRLConfig` adds the PPO one)."""
 
-    ppo: PPOConfig = dataclasses.field(default_factory=lambda: PPOConfig(total_timesteps=50_000))
-    """Rollouts and optimization of both learners (the paper uses one set for both)."""
-    disassembly_head: str = "factorized"
+    disassembly_head: DisassemblyHead = "factorized"
     """Disassembly action head: ``factorized`` (the paper's three branches) or ``brick``."""
-    assembly_head: str = "joint"
+    assembly_head: AssemblyHead = "joint"
     """Assembly action head: ``joint`` (the corrected method's: one categorical over every
     ``(brick, target, position)``), ``autoregressive``, ``brick-conditioned`` (the chain with
     positions read per brick, 7x fewer output weights: the fast preset's above
     :data:`~reverse_rl.experiments.presets.FAST_JOINT_MAX_BRICKS` bricks) or ``factorized``
     (the paper's three independent branches, which mix the branches of different correct
     placements)."""
-    assembly_update: str = "awr"
+    assembly_update: AssemblyUpdate = "awr"
     """How reversed experience trains assembly: ``awr`` (advantage-weighted regression,
     the corrected method's), ``ppo`` (the paper's clipped surrogate on GAE advantages) or
     ``bc`` (cloning)."""
-    reversal: str = "corrected"
+    reversal: Reversal = "corrected"
     """``corrected`` (per episode, sanitized, own log-probabilities) or ``reference``
     (the published update, kept as an ablation)."""
-    side_channel: str = "every_step"
+    side_channel: SideChannel = "every_step"
     """Under the ``reference`` reversal, what the simulator's side channel reported, whose
     last values the published code wrote into branches 1 and 2 of every stored action:
     ``every_step`` (each action's own target and position, then a removal's connection,
@@ -183,7 +199,8 @@ class RRLConfig:
     repairs: bool = False
     """Corrected reversal only: beside every kept reversed placement, learn the same
     placement slipped (where the assembly world's slip would land it) and its repair
-    ``(b, b, 0)`` back to the state before it (:func:`~reverse_rl.agents.reverse.repair_rollout`).
+    ``(b, b, 0)`` back to the state before it
+    (:func:`~reverse_rl.agents.rrl.corrected.repair_rollout`).
     A reversed disassembly never contains a slip or a repair; these steps are assembly
     transitions the assembly world's rules produce and the reversal checks. Only a world
     with slips allows a repair: with ``slip = 0`` every repair step carries weight 0."""
@@ -191,7 +208,7 @@ class RRLConfig:
     """Environment steps of forward fine-tuning (0: none). After the reversed updates, the
     assembly learner acts in the assembly world for this many steps (rounded up to whole
     rollouts of ``ppo.batch_size``) and takes a PPO update on each of its own rollouts
-    (:mod:`reverse_rl.agents.finetune`); the disassembly learner rests."""
+    (:mod:`reverse_rl.agents.rrl.finetune`); the disassembly learner rests."""
     finetune_episode_steps: int = 50
     """Decisions after which a fine-tuning training episode is cut (bootstrapped) and the
     environment reset, where the world's own limit is longer (0: the world's). A policy
@@ -201,6 +218,51 @@ class RRLConfig:
     """During fine-tuning, follow each PPO update of assembly by an update on the last
     disassembly rollout, reversed again under the current assembly critic, with the loss
     ``assembly_update`` names (the reversed data kept as an auxiliary loss)."""
+
+    def validate_settings(self) -> None:
+        """Raise ``ValueError`` naming the first field whose value cannot work."""
+        _check_choice("disassembly_head", self.disassembly_head, DISASSEMBLY_HEADS)
+        if self.assembly_head not in ASSEMBLY_HEADS:
+            raise ValueError(
+                f"assembly_head must be one of {', '.join(ASSEMBLY_HEADS)} (an assembly "
+                f"action needs all three branches), got {self.assembly_head!r}"
+            )
+        _check_choice("assembly_update", self.assembly_update, ASSEMBLY_UPDATES)
+        _check_choice("reversal", self.reversal, REVERSALS)
+        _check_choice("side_channel", self.side_channel, SIDE_CHANNELS)
+        if not self.awr_beta > 0 or not self.awr_max_weight > 0:
+            raise ValueError("awr_beta and awr_max_weight must be positive")
+        if self.finetune < 0:
+            raise ValueError(f"finetune must be 0 (none) or positive, got {self.finetune}")
+        if self.finetune_episode_steps < 0:
+            raise ValueError(
+                f"finetune_episode_steps must be 0 (the world's) or positive, "
+                f"got {self.finetune_episode_steps}"
+            )
+        if self.repairs and self.reversal != "corrected":
+            raise ValueError("repairs need the corrected reversal")
+        if self.finetune and self.reversal != "corrected":
+            raise ValueError("finetune needs the corrected reversal")
+
+
+@dataclasses.dataclass(frozen=True)
+class RRLConfig(RRLSettings):
+    """Reverse RL: one PPO config for both learners, and how the reversal trains assembly."""
+
+    ppo: PPOConfig = dataclasses.field(default_factory=lambda: PPOConfig(total_timesteps=50_000))
+    """Rollouts and optimization of both learners (the paper uses one set for both)."""
+
+    @classmethod
+    def of(cls, settings: RRLSettings, ppo: PPOConfig) -> RRLConfig:
+        """Reverse RL with ``settings`` and ``ppo`` as both learners' PPO config."""
+        fields = {f.name: getattr(settings, f.name) for f in dataclasses.fields(RRLSettings)}
+        return cls(ppo=ppo, **fields)
+
+    @property
+    def settings(self) -> RRLSettings:
+        """Its :class:`RRLSettings` (everything but ``ppo``)."""
+        fields = {f.name: getattr(self, f.name) for f in dataclasses.fields(RRLSettings)}
+        return RRLSettings(**fields)
 
     @property
     def reverse_updates(self) -> int:
@@ -237,29 +299,4 @@ class RRLConfig:
         if self.ppo.network != "mlp":
             for direction in ("disassembly", "assembly"):
                 self.learner_config(direction).validate()
-        if self.disassembly_head not in ("factorized", "brick", "joint", "autoregressive"):
-            raise ValueError(f"unknown disassembly_head {self.disassembly_head!r}")
-        if self.assembly_head not in ASSEMBLY_HEADS:
-            raise ValueError(
-                f"assembly_head must be one of {', '.join(ASSEMBLY_HEADS)} (an assembly "
-                f"action needs all three branches), got {self.assembly_head!r}"
-            )
-        if self.assembly_update not in ASSEMBLY_UPDATES:
-            raise ValueError(f"assembly_update must be one of {', '.join(ASSEMBLY_UPDATES)}")
-        if self.reversal not in REVERSALS:
-            raise ValueError(f"reversal must be one of {', '.join(REVERSALS)}")
-        if self.side_channel not in SIDE_CHANNELS:
-            raise ValueError(f"side_channel must be one of {', '.join(SIDE_CHANNELS)}")
-        if not self.awr_beta > 0 or not self.awr_max_weight > 0:
-            raise ValueError("awr_beta and awr_max_weight must be positive")
-        if self.finetune < 0:
-            raise ValueError(f"finetune must be 0 (none) or positive, got {self.finetune}")
-        if self.finetune_episode_steps < 0:
-            raise ValueError(
-                f"finetune_episode_steps must be 0 (the world's) or positive, "
-                f"got {self.finetune_episode_steps}"
-            )
-        if self.repairs and self.reversal != "corrected":
-            raise ValueError("repairs need the corrected reversal")
-        if self.finetune and self.reversal != "corrected":
-            raise ValueError("finetune needs the corrected reversal")
+        self.validate_settings()

@@ -14,8 +14,12 @@ from pathlib import Path
 from typing import Any
 
 from reverse_rl.errors import UsageError
-from reverse_rl.experiments.config import EvaluateConfig, check_chances, saved_config
+from reverse_rl.experiments.config import EvaluateConfig
+from reverse_rl.experiments.integrity import check_described, read_sealed
+from reverse_rl.experiments.resolve import saved_config
+from reverse_rl.io import check_writable
 from reverse_rl.structures import Structure, load
+from reverse_rl.world import check_chances
 
 
 @dataclasses.dataclass(frozen=True)
@@ -87,14 +91,15 @@ def evaluate_command(cfg: EvaluateConfig, argv: Sequence[str] = ()) -> int:
     """``rrl evaluate``: evaluate saved policies, print a table, optionally write a CSV."""
     if cfg.episodes < 1:
         raise UsageError(f"--episodes must be at least 1, got {cfg.episodes}")
-    check_chances(cfg)
-    out = Path(cfg.out) if cfg.out else None
-    if out is not None and out.is_dir():
-        raise UsageError(f"--out: {out} is a folder")
+    check_chances(cfg.slip, cfg.drag)
+    out = _output(cfg.out, cfg.force)
     source = _locate(cfg.checkpoint, cfg.direction)
     if source.kind == "policy":
-        # A model's description is plain JSON: check the task fits before loading JAX.
-        info = json.loads(source.path.with_suffix(".json").read_text())
+        # A model's description is plain JSON, checked with the model's bytes against their
+        # checksums, and then whether the task fits, all before loading JAX.
+        sidecar = source.path.with_suffix(".json")
+        info = read_sealed(sidecar, "policy description")
+        check_described(source.path.read_bytes(), source.path, info, sidecar)
         rules = cfg.rules or str(info.get("rules", "reference"))
         structure = _structure(cfg.structure, info.get("structure"), rules, info.get("structures"))
         max_bricks = int(info.get("spec", {}).get("max_bricks", structure.n_bricks))
@@ -149,6 +154,25 @@ def evaluate_command(cfg: EvaluateConfig, argv: Sequence[str] = ()) -> int:
     return 0
 
 
+def _output(text: str | None, force: bool) -> Path | None:
+    """The ``--out`` file, checked before anything is evaluated: a new file that can be
+    written, or with ``force`` an existing one."""
+    if text is None:
+        return None
+    out = Path(text)
+    if not text.strip():
+        raise UsageError("--out: an empty file name; give a file or leave --out out")
+    if out.is_dir():
+        raise UsageError(f"--out: {out} is a folder")
+    if out.exists() and not force:
+        raise UsageError(f"--out: {out} exists; use --force to replace it")
+    try:
+        check_writable(out)
+    except OSError as exc:
+        raise UsageError(f"--out: cannot write {out}: {exc.strerror or exc}") from None
+    return out
+
+
 def _take(params: Any, index: int) -> Any:
     import jax
 
@@ -175,13 +199,7 @@ def _from_checkpoint(path: Path, direction: str | None) -> tuple[Any, ...]:
         raise UsageError(
             f"the checkpoint has policies for {', '.join(policies)}; choose one with --direction"
         )
-    task = {
-        "structures": cfg.structures,
-        "structure": runs.load_structure(cfg).to_dict(),
-        "rules": cfg.rules,
-        "mask": cfg.mask,
-        "max_steps": cfg.max_steps,
-        "slip": cfg.slip,
-        "drag": cfg.drag,
-    }
+    from reverse_rl.experiments.codec import to_dict
+
+    task = {**to_dict(cfg.world), "structure": runs.load_structure(cfg).to_dict()}
     return specs[chosen], policies[chosen], chosen, list(cfg.seed_values), task

@@ -1,17 +1,38 @@
-"""``rrl reproduce``: the paper's Table 1 and Figure 3 beside the published numbers
-(options: :class:`~reverse_rl.experiments.config.ReproduceConfig`)."""
+"""``rrl reproduce``: the paper's Table 1 and Figure 3 beside the published numbers, and
+the studies beyond it (options: :class:`~reverse_rl.experiments.config.ReproduceConfig`).
+Each target is one study of :mod:`reverse_rl.studies`, run by its one executor."""
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 from reverse_rl.errors import UsageError
 from reverse_rl.experiments.config import ReproduceConfig
 
 
+def study_of(cfg: ReproduceConfig) -> Any:
+    """The study that ``rrl reproduce <what>`` runs."""
+    from reverse_rl.studies.table1 import seed_values
+
+    if cfg.what == "irreversible":
+        from reverse_rl.studies.irreversible import Irreversible
+
+        return Irreversible(cfg.preset, seed_values(cfg.seeds or 8), cfg.smoke)
+    if cfg.what == "scaling":
+        from reverse_rl.studies.scaling import SEEDS, Scaling
+
+        policy = None if cfg.policy is None else Path(cfg.policy)
+        return Scaling(cfg.preset, seed_values(cfg.seeds or SEEDS), smoke=cfg.smoke,
+                       policy=policy)  # fmt: skip
+    from reverse_rl.studies.table1 import Table1
+
+    return Table1(cfg.preset, seed_values(cfg.seeds or 8), cfg.smoke, cfg.what)
+
+
 def reproduce_command(cfg: ReproduceConfig, argv: Sequence[str] = ()) -> int:
-    """Check the options, then run the reproduction into ``cfg.folder``."""
+    """Check the options, then run the study into ``cfg.folder``."""
     if cfg.seeds is not None and cfg.seeds < 1:
         raise UsageError(f"--seeds must be at least 1, got {cfg.seeds}")
     if cfg.workers < 1:
@@ -19,42 +40,20 @@ def reproduce_command(cfg: ReproduceConfig, argv: Sequence[str] = ()) -> int:
     out = cfg.folder
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out {out} exists and is not a folder")
-    progress = not cfg.quiet and cfg.progress is not False
     if cfg.policy is not None:
         if cfg.what != "scaling":
             raise UsageError("--policy is an option of rrl reproduce scaling")
         model = Path(cfg.policy) / "models" / "last" / "assembly.msgpack"
         if not model.is_file():
             raise UsageError(f"--policy {cfg.policy}: no assembly policy (looked for {model})")
-    if cfg.what == "irreversible":
-        from reverse_rl.experiments.irreversible import irreversible
-        from reverse_rl.experiments.reproduce import default_cache_dir, seed_values
+    from reverse_rl.studies.execute import Execution, default_cache_dir
+    from reverse_rl.studies.study import run_study
 
-        irreversible(preset=cfg.preset, seeds=seed_values(cfg.seeds or 8), out=out,
-                     smoke=cfg.smoke, force=cfg.force, workers=cfg.workers,
-                     cache_dir=default_cache_dir() if cfg.cache else None,
-                     argv=["rrl", *argv])  # fmt: skip
-        return 0
-    if cfg.what == "scaling":
-        from reverse_rl.experiments.scaling import SEEDS, scaling
-
-        scaling(preset=cfg.preset, seeds=cfg.seeds or SEEDS, out=out, smoke=cfg.smoke,
-                force=cfg.force, workers=cfg.workers, cache=cfg.cache, progress=progress,
-                policy=None if cfg.policy is None else Path(cfg.policy),
-                argv=["rrl", *argv])  # fmt: skip
-        return 0
-    from reverse_rl.experiments.reproduce import reproduce
-
-    reproduce(
-        what=cfg.what,
-        preset=cfg.preset,
-        seeds=cfg.seeds or 8,
-        out=out,
-        smoke=cfg.smoke,
-        force=cfg.force,
-        workers=cfg.workers,
-        cache=cfg.cache,
-        progress=progress,
-        argv=["rrl", *argv],
-    )
-    return 0
+    study = study_of(cfg)  # every job's config resolved and checked before JAX starts
+    how = Execution(
+        workers=cfg.workers, cache_dir=default_cache_dir() if cfg.cache else None,
+        progress=not cfg.quiet and cfg.progress is not False, force=cfg.force,
+        address=cfg.address,
+    )  # fmt: skip
+    meta = run_study(study, out, how, argv=["rrl", *argv])
+    return 1 if meta["failed"] else 0

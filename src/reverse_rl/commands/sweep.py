@@ -1,5 +1,5 @@
 """``rrl sweep``: a grid of training runs on Ray (options:
-:class:`~reverse_rl.experiments.config.SweepConfig`)."""
+:class:`~reverse_rl.experiments.config.SweepConfig`), one study of the study core."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from reverse_rl.experiments.config import SweepConfig
 
 def sweep_command(cfg: SweepConfig, argv: Sequence[str] = ()) -> int:
     """Check the spec and options, then run the sweep; exit code 1 when a cell failed."""
-    from reverse_rl.experiments import sweep
+    from reverse_rl.studies import sweep
 
     if cfg.cpus is not None and cfg.cpus < 1:
         raise UsageError(f"--cpus must be at least 1, got {cfg.cpus}")
@@ -21,8 +21,10 @@ def sweep_command(cfg: SweepConfig, argv: Sequence[str] = ()) -> int:
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out {out} exists and is not a folder")
     spec = sweep.load_spec(cfg.spec)  # every cell checked before Ray or JAX start
-    from reverse_rl.experiments.reproduce import default_cache_dir
+    from reverse_rl.studies.execute import Execution, default_cache_dir
+    from reverse_rl.studies.study import run_study
 
-    cache = default_cache_dir() if cfg.cache else None
-    summary = sweep.run_sweep(spec, out, address=cfg.address, cpus=cfg.cpus, cache_dir=cache)
-    return 1 if summary["failed"] else 0
+    how = Execution(cache_dir=default_cache_dir() if cfg.cache else None,
+                    address=cfg.address or "local", cpus=cfg.cpus)  # fmt: skip
+    meta = run_study(sweep.Sweep(spec), out, how, argv=["rrl", *argv])
+    return 1 if meta["failed"] else 0

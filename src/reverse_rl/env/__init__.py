@@ -8,7 +8,8 @@ shapes) and its ``EnvParams`` (numbers, traced), in the manner of gymnax::
     state, ts = env.step(state, action, params)
 
 ``rules`` is a :class:`~reverse_rl.rulesets.RuleSet` or its name; ``env.rules``
-is always the RuleSet.
+is always the RuleSet. ``from_world(direction, world)`` builds the same pair from one
+:class:`~reverse_rl.world.World` value (a structure or a distribution of them).
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ DIRECTIONS = {"assembly": AssemblyEnv, "disassembly": DisassemblyEnv}
 __all__ = [
     "DIRECTIONS", "PHYSICAL", "REFERENCE", "RULE_SETS", "AssemblyEnv", "AutoReset",
     "AutoResetState", "BrickEnv", "DisassemblyEnv", "EnvParams", "Observation", "RuleSet", "State",
-    "TimeStep", "make", "make_env", "make_params", "rule_set",
+    "TimeStep", "from_world", "make", "make_env", "make_params", "rule_set",
 ]  # fmt: skip
 
 
@@ -71,3 +72,29 @@ def make(
         slip=slip, drag=drag,
     )  # fmt: skip
     return env, params
+
+
+def from_world(
+    direction: str, world: Any, max_bricks: int | None = None, goal_in_obs: bool = False
+) -> tuple[BrickEnv, Any]:
+    """The environment of ``direction`` in a :class:`~reverse_rl.world.World` and its
+    parameters: the structure's :class:`EnvParams`, or for a distribution
+    (``world.structures``) the bank of its structures, one drawn at every reset (the
+    observation then carries the goal). ``max_bricks`` pads to that many bricks."""
+    rules = world.rules or "reference"
+    mask = world.mask or "none"
+    if world.structures is None:
+        return make(
+            direction, world.structure, rules=rules, mask=mask, max_bricks=max_bricks,
+            max_steps=world.max_steps, reward_mode=world.reward_mode, slip=world.slip,
+            drag=world.drag, goal_in_obs=goal_in_obs,
+        )  # fmt: skip
+    from reverse_rl.distributions import parse
+    from reverse_rl.env.bank import make_bank
+
+    dist = parse(world.structures, rules=rules)
+    size = dist.max_bricks if max_bricks is None else max_bricks
+    env = make_env(direction, size, rules=rules, mask=mask, goal_in_obs=True)
+    bank = make_bank(dist.structures, size, world.max_steps, world.reward_mode, world.slip,
+                     world.drag)  # fmt: skip
+    return env, bank

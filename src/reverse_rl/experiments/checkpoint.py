@@ -7,9 +7,13 @@ count and the config hash it belongs to. A policy file
 (``models/{last,best}/<direction>.msgpack``) holds one direction's parameters
 of every seed (leading axis ``[S]``); its ``.json`` names the
 :class:`~reverse_rl.agents.networks.PolicySpec` that rebuilds the network, the
-task and the seeds. Every file is written by an atomic rename, and every load
-checks each leaf's shape and dtype, so a damaged or foreign file is refused in
-one line.
+task and the seeds. Every file is written by an atomic rename, the msgpack
+first and its sidecar after it with the msgpack's sha256
+(:mod:`reverse_rl.experiments.integrity`); every load checks the checksums and
+each leaf's shape and dtype, so a damaged, incomplete or foreign file is
+refused in one line naming it. A checkpoint keeps the one before it as
+``previous.msgpack`` (+ ``previous.json``), so a resume has a complete one to
+start from whatever moment a write was stopped at.
 """
 
 from __future__ import annotations
@@ -28,14 +32,22 @@ import numpy as np
 
 from reverse_rl.agents.networks import PolicySpec
 from reverse_rl.errors import UsageError
-from reverse_rl.experiments.config import RUN_CONTROL, TrainConfig, option_name, to_dict
+from reverse_rl.experiments.codec import option_name, to_dict
+from reverse_rl.experiments.config import RUN_CONTROL, TrainConfig
 from reverse_rl.experiments.driver import Best, initial_best, policies_of
+from reverse_rl.experiments.integrity import (
+    DamagedFile,
+    check_described,
+    read_sealed,
+    seal,
+    sha256,
+)
 from reverse_rl.experiments.provenance import versions
-from reverse_rl.io import atomic_write_bytes, atomic_write_text
+from reverse_rl.io import atomic_copy, atomic_write_bytes, atomic_write_text
 from reverse_rl.structures import Structure
 
-FORMAT = 1
-"""Version of the checkpoint and model file layout."""
+FORMAT = 2
+"""Version of the checkpoint and model file layout (2: sidecars carry checksums)."""
 
 
 def hashed_json(cfg: TrainConfig, structure: Structure) -> str:
@@ -92,30 +104,48 @@ def _restore(template: Any, state: Any, what: str) -> Any:
     )
 
 
-def _read_msgpack(path: Path, what: str) -> Any:
+def _read_msgpack(path: Path, what: str) -> tuple[Any, dict[str, Any]]:
+    """The content of ``path`` and its sidecar, both checked against their checksums."""
     if not path.is_file():
         raise UsageError(f"{what} not found: {path}")
+    sidecar = path.with_suffix(".json")
+    data = path.read_bytes()
+    info = read_sealed(sidecar, f"the description of {what} {path}")
+    check_described(data, path, info, sidecar)
     try:
-        return flax.serialization.msgpack_restore(path.read_bytes())
+        return flax.serialization.msgpack_restore(data), info
     except Exception as exc:  # msgpack raises many unrelated types for a damaged file
         raise UsageError(f"cannot read {what} {path}: {_reason(exc)}") from None
-
-
-def _read_json(path: Path, what: str) -> dict[str, Any]:
-    try:
-        data = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise UsageError(f"{what} not found: {path}") from None
-    except (OSError, ValueError) as exc:
-        raise UsageError(f"cannot read {what} {path}: {_reason(exc)}") from None
-    if not isinstance(data, dict):
-        raise UsageError(f"cannot read {what} {path}: not a JSON object")
-    return data
 
 
 def write_json(path: Path, data: Any) -> None:
     """``data`` as indented JSON, atomically."""
     atomic_write_text(path, json.dumps(data, indent=1) + "\n")
+
+
+def write_pair(path: Path, data: bytes, info: Mapping[str, Any]) -> None:
+    """``data`` to ``path`` and then ``info`` to its sidecar, sealed with ``data``'s sha256."""
+    atomic_write_bytes(path, data)
+    write_json(path.with_suffix(".json"), seal(info, described=data))
+
+
+@dataclasses.dataclass(frozen=True)
+class Found:
+    """A complete checkpoint on disk: its file, content and sidecar."""
+
+    path: Path
+    """``latest.msgpack`` or ``previous.msgpack``."""
+    state: Any
+    """The msgpack's content."""
+    info: dict[str, Any]
+    """The sidecar (``update``, ``metrics``, ...)."""
+    skipped: tuple[str, ...] = ()
+    """Why each newer checkpoint was passed over, one line each."""
+
+    @property
+    def update(self) -> int:
+        """The updates it holds."""
+        return int(self.state["meta"]["update"])
 
 
 @dataclasses.dataclass(frozen=True)
@@ -128,11 +158,20 @@ class Checkpoint:
     """:func:`config_hash` of the run."""
     hashed: str
     """The JSON the hash was made from, to name what differs from a checkpoint."""
+    metrics: Path | None = None
+    """The run's ``metrics.csv``, whose bytes so far each save records (size and sha256)."""
 
     @classmethod
-    def of(cls, path: Path, cfg: TrainConfig, structure: Structure) -> Checkpoint:
+    def of(
+        cls, path: Path, cfg: TrainConfig, structure: Structure, metrics: Path | None = None
+    ) -> Checkpoint:
         """The checkpoint at ``path`` of the run ``cfg`` (resolved) on ``structure``."""
-        return cls(path, config_hash(cfg, structure), hashed_json(cfg, structure))
+        return cls(path, config_hash(cfg, structure), hashed_json(cfg, structure), metrics)
+
+    @property
+    def previous(self) -> Path:
+        """``previous.msgpack``: the checkpoint before the latest, kept as a fallback."""
+        return self.path.with_name("previous.msgpack")
 
     @property
     def sidecar(self) -> Path:
@@ -148,43 +187,93 @@ class Checkpoint:
             "config": self.hashed,
         }
         state = {"runner": _state_dict(runner), "best": _state_dict(best), "meta": meta}
-        atomic_write_bytes(self.path, flax.serialization.msgpack_serialize(state))
-        write_json(
-            self.sidecar,
-            {
-                "format": FORMAT,
-                "update": updates,
-                "seeds": list(seeds),
-                "config_hash": self.config_hash,
-                "versions": versions(),
-            },
-        )
+        data = flax.serialization.msgpack_serialize(state)
+        info = {
+            "format": FORMAT,
+            "update": updates,
+            "seeds": list(seeds),
+            "config_hash": self.config_hash,
+            "versions": versions(),
+        }
+        if self.metrics is not None:
+            info["metrics"] = metrics_record(self.metrics)
+        # The latest complete checkpoint becomes the previous one before it is replaced,
+        # so that one complete pair is on disk at every moment of the write.
+        if _complete(self.path):  # not when none is yet, or a stopped write left it half
+            atomic_copy(self.path, self.previous)
+            atomic_copy(self.sidecar, self.previous.with_suffix(".json"))
+        write_pair(self.path, data, info)
 
-    def load(self, trainer: Any, keys: jax.Array) -> tuple[Any, Best, int]:
-        """The runner, best policies and update count saved for ``trainer`` and seed ``keys``;
-        :class:`UsageError` if the checkpoint is missing, damaged or from another config."""
-        num_updates = int(trainer.config.num_updates)
-        state = _read_msgpack(self.path, "checkpoint")
+    def _verified(self, path: Path) -> Found:
+        """The checkpoint in ``path``, its checksums and run information checked."""
+        state, info = _read_msgpack(path, "checkpoint")
         try:
             meta = state["meta"]
             updates, saved_hash = int(meta["update"]), str(meta["config_hash"])
         except (TypeError, KeyError, ValueError):
-            raise UsageError(f"cannot read checkpoint {self.path}: no run information") from None
+            raise UsageError(f"cannot read checkpoint {path}: no run information") from None
+        if "update" in info and int(info["update"]) != updates:
+            raise DamagedFile(f"{path.with_suffix('.json')} is damaged: it names another update")
         if saved_hash != self.config_hash:
             raise UsageError(
-                f"checkpoint {self.path} is from another config: "
+                f"checkpoint {path} is from another config: "
                 f"{_difference(str(meta.get('config', '{}')), self.hashed)}"
             )
+        return Found(path, state, info)
+
+    def find(self, fallback: bool = False) -> Found:
+        """The checkpoint to continue from: ``path``, or with ``fallback``, where it is
+        damaged or incomplete, ``previous.msgpack``; :class:`UsageError` naming the
+        file (both files) when none is usable."""
+        try:
+            return self._verified(self.path)
+        except DamagedFile as exc:
+            if not fallback or not self.previous.is_file():
+                raise
+            problem = str(exc)
+        except UsageError as exc:
+            if not fallback or not self.previous.is_file() or "another config" in str(exc):
+                raise
+            problem = str(exc)
+        try:
+            found = self._verified(self.previous)
+        except UsageError as exc:
+            raise UsageError(f"{problem}; and {exc}") from None
+        return dataclasses.replace(found, skipped=(problem,))
+
+    def load(
+        self, trainer: Any, keys: jax.Array, found: Found | None = None
+    ) -> tuple[Any, Best, int]:
+        """The runner, best policies and update count saved for ``trainer`` and seed ``keys``
+        (from ``found``, else from ``path``); :class:`UsageError` if the checkpoint is
+        missing, damaged or from another config."""
+        num_updates = int(trainer.config.num_updates)
+        found = found if found is not None else self.find()
+        updates, path, state = found.update, found.path, found.state
         if not 0 <= updates <= num_updates:
-            raise UsageError(
-                f"checkpoint {self.path} has {updates} updates; the run has {num_updates}"
-            )
+            raise UsageError(f"checkpoint {path} has {updates} updates; the run has {num_updates}")
         # Templates by tracing alone: loading never pays for initializing parameters.
         template = jax.eval_shape(trainer.init, keys)
         best_template = jax.eval_shape(lambda r: initial_best(trainer, r), template)
-        runner = _restore(template, state.get("runner"), f"checkpoint {self.path}")
-        best = _restore(best_template, state.get("best"), f"checkpoint {self.path}")
+        runner = _restore(template, state.get("runner"), f"checkpoint {path}")
+        best = _restore(best_template, state.get("best"), f"checkpoint {path}")
         return runner, best, updates
+
+
+def _complete(path: Path) -> bool:
+    """Whether ``path`` and its sidecar are on disk and agree with their checksums."""
+    try:
+        sidecar = path.with_suffix(".json")
+        check_described(path.read_bytes(), path, read_sealed(sidecar, "checkpoint"), sidecar)
+    except (OSError, UsageError):
+        return False
+    return True
+
+
+def metrics_record(path: Path) -> dict[str, Any]:
+    """What a checkpoint records of ``metrics.csv`` as it stands: its size and sha256."""
+    data = path.read_bytes() if path.is_file() else b""
+    return {"bytes": len(data), "sha256": sha256(data)}
 
 
 def _difference(saved: str, current: str) -> str:
@@ -235,10 +324,8 @@ def save_policies(
             **meta,
             **(extra or {}).get(d, {}),
         }
-        atomic_write_bytes(
-            folder / f"{d}.msgpack", flax.serialization.msgpack_serialize(_state_dict(p))
-        )
-        write_json(folder / f"{d}.json", info)
+        data = flax.serialization.msgpack_serialize(_state_dict(p))
+        write_pair(folder / f"{d}.msgpack", data, info)
 
 
 def save_models(
@@ -267,7 +354,7 @@ def save_models(
 def policy_info(path: str | Path) -> dict[str, Any]:
     """The sidecar of a saved policy ``<direction>.msgpack``: its spec, task and seeds."""
     path = Path(path)
-    info = _read_json(path.with_suffix(".json"), "policy description")
+    info = read_sealed(path.with_suffix(".json"), "policy description")
     for key in ("direction", "spec", "seeds", "structure", "rules", "mask"):
         if key not in info:
             raise UsageError(f"policy description {path.with_suffix('.json')} lacks {key!r}")
@@ -300,5 +387,6 @@ def load_policy(path: str | Path) -> tuple[PolicySpec, Any, dict[str, Any]]:
     one = jax.eval_shape(lambda k: init_params(network, k, spec.feature_size), jax.random.key(0))
     seeds = len(info["seeds"])
     template = jax.tree.map(lambda s: jax.ShapeDtypeStruct((seeds, *s.shape), s.dtype), one)
-    params = _restore(template, _read_msgpack(path, "policy"), f"policy {path}")
+    state, _ = _read_msgpack(path, "policy")
+    params = _restore(template, state, f"policy {path}")
     return spec, params, info

@@ -3,45 +3,50 @@
 Each class is the single source of truth of one command: tyro turns its fields,
 their types and the docstring under each field into the command's options (see
 :mod:`reverse_rl.cli`), and ``rrl train`` saves its resolved :class:`TrainConfig`
-beside the run. A field ``X | None = None`` means "decided elsewhere" (by the
-preset, the saved run or the structure); :func:`resolve` fills those in. Nothing
-here imports JAX, so a command line is checked before anything compiles.
+beside the run. A run's config nests its values: the :class:`~reverse_rl.world.World`
+(whose options carry no prefix: ``--structure``, ``--slip``), the PPO config
+(``--ppo.*``) and Reverse RL's settings (``--rrl.*``).
+:func:`~reverse_rl.experiments.resolve.train_config` makes the one resolved value of a
+run from the options given. Nothing here imports JAX,
+so a command line is checked before anything compiles.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import json
-import math
-import re
-import types
-import typing
-from collections.abc import Mapping
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Literal
 
-from tyro.conf import Positional, arg
+from tyro.conf import OmitArgPrefixes, Positional, arg
 
-from reverse_rl.agents.config import PPOConfig
-from reverse_rl.errors import UsageError
-from reverse_rl.experiments import presets
-from reverse_rl.structures import PRESETS as STRUCTURE_PRESETS
-from reverse_rl.structures import default_max_steps, load
+from reverse_rl.agents.config import PPOConfig, RRLSettings
+from reverse_rl.world import Mask, Rules, World
+
+__all__ = [
+    "RUN_CONTROL",
+    "Algo",
+    "Direction",
+    "EvaluateConfig",
+    "Mask",
+    "PlayConfig",
+    "Preset",
+    "RenderConfig",
+    "ReproduceConfig",
+    "Rules",
+    "StructureConfig",
+    "SweepConfig",
+    "Target",
+    "TrainConfig",
+]
 
 Algo = Literal["ppo", "rrl"]
 Direction = Literal["assembly", "disassembly"]
 Preset = Literal["paper", "fast"]
-Rules = Literal["reference", "physical"]
-Mask = Literal["none", "brick", "feasible"]
-Head = Literal["factorized", "joint", "autoregressive", "brick", "brick-conditioned"]
-Reversal = Literal["corrected", "reference"]
-AssemblyUpdate = Literal["ppo", "awr", "bc"]
-AssemblyHead = Literal["joint", "autoregressive", "factorized", "brick-conditioned"]
-SideChannel = Literal["every_step", "removals"]
-RewardMode = Literal["per_step", "completion"]
+"""The names of :data:`reverse_rl.experiments.presets.PRESETS`."""
 Target = Literal["all", "table1", "figure3", "updates", "irreversible", "scaling"]
-# The names above are the options' choices; tests/test_config.py checks that they are
-# exactly the names that the environment, the learners and the presets accept.
+"""The studies of ``rrl reproduce`` (:data:`reverse_rl.studies.STUDIES`)."""
+# tests/test_config.py checks that these are exactly the names that the environment, the
+# presets and the studies accept.
 
 StructureSpec = Annotated[str, arg(metavar="STRUCTURE")]
 OutputFile = Annotated[str | None, arg(aliases=("-o",), metavar="OUT")]
@@ -51,67 +56,27 @@ OutputFile = Annotated[str | None, arg(aliases=("-o",), metavar="OUT")]
 class TrainConfig:
     """Train PPO (on one direction) or Reverse RL on a structure, every seed side by side,
     into a run folder: config.json, metrics.csv, checkpoints, models and evaluation.csv.
-    Options not given take the preset's values (the --ppo.* defaults shown are PPOConfig's,
-    the paper preset's); the reversal, heads and assembly update of Reverse RL follow the
-    preset too. Interrupt with Ctrl-C (a checkpoint is written; exit 130) and continue
-    with --resume."""
+    Options not given take the preset's values (the --ppo.* and --rrl.* defaults shown are
+    PPOConfig's and RRLSettings' own; the preset decides the budget, heads, assembly update
+    and the rest for the world). Shortcuts: --head and --total-timesteps for --ppo.head and
+    --ppo.total-timesteps; --reversal, --assembly-update, --assembly-head, --side-channel,
+    --finetune, --[no-]finetune-reversed and --[no-]repairs for the --rrl.* options.
+    Interrupt with Ctrl-C (a checkpoint is written; exit 130) and continue with --resume."""
 
-    structure: StructureSpec = "5"
-    """Target structure: a preset name (5, 10, 25) or a .json/.toml file."""
-    structures: Annotated[str | None, arg(metavar="DISTRIBUTION")] = None
-    """Train on a structure distribution instead, one structure drawn at every reset:
-    random:MIN-MAX (generated), a comma-separated list of presets and files, or a folder
-    of .json/.toml files. The fast preset then uses the entity network (any size)."""
+    world: Annotated[World, OmitArgPrefixes] = dataclasses.field(default_factory=World)
+    """The world the learners act in (structure, rules, effects, mask, time limit)."""
     direction: Direction = "assembly"
     """Task PPO learns (algo ppo; Reverse RL always learns both)."""
     algo: Algo = "ppo"
     """ppo: PPO on the direction; rrl: Reverse RL (disassembly, reversed into assembly)."""
     preset: Preset = "paper"
-    """Hyper-parameters and environment settings: paper (the reference's) or fast."""
-    rules: Rules | None = None
-    """Rule set of the environment; the preset's when not given."""
-    mask: Mask | None = None
-    """Action mask of the environment; the preset's when not given."""
-    head: Head | None = None
-    """Action head of the policy (same as --ppo.head); the preset's when not given."""
-    total_timesteps: int | None = None
-    """Environment steps per seed (same as --ppo.total-timesteps); the preset's when not given."""
-    reversal: Reversal = "corrected"
-    """Reverse RL's reversal: corrected, or reference (the published one, an ablation)."""
-    assembly_update: AssemblyUpdate | None = None
-    """How Reverse RL trains assembly: ppo (the paper's), awr or bc; the preset's if not given."""
-    assembly_head: AssemblyHead | None = None
-    """Reverse RL's assembly head: joint, autoregressive, brick-conditioned (the chain with
-    positions per brick, for large structures) or factorized (the paper's three branches);
-    the preset's if not given."""
-    side_channel: SideChannel = "every_step"
-    """Reference reversal only: what the side channel sent, every_step (the published runs)
-    or removals (the committed simulator source)."""
-    reward_mode: RewardMode = "per_step"
-    """per_step: 0.1 per successful step (the reference's); completion: all on the last step."""
-    finetune: int = 0
-    """Reverse RL only: after its updates, the assembly learner acts in the assembly world
-    for this many env steps (whole rollouts) with PPO on its own rollouts; counted in the
-    run's steps. 0: no fine-tuning."""
-    finetune_reversed: bool = True
-    """With --finetune: follow each fine-tuning update by one on the last reversed
-    disassembly rollout (the reversed data as an auxiliary loss)."""
-    repairs: bool | None = None
-    """Reverse RL, corrected reversal: also learn every kept reversed placement slipped
-    and its repair (b, b, 0), as the assembly world's slip would make them; on where
-    --slip is above 0 unless --no-repairs."""
-    slip: float = 0.0
-    """Chance (0..1) that a placement which would be correct lands one position off; with
-    it, assembly can also take a brick off again with the action (b, b, 0). 0: no slips."""
-    drag: float = 0.0
-    """Chance (0..1) that pulling out a brick that others rest on takes it off with all of
-    them (disassembly); 0: such a brick cannot be pulled."""
+    """Hyper-parameters and environment settings: paper (SB3 PPO defaults, no mask, the
+    paper's budgets and protocol) or fast (16 envs, feasible mask, joint head, small
+    budgets); see reverse_rl.experiments.presets."""
     seeds: int = 8
     """Number of seeds, trained side by side (vmapped)."""
     seed0: int = 100
     """Seed base: the seeds are seed0, 2 seed0, 3 seed0, ... (100, 200, ... like the reference)."""
-    max_steps: int | None = None
-    """Decisions per episode before truncation; 50 up to 5 bricks, else 1000, if not given."""
     out: Annotated[str | None, arg(metavar="FOLDER")] = None
     """Run folder; runs/<algo>-<direction>-<structure>-<preset> when not given."""
     checkpoint_every: int = 10
@@ -138,7 +103,11 @@ class TrainConfig:
     """W&B mode of --wandb: offline writes <run>/wandb without a network (upload later with
     wandb sync); online sends as it goes."""
     ppo: PPOConfig | None = None
-    """PPO hyper-parameters; the preset's, with every --ppo.* option given laid over them."""
+    """PPO hyper-parameters of every learner; the preset's, with every --ppo.* option given
+    laid over them."""
+    rrl: RRLSettings | None = None
+    """Reverse RL's settings (algo rrl only); the preset's for the reversal, with every
+    --rrl.* option given laid over them."""
 
     @property
     def seed_values(self) -> tuple[int, ...]:
@@ -146,15 +115,23 @@ class TrainConfig:
         return tuple(self.seed0 * (i + 1) for i in range(self.seeds))
 
     @property
+    def trained_on(self) -> Direction:
+        """The environment its learner acts in: Reverse RL's is disassembly."""
+        return "disassembly" if self.algo == "rrl" else self.direction
+
+    @property
+    def evaluated_on(self) -> tuple[Direction, ...]:
+        """The directions of its policies: both for Reverse RL."""
+        return ("disassembly", "assembly") if self.algo == "rrl" else (self.direction,)
+
+    @property
     def run_dir(self) -> Path:
         """The run folder (``out``, or the default name)."""
+        import re
+
         if self.out is not None:
             return Path(self.out)
-        name = (
-            Path(self.structure).stem if self.structure not in STRUCTURE_PRESETS else self.structure
-        )
-        if self.structures is not None:
-            name = re.sub(r"[^A-Za-z0-9._-]+", "_", Path(self.structures.rstrip("/")).name)
+        name = re.sub(r"[^A-Za-z0-9._-]+", "_", self.world.name)
         task = self.algo if self.algo == "rrl" else f"{self.algo}-{self.direction}"
         return Path("runs") / f"{task}-{name}-{self.preset}"
 
@@ -193,7 +170,9 @@ class EvaluateConfig:
     seed: int | None = None
     """Evaluate only the policy of this training seed."""
     out: Annotated[str | None, arg(metavar="CSV")] = None
-    """Also write the table to this CSV file."""
+    """Also write the table to this CSV file (a new one, unless --force)."""
+    force: bool = False
+    """Replace the --out file where it exists."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -222,6 +201,9 @@ class ReproduceConfig:
     """Replace experiments on disk that were made with other settings."""
     workers: int = 2
     """Worker processes, one core each."""
+    address: str | None = None
+    """Run the programs as Ray tasks on the cluster there (as ray.init(address=...) takes
+    it; local: a local Ray) instead of on the local worker processes."""
     cache: bool = True
     """Keep compiled programs on disk between runs."""
     progress: bool | None = None
@@ -318,287 +300,3 @@ class StructureConfig:
     """Seed of --random; 0 when not given."""
     rules: Rules = "reference"
     """Rules to validate the structure under."""
-
-
-# --------------------------------------------------------------------------------------------
-# Resolution: presets, shortcuts and checks
-# --------------------------------------------------------------------------------------------
-
-
-def option_name(dotted: str) -> str:
-    """The option of a field path: ``ppo.learning_rate`` -> ``--ppo.learning-rate``."""
-    return "--" + dotted.replace("_", "-")
-
-
-def _choices(annotation: Any) -> tuple[Any, ...]:
-    return typing.get_args(annotation)
-
-
-def _check_choice(name: str, value: Any, allowed: tuple[Any, ...]) -> None:
-    if value is not None and value not in allowed:
-        raise UsageError(
-            f"{option_name(name)}: invalid choice {value!r} "
-            f"(choose from {', '.join(map(str, allowed))})"
-        )
-
-
-def _ppo_option(message: str) -> str:
-    """``--ppo.<field>: message`` for a PPOConfig.validate message naming its field."""
-    names = [f.name for f in dataclasses.fields(PPOConfig)]
-    # The subject of the message first: "minibatch_size ... must divide num_envs * ...".
-    named = [n for n in names if message.startswith(n)] or [
-        n for n in names if f" {n} " in f" {message} "
-    ]
-    if named:
-        return f"{option_name('ppo.' + named[0])}: {message}"
-    return f"ppo options: {message}"
-
-
-def _check_fields(cfg: TrainConfig) -> None:
-    """The checks of :func:`resolve` that need nothing loaded: choices, counts, flags."""
-    for name, annotation in (
-        ("direction", Direction), ("algo", Algo), ("preset", Preset), ("rules", Rules),
-        ("mask", Mask), ("head", Head), ("reversal", Reversal),
-        ("assembly_update", AssemblyUpdate), ("assembly_head", AssemblyHead),
-        ("side_channel", SideChannel), ("reward_mode", RewardMode),
-    ):  # fmt: skip
-        _check_choice(name, getattr(cfg, name), _choices(annotation))
-    for name in ("seeds", "seed0", "checkpoint_every", "max_steps", "total_timesteps"):
-        value = getattr(cfg, name)
-        if value is not None and value < 1:
-            raise UsageError(f"{option_name(name)}: must be at least 1, got {value}")
-    if cfg.force and cfg.resume:
-        raise UsageError("--force and --resume exclude each other")
-    if cfg.finetune < 0:
-        raise UsageError(f"--finetune: must be 0 (none) or positive, got {cfg.finetune}")
-    if cfg.finetune and cfg.algo != "rrl":
-        raise UsageError("--finetune: fine-tunes Reverse RL's assembly learner; needs --algo rrl")
-    if cfg.finetune and cfg.reversal != "corrected":
-        raise UsageError("--finetune: needs the corrected reversal (--reversal corrected)")
-    if cfg.finetune and cfg.structures is not None:
-        raise UsageError("--finetune: fine-tunes in one structure's world; not with --structures")
-    if cfg.repairs and cfg.algo != "rrl":
-        raise UsageError("--repairs: adds repairs to Reverse RL's reversal; needs --algo rrl")
-    if cfg.repairs and cfg.reversal != "corrected":
-        raise UsageError("--repairs: needs the corrected reversal (--reversal corrected)")
-    check_chances(cfg)
-
-
-def check_chances(cfg: Any) -> None:
-    """``--slip`` and ``--drag`` of a config, where given, are chances: in [0, 1]."""
-    for name in ("slip", "drag"):
-        value = getattr(cfg, name)
-        if value is not None and not 0.0 <= value <= 1.0:  # also refuses nan
-            raise UsageError(f"{option_name(name)}: must be a chance between 0 and 1, got {value}")
-
-
-def _shortcuts(cfg: TrainConfig) -> dict[str, Any]:
-    """The PPOConfig fields that ``head`` and ``total_timesteps`` set, where given."""
-    given = {"head": cfg.head, "total_timesteps": cfg.total_timesteps}
-    return {k: v for k, v in given.items() if v is not None}
-
-
-def _preset_ppo(cfg: TrainConfig) -> PPOConfig:
-    """The preset's PPOConfig for the structure (or distribution), algo and direction of
-    ``cfg``."""
-    if cfg.structures is not None:
-        try:
-            return presets.distribution_ppo_config(cfg.preset, cfg.algo)
-        except ValueError as exc:
-            raise UsageError(f"--structures: {exc}") from None
-    structure = load(cfg.structure, rules=cfg.rules or presets.env_settings(cfg.preset)["rules"])
-    ppo = presets.ppo_config(cfg.preset, structure.n_bricks, cfg.algo, cfg.direction,
-                             slips=cfg.slip > 0)  # fmt: skip
-    if cfg.slip or cfg.drag:
-        # A random world: one greedy episode no longer says all about a policy.
-        episodes = max(ppo.eval_episodes, presets.RANDOM_WORLD_EVAL_EPISODES)
-        ppo = dataclasses.replace(ppo, eval_episodes=episodes)
-    return ppo
-
-
-def resolve(cfg: TrainConfig, ppo_overrides: Mapping[str, Any] | None = None) -> TrainConfig:
-    """``cfg`` with every field decided, checked: the run it describes.
-
-    The PPO config is ``cfg.ppo`` or, when None, the preset's for this
-    structure, algo and direction, with ``head`` and ``total_timesteps`` (the
-    shortcuts) applied; then ``ppo_overrides`` (PPOConfig fields by name, as
-    :func:`to_dict` writes them). A shortcut given beside ``cfg.ppo`` must agree
-    with it. Rules, mask and episode limit default to the preset's and the
-    reference's. Raises :class:`UsageError` (or ``StructureError``) in one line
-    naming the option. Resolving a resolved config changes nothing.
-    """
-    _check_fields(cfg)
-    env_defaults = presets.env_settings(cfg.preset)
-    rules = cfg.rules if cfg.rules is not None else env_defaults["rules"]
-    mask = cfg.mask if cfg.mask is not None else env_defaults["mask"]
-    structure = load(cfg.structure, rules=rules)
-    if cfg.ppo is None:
-        ppo = dataclasses.replace(_preset_ppo(cfg), **_shortcuts(cfg))
-    else:
-        ppo = cfg.ppo
-        for name, value in _shortcuts(cfg).items():
-            if getattr(ppo, name) != value:
-                raise UsageError(
-                    f"{option_name(name)} {value} and {option_name('ppo.' + name)} "
-                    f"{getattr(ppo, name)} disagree; give one of them"
-                )
-    ppo = from_dict(PPOConfig, dict(ppo_overrides or {}), base=ppo, prefix="ppo.")
-    try:
-        ppo.validate()
-    except ValueError as exc:
-        raise UsageError(_ppo_option(str(exc))) from None
-    steps: int | None = cfg.max_steps
-    if steps is None:
-        steps = default_max_steps(structure.n_bricks)
-    if cfg.structures is not None:
-        _check_distribution(cfg, ppo, rules)
-        steps = cfg.max_steps  # None: each structure of the distribution keeps its own limit
-    repairs = cfg.repairs
-    if repairs is None:
-        repairs = cfg.algo == "rrl" and cfg.reversal == "corrected" and cfg.slip > 0
-    return dataclasses.replace(
-        cfg,
-        repairs=repairs,
-        rules=typing.cast(Rules, rules),  # a preset's, or checked above
-        mask=typing.cast(Mask, mask),
-        head=typing.cast(Head, ppo.head),  # PPOConfig.validate checked it
-        total_timesteps=ppo.total_timesteps,
-        max_steps=steps,
-        out=str(cfg.run_dir),
-        ppo=ppo,
-    )
-
-
-def _check_distribution(cfg: TrainConfig, ppo: PPOConfig, rules: str) -> None:
-    """The checks of a run on a structure distribution: its structures load and validate,
-    and its learners can read any of them (an entity network, the corrected reversal)."""
-    from reverse_rl.distributions import parse
-
-    parse(cfg.structures or "", rules=rules)
-    if ppo.network == "mlp":
-        raise UsageError(
-            "--structures: the mlp network is built for one size; use --ppo.network entity"
-        )
-    if cfg.algo == "rrl" and cfg.reversal != "corrected":
-        raise UsageError("--structures: needs the corrected reversal (--reversal corrected)")
-
-
-def command_line_base(given: TrainConfig) -> TrainConfig:
-    """What ``rrl train``'s command line is laid over, from the options ``given`` (over
-    the defaults): the run being resumed (with ``--resume``, when it saved a config),
-    else the preset's config for the structure, algo and direction; either with the
-    shortcuts ``--head`` and ``--total-timesteps`` applied to its ``ppo``. Options not
-    given keep the base's values; ``--ppo.*`` options given override its ``ppo``."""
-    _check_fields(given)
-    base, ppo = given, None
-    if given.resume:
-        saved = saved_config(given.run_dir)
-        if saved is not None:
-            # A resumed run keeps its own config; options given again must agree with it
-            # (the checkpoint's config hash decides), run-control options may change.
-            base = dataclasses.replace(saved, force=False, resume=False, progress=None)
-            ppo = saved.ppo
-    ppo = dataclasses.replace(ppo or _preset_ppo(base), **_shortcuts(given))
-    return dataclasses.replace(base, ppo=ppo, head=None, total_timesteps=None)
-
-
-def saved_config(run_dir: str | Path) -> TrainConfig | None:
-    """The config saved in a run folder's ``config.json``; None if there is none."""
-    path = Path(run_dir) / "config.json"
-    if not path.is_file():
-        return None
-    try:
-        data = json.loads(path.read_text())
-        return from_dict(TrainConfig, data["config"])
-    except (OSError, ValueError, KeyError, TypeError, UsageError) as exc:
-        text = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        raise UsageError(f"cannot read {path}: {text}") from None
-
-
-# --------------------------------------------------------------------------------------------
-# JSON
-# --------------------------------------------------------------------------------------------
-
-
-def to_dict(config: Any) -> dict[str, Any]:
-    """A config as plain JSON data: nested configs as dicts, tuples as lists."""
-    out: dict[str, Any] = {}
-    for f in dataclasses.fields(config):
-        value = getattr(config, f.name)
-        if dataclasses.is_dataclass(value) and not isinstance(value, type):
-            value = to_dict(value)
-        elif isinstance(value, tuple):
-            value = list(value)
-        elif isinstance(value, float) and not math.isfinite(value):
-            value = str(value)  # JSON has no inf or nan; from_dict reads them back
-        out[f.name] = value
-    return out
-
-
-def from_dict(cls: type, data: Mapping[str, Any], base: Any = None, prefix: str = "") -> Any:
-    """A ``cls`` from :func:`to_dict`-shaped data, every value type-checked.
-
-    Keys missing from ``data`` keep ``base``'s values (or the defaults when
-    ``base`` is None). A wrong key or value raises :class:`UsageError` naming
-    the option.
-    """
-    if not isinstance(data, Mapping):
-        where = option_name(prefix.rstrip(".")) if prefix else "config"
-        raise UsageError(f"{where}: expected a table of options, got {data!r}")
-    hints = typing.get_type_hints(cls)
-    unknown = sorted(set(data) - {f.name for f in dataclasses.fields(cls)})
-    if unknown:
-        raise UsageError(f"unknown option {option_name(prefix + unknown[0])}")
-    values: dict[str, Any] = {}
-    for f in dataclasses.fields(cls):
-        if f.name in data:
-            values[f.name] = _value(hints[f.name], data[f.name], prefix + f.name, base)
-        elif base is not None:
-            values[f.name] = getattr(base, f.name)
-        elif f.default is not dataclasses.MISSING:
-            values[f.name] = f.default
-        elif f.default_factory is not dataclasses.MISSING:
-            values[f.name] = f.default_factory()
-        else:
-            raise UsageError(f"{option_name(prefix + f.name)}: a value is required")
-    return cls(**values)
-
-
-_EXPECTED = {bool: "true or false", int: "an integer", float: "a number", str: "a string"}
-
-
-def _value(annotation: Any, value: Any, dotted: str, base: Any) -> Any:
-    """``value`` as the type ``annotation``, or :class:`UsageError` naming the option."""
-    where = option_name(dotted)
-    args = typing.get_args(annotation)
-    if typing.get_origin(annotation) in (typing.Union, types.UnionType):
-        if value is None and type(None) in args:
-            return None
-        (annotation,) = [a for a in args if a is not type(None)]
-        args = typing.get_args(annotation)
-    if value is None:
-        raise UsageError(f"{where}: a value is required, got null")
-    if dataclasses.is_dataclass(annotation):
-        inner = getattr(base, dotted.rsplit(".", 1)[-1]) if base is not None else None
-        return from_dict(annotation, value, inner, dotted + ".")  # type: ignore[arg-type]
-    if typing.get_origin(annotation) is Literal:
-        if value not in args:
-            raise UsageError(
-                f"{where}: invalid choice {value!r} (choose from {', '.join(map(str, args))})"
-            )
-        return value
-    if typing.get_origin(annotation) is tuple:
-        ok = isinstance(value, list | tuple) and all(
-            isinstance(v, int) and not isinstance(v, bool) for v in value
-        )
-        fixed = args[-1] is not Ellipsis
-        if not ok or (len(value) != len(args) if fixed else len(value) < 1):
-            raise UsageError(f"{where}: expected a list of integers, got {value!r}")
-        return tuple(value)
-    if annotation is float and value in ("inf", "-inf", "nan"):
-        return float(value)
-    if annotation is float and isinstance(value, int) and not isinstance(value, bool):
-        return float(value)
-    if not isinstance(value, annotation) or (annotation is int and isinstance(value, bool)):
-        raise UsageError(f"{where}: expected {_EXPECTED[annotation]}, got {value!r}")
-    return value

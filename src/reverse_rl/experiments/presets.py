@@ -1,4 +1,9 @@
-"""Named training presets: the paper's setup, and a fast one for everyday work.
+"""Named training presets, as data: one :class:`Preset` value each, in :data:`PRESETS`.
+
+A preset says what a run trains with when its options do not: the environment's rule
+set and mask, the PPO hyper-parameters, the step budgets and Reverse RL's learners.
+Where that depends on the world (the structure's size, slips, a distribution), the rule
+is one function of the :class:`~reverse_rl.world.World`, stated once here.
 
 ``paper`` is the reference's training exactly (see ``reference/README.md``):
 Stable-Baselines3 PPO defaults, which are :class:`PPOConfig`'s defaults, no
@@ -12,12 +17,11 @@ feasible-action mask and an autoregressive head.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable, Mapping
 from typing import Any
 
-from reverse_rl.agents.config import PPOConfig, RRLConfig
-
-PRESETS = ("paper", "fast")
-"""Preset names, the first the default."""
+from reverse_rl.agents.config import PPOConfig, RRLSettings
+from reverse_rl.world import World
 
 PAPER_BUDGETS = {("ppo", 5): 100_000, ("ppo", None): 250_000, ("rrl", None): 50_000}
 """The paper's environment steps per run: direct PPO 100k on 5 bricks and 250k on
@@ -29,18 +33,16 @@ details 1 and 2): gym_unity reported a cut episode as done, so SB3 1.6.2 never
 bootstrapped it, and the ``EvalCallback`` evaluated on the training environment every
 1000 steps, resetting it under the learner."""
 
-FAST: dict[str, Any] = {
+FAST_FIELDS: dict[str, Any] = {
     "num_envs": 16,
     "num_steps": 128,
     "minibatch_size": 512,
     "update_epochs": 4,
     "learning_rate": 1e-3,
     "head": "joint",
-    "mask": "feasible",
-    "rules": "reference",
 }
-"""The ``fast`` preset: :class:`PPOConfig` fields plus the environment's ``mask`` and
-``rules``; fields not named keep PPOConfig's defaults. Tuned on 10-brick assembly (8
+"""The ``fast`` preset's :class:`PPOConfig` fields (its environment: the reference rules
+and the feasible mask); fields not named keep PPOConfig's defaults. Tuned on 10-brick assembly (8
 seeds): the joint head over feasible actions solved every seed by 55k steps, where the
 factorized head (whose per-branch masks still allow infeasible triples) solved none by
 50k and the autoregressive head was as good but 40% slower."""
@@ -79,7 +81,7 @@ def fast_rrl_budget(bricks: int) -> int:
 def fast_head(bricks: int) -> str:
     """The fast preset's action head for a structure of ``bricks`` bricks (see
     :data:`FAST_JOINT_MAX_BRICKS`)."""
-    return FAST["head"] if bricks <= FAST_JOINT_MAX_BRICKS else "brick-conditioned"
+    return FAST_FIELDS["head"] if bricks <= FAST_JOINT_MAX_BRICKS else "brick-conditioned"
 
 
 FAST_SLIP_RRL_STEPS_PER_BRICK = 2_000
@@ -128,108 +130,119 @@ FAST_DISTRIBUTION_BUDGETS = {"ppo": 1_000_000, "rrl": 60_000}
 CPU and build 99-100% of unseen 15- to 40-brick structures under either rule set; at
 100k they built as many (docs/results/zero_shot.md)."""
 
-_ENV_KEYS = ("mask", "rules")
+PUBLISHED_RRL = RRLSettings(
+    reversal="reference", assembly_update="ppo", disassembly_head="factorized",
+    assembly_head="factorized",
+)  # fmt: skip
+"""Reverse RL as published (``--rrl.reversal reference``), under every preset: the paper's
+PPO update and three-branch heads."""
 
 
-def _check(preset: str) -> None:
-    if preset not in PRESETS:
-        raise ValueError(f"unknown preset {preset!r}; choose one of {', '.join(PRESETS)}")
+@dataclasses.dataclass(frozen=True)
+class Preset:
+    """What a run trains with where its options do not say: one value per preset."""
+
+    name: str
+    """Its name on the command line."""
+    summary: str
+    """One line for ``rrl train --help``."""
+    rules: str
+    """The environment's rule set."""
+    mask: str
+    """The environment's action mask."""
+    ppo: Callable[[World, str], PPOConfig]
+    """``ppo(world, algo)``: the PPO config of ``algo`` (``ppo`` or ``rrl``) in ``world``
+    (resolved), budget included."""
+    rrl: Callable[[PPOConfig], RRLSettings]
+    """``rrl(ppo)``: the corrected Reverse RL's learners, given the preset's PPO config."""
+    pad: Callable[[int], int] = lambda bricks: bricks
+    """``pad(bricks)``: the size a structure's programs are padded to, so that runs on
+    structures of several sizes can share one compiled program."""
+
+    def ppo_config(self, world: World, algo: str = "ppo") -> PPOConfig:
+        """The PPO config of ``algo`` in ``world``; a random world (slips, drag) is evaluated
+        on at least :data:`RANDOM_WORLD_EVAL_EPISODES` episodes per seed."""
+        if algo not in ("ppo", "rrl"):
+            raise ValueError(f"unknown algo {algo!r}; choose ppo or rrl")
+        ppo = self.ppo(world, algo)
+        if world.random:
+            episodes = max(ppo.eval_episodes, RANDOM_WORLD_EVAL_EPISODES)
+            ppo = dataclasses.replace(ppo, eval_episodes=episodes)
+        return ppo
+
+    def rrl_settings(self, reversal: str, ppo: PPOConfig) -> RRLSettings:
+        """Reverse RL's settings for ``reversal``: the preset's corrected learners, or the
+        published ones (:data:`PUBLISHED_RRL`)."""
+        return PUBLISHED_RRL if reversal == "reference" else self.rrl(ppo)
 
 
-def ppo_config(
-    preset: str, bricks: int, algo: str = "ppo", direction: str = "assembly",
-    slips: bool = False,
-) -> PPOConfig:  # fmt: skip
-    """The PPO hyper-parameters of ``preset`` for a structure of ``bricks`` bricks.
+def _bricks(world: World) -> int:
+    return world.load().n_bricks
 
-    ``algo`` (``ppo`` or ``rrl``) and ``direction`` select the step budget of the paper
-    preset; the fast preset's budget depends on ``algo`` (Reverse RL's grows with
-    ``bricks``, :func:`fast_rrl_budget`) and its head on ``bricks`` (:func:`fast_head`).
-    In a world with slips (``slips``) the fast preset uses the entity network
-    (:data:`FAST_SLIP`) for both algorithms and gives Reverse RL
-    :func:`fast_slip_rrl_budget`.
-    """
-    _check(preset)
-    if algo not in ("ppo", "rrl"):
-        raise ValueError(f"unknown algo {algo!r}; choose ppo or rrl")
-    if direction not in ("assembly", "disassembly"):
-        raise ValueError(f"unknown direction {direction!r}; choose assembly or disassembly")
-    if preset == "fast":
-        fields = {k: v for k, v in FAST.items() if k not in _ENV_KEYS}
-        fields["head"] = fast_head(bricks)
-        budget = fast_rrl_budget(bricks) if algo == "rrl" else FAST_BUDGETS[algo]
-        if slips:
-            fields.update(FAST_SLIP)
-            budget = fast_slip_rrl_budget(bricks) if algo == "rrl" else budget
-        return PPOConfig(**fields, total_timesteps=budget)
+
+def _paper_ppo(world: World, algo: str) -> PPOConfig:
+    if world.structures is not None:
+        raise ValueError("a structure distribution trains with the fast preset (--preset fast)")
+    bricks = _bricks(world)
     budget = PAPER_BUDGETS.get((algo, bricks), PAPER_BUDGETS[(algo, None)])
     return dataclasses.replace(PPOConfig(), total_timesteps=budget, **PAPER_PROTOCOL)
 
 
-def distribution_ppo_config(preset: str, algo: str = "rrl") -> PPOConfig:
-    """The PPO hyper-parameters of ``preset`` for training on a structure distribution:
-    the fast preset's with :data:`FAST_DISTRIBUTION`. Only the fast preset has them (the
-    paper trained one structure per run)."""
-    _check(preset)
-    if preset != "fast":
-        raise ValueError("a structure distribution trains with the fast preset (--preset fast)")
-    if algo not in FAST_DISTRIBUTION_BUDGETS:
-        raise ValueError(f"unknown algo {algo!r}; choose ppo or rrl")
-    fields = {k: v for k, v in FAST.items() if k not in _ENV_KEYS}
-    fields.update(FAST_DISTRIBUTION)
-    return PPOConfig(**fields, total_timesteps=FAST_DISTRIBUTION_BUDGETS[algo])
+def _fast_ppo(world: World, algo: str) -> PPOConfig:
+    if world.structures is not None:
+        fields = {**FAST_FIELDS, **FAST_DISTRIBUTION}
+        return PPOConfig(**fields, total_timesteps=FAST_DISTRIBUTION_BUDGETS[algo])
+    bricks = _bricks(world)
+    fields = {**FAST_FIELDS, "head": fast_head(bricks)}
+    budget = fast_rrl_budget(bricks) if algo == "rrl" else FAST_BUDGETS[algo]
+    if world.slip > 0:
+        fields.update(FAST_SLIP)
+        budget = fast_slip_rrl_budget(bricks) if algo == "rrl" else budget
+    return PPOConfig(**fields, total_timesteps=budget)
 
 
-def env_settings(preset: str) -> dict[str, str]:
-    """The environment settings of ``preset``: ``{"rules": ..., "mask": ...}``."""
-    _check(preset)
-    if preset == "fast":
-        return {k: FAST[k] for k in _ENV_KEYS}
-    return {"mask": "none", "rules": "reference"}
+PAPER = Preset(
+    name="paper",
+    summary="the reference's training: SB3 PPO defaults, no mask, the paper's budgets and protocol",
+    rules="reference",
+    mask="none",
+    ppo=_paper_ppo,
+    rrl=lambda ppo: RRLSettings(
+        assembly_update="awr", disassembly_head="factorized", assembly_head="joint"
+    ),
+)
+"""The paper's setup. Its corrected Reverse RL trains assembly by advantage-weighted
+regression (every weighted reversed action is a correct placement) with a joint head over
+``(brick, target, position)``: a state often has several correct placements, and three
+independent branches fitted to them pick each branch's favourite, which can be no correct
+placement at all (the factorized head solved 4 of 8 seeds on 10 bricks, the joint head 8
+of 8, at 50k steps). Each structure keeps its own size (its observation and action space
+are exactly the reference's)."""
+
+FAST = Preset(
+    name="fast",
+    summary="quick: 16 envs, feasible mask, joint head, small budgets",
+    rules="reference",
+    mask="feasible",
+    ppo=_fast_ppo,
+    rrl=lambda ppo: RRLSettings(
+        assembly_update="awr",
+        disassembly_head="brick",
+        assembly_head=ppo.head,  # type: ignore[arg-type]  # a joint or autoregressive head
+    ),
+    pad=lambda bricks: max(bricks, 10),
+)
+"""The fast setup (:data:`FAST_FIELDS`). It masks infeasible actions, so padding bricks
+are never chosen and 5- and 10-brick runs share one compiled program at size 10; its
+corrected Reverse RL's assembly learner uses the PPO head and its disassembly learner the
+brick head."""
+
+PRESETS: Mapping[str, Preset] = {p.name: p for p in (PAPER, FAST)}
+"""The presets by name, the first the default."""
 
 
-def padded_bricks(preset: str, bricks: int) -> int:
-    """``max_bricks`` of a structure under ``preset``.
-
-    The paper preset keeps each structure's own size (its observation and action
-    space are exactly the reference's). The fast preset masks infeasible actions,
-    so padding bricks are never chosen and 5- and 10-brick runs can share one
-    compiled program at size 10."""
-    _check(preset)
-    return max(bricks, 10) if preset == "fast" else bricks
-
-
-def rrl_config(
-    preset: str,
-    reversal: str,
-    ppo: PPOConfig,
-    assembly_update: str | None = None,
-    assembly_head: str | None = None,
-    side_channel: str = "every_step",
-) -> RRLConfig:
-    """Reverse RL settings of ``preset`` with ``ppo`` as both learners' PPO config.
-
-    The corrected method trains assembly by advantage-weighted regression (every
-    weighted reversed action is a correct placement) with a joint head over
-    ``(brick, target, position)``: a state often has several correct placements, and
-    three independent branches fitted to them pick each branch's favourite, which can
-    be no correct placement at all (the factorized head solved 4 of 8 seeds on 10
-    bricks, the joint head 8 of 8, at 50k steps). The published variant
-    (``reversal="reference"``) keeps the paper's PPO update and three-branch heads.
-    ``assembly_update`` and ``assembly_head`` replace the preset's choices where given:
-    the corrected reversal with ``ppo`` and ``factorized`` is the paper's Algorithm 1
-    with correct data."""
-    _check(preset)
-    if reversal == "reference":
-        return RRLConfig(ppo=ppo, reversal="reference", assembly_update=assembly_update or "ppo",
-                         disassembly_head="factorized",
-                         assembly_head=assembly_head or "factorized",
-                         side_channel=side_channel)  # fmt: skip
-    fast = preset == "fast"
-    return RRLConfig(
-        ppo=ppo,
-        reversal=reversal,
-        assembly_update=assembly_update or "awr",
-        disassembly_head="brick" if fast else "factorized",
-        assembly_head=assembly_head or (ppo.head if fast else "joint"),
-    )
+def preset(name: str) -> Preset:
+    """The preset of ``name``; ``ValueError`` naming the choices for another name."""
+    if name not in PRESETS:
+        raise ValueError(f"unknown preset {name!r}; choose one of {', '.join(PRESETS)}")
+    return PRESETS[name]

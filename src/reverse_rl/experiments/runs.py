@@ -23,7 +23,6 @@ then continues with ``resume`` and ends exactly as an uninterrupted one.
 from __future__ import annotations
 
 import contextlib
-import shutil
 import signal
 import sys
 import threading
@@ -34,17 +33,20 @@ from typing import Any
 
 import numpy as np
 
-from reverse_rl.errors import UsageError
 from reverse_rl.evaluation import EpisodeStats
-from reverse_rl.experiments import driver
+from reverse_rl.experiments import driver, run_folder
 from reverse_rl.experiments import logging as run_logging
 from reverse_rl.experiments.checkpoint import Checkpoint, save_models, write_json
-from reverse_rl.experiments.config import TrainConfig, resolve, to_dict
+from reverse_rl.experiments.codec import to_dict
+from reverse_rl.experiments.config import TrainConfig
 from reverse_rl.experiments.driver import policies_of
 from reverse_rl.experiments.evaluate import evaluation_rows, write_evaluation_csv
 from reverse_rl.experiments.factory import build_trainer
+from reverse_rl.experiments.integrity import seal
 from reverse_rl.experiments.provenance import invocation, machine, versions
-from reverse_rl.structures import Structure, load, validate
+from reverse_rl.experiments.resolve import resolve
+from reverse_rl.experiments.run_folder import RUN_OUTPUTS
+from reverse_rl.structures import Structure, validate
 
 __all__ = [  # a run from Python: its config, its trainer, its checkpoint and policies
     "EXIT_INTERRUPTED",
@@ -66,25 +68,17 @@ EXIT_NONFINITE = 3
 EXIT_INTERRUPTED = 130
 """Exit code of a run stopped by SIGINT or SIGTERM (after a checkpoint)."""
 
-RUN_OUTPUTS = (
-    "config.json",
-    "metrics.csv",
-    "evaluation.csv",
-    "checkpoints",
-    "models",
-    "tensorboard",
-)
-"""What a run writes in its folder (and ``force`` removes)."""
-
 
 def load_structure(cfg: TrainConfig) -> Structure:
     """The run's structure, validated under its rules (``cfg`` resolved)."""
-    return load(cfg.structure, rules=cfg.rules or "reference")
+    return cfg.world.load()
 
 
 def _checkpoint(cfg: TrainConfig, path: Path | None = None) -> Checkpoint:
-    where = path if path is not None else cfg.run_dir / "checkpoints" / "latest.msgpack"
-    return Checkpoint.of(where, cfg, load_structure(cfg))
+    if path is not None:
+        return Checkpoint.of(path, cfg, load_structure(cfg))
+    where, metrics = cfg.run_dir / "checkpoints" / "latest.msgpack", cfg.run_dir / "metrics.csv"
+    return Checkpoint.of(where, cfg, load_structure(cfg), metrics)
 
 
 def load_checkpoint(
@@ -100,28 +94,6 @@ def load_checkpoint(
 # --------------------------------------------------------------------------------------------
 # The run folder
 # --------------------------------------------------------------------------------------------
-
-
-def _prepare_folder(run: Path, cfg: TrainConfig) -> None:
-    if run.exists() and not run.is_dir():
-        raise UsageError(f"--out: {run} is a file, not a folder")
-    if cfg.resume:
-        if not (run / "checkpoints" / "latest.msgpack").is_file():
-            raise UsageError(f"nothing to resume in {run}: no checkpoints/latest.msgpack")
-        return
-    if run.is_dir() and any(run.iterdir()):
-        if not cfg.force:
-            raise UsageError(
-                f"run folder {run} exists and is not empty; "
-                "use --force to replace it or --resume to continue it"
-            )
-        for name in RUN_OUTPUTS:
-            target = run / name
-            if target.is_dir():
-                shutil.rmtree(target)
-            elif target.exists():
-                target.unlink()
-    run.mkdir(parents=True, exist_ok=True)
 
 
 @contextlib.contextmanager
@@ -162,7 +134,7 @@ def _first_nonfinite(metrics: Mapping[str, np.ndarray], count: int) -> tuple[int
 
     Losses are the ``losses/*`` metrics (prefixed ones too); explained variance
     is a diagnostic that is NaN by definition when the value targets are constant. A run
-    in phases (``charts/finetuning``, see :mod:`reverse_rl.agents.finetune`) reports a loss
+    in phases (``charts/finetuning``, see :mod:`reverse_rl.agents.rrl.finetune`) reports a loss
     that its phase does not compute as NaN in every seed; that is not a failure.
     """
     phased = "charts/finetuning" in metrics
@@ -197,9 +169,12 @@ def train(cfg: TrainConfig, command: Sequence[str] | None = None) -> int:
     the command line recorded in ``config.json`` (``sys.argv`` when None).
     """
     started = time.perf_counter()
-    cfg = resolve(cfg)
+    if cfg.ppo is None or cfg.world.rules is None:
+        raise ValueError("runs.train needs a resolved config (resolve.train_config)")
     structure = load_structure(cfg)
-    for warning in validate(structure.parent, structure.position, rules=cfg.rules or "reference"):
+    for warning in validate(
+        structure.parent, structure.position, rules=cfg.world.rules or "reference"
+    ):
         print(f"rrl train: warning: {warning}", file=sys.stderr)
     run = cfg.run_dir
     if cfg.tensorboard:
@@ -207,7 +182,23 @@ def train(cfg: TrainConfig, command: Sequence[str] | None = None) -> int:
     if cfg.wandb:
         run_logging.wandb_module()
     trainer = build_trainer(cfg)  # cheap (nothing compiles) and may refuse: before --force deletes
-    _prepare_folder(run, cfg)
+    try:
+        with run_folder.opened(run, cfg.resume, cfg.force):
+            return _train(cfg, trainer, structure, command, started)
+    except KeyboardInterrupt:  # a second interrupt: at once, wherever it landed
+        again = f"continue with: rrl train --resume --out {run}"
+        if not (run / "checkpoints").is_dir():
+            again = "no checkpoint was written yet"
+        print(f"rrl train: stopped at once; {again}", file=sys.stderr)
+        return EXIT_INTERRUPTED
+
+
+def _train(
+    cfg: TrainConfig, trainer: Any, structure: Structure, command: Sequence[str] | None,
+    started: float,
+) -> int:  # fmt: skip
+    """:func:`train` in its run folder, the folder locked and ready."""
+    run = cfg.run_dir
     seeds = cfg.seed_values
     checkpoint = _checkpoint(cfg)
     num_updates = int(trainer.config.num_updates)
@@ -215,18 +206,21 @@ def train(cfg: TrainConfig, command: Sequence[str] | None = None) -> int:
 
     with _stop_on_signals() as stop:
         if cfg.resume:
-            runner, best, done = checkpoint.load(trainer, keys)
+            found = run_folder.resume_point(run, checkpoint)
+            runner, best, done = checkpoint.load(trainer, keys, found)
         else:
             write_json(
                 run / "config.json",
-                {
-                    "config": to_dict(cfg),
-                    "config_hash": checkpoint.config_hash,
-                    "structure": structure.to_dict(),
-                    **invocation(command),
-                    "versions": versions(),
-                    "machine": machine(),
-                },
+                seal(
+                    {
+                        "config": to_dict(cfg),
+                        "config_hash": checkpoint.config_hash,
+                        "structure": structure.to_dict(),
+                        **invocation(command),
+                        "versions": versions(),
+                        "machine": machine(),
+                    }
+                ),
             )
             runner = trainer.init(keys)
             best, done = driver.initial_best(trainer, runner), 0
@@ -235,13 +229,8 @@ def train(cfg: TrainConfig, command: Sequence[str] | None = None) -> int:
         specs = trainer.policy_specs()
         model_meta = {
             "seeds": list(seeds),
-            "structures": cfg.structures,
+            **to_dict(cfg.world),
             "structure": structure.to_dict(),
-            "rules": cfg.rules,
-            "mask": cfg.mask,
-            "max_steps": cfg.max_steps,
-            "slip": cfg.slip,
-            "drag": cfg.drag,
             "algo": cfg.algo,
             "preset": cfg.preset,
             "config_hash": checkpoint.config_hash,
@@ -313,7 +302,7 @@ def _progress(cfg: TrainConfig, total: int) -> run_logging.Progress:
     assert cfg.ppo is not None  # resolved
     steps = cfg.ppo.num_envs * cfg.ppo.num_steps * cfg.seeds
     quiet = cfg.quiet or cfg.progress is False
-    what = cfg.structures if cfg.structures is not None else cfg.structure
+    what = cfg.world.structures if cfg.world.structures is not None else cfg.world.structure
     return run_logging.Progress(f"{cfg.algo} {what}", total, steps, quiet=quiet)
 
 

@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from reverse_rl.experiments.stats import bricks_short, stratified_bootstrap_ci
+from reverse_rl.studies.stats import bricks_short, stratified_bootstrap_ci
 
 PAPER_TABLE_KEYS = ("method", "trained_on", "evaluated_on", "bricks")
 """What a row of the paper's Table 1 is keyed by."""

@@ -3,7 +3,7 @@
 Random structures of 5, 10, 25, 50 and 100 bricks (3 of each, from
 :func:`~reverse_rl.structures.random_structure`), each trained by the preset's corrected
 Reverse RL (budget and head by size, see :mod:`~reverse_rl.experiments.presets`) for
-every seed. Each structure is one experiment of :mod:`~reverse_rl.experiments.reproduce`
+every seed. Each structure is one job of the study core (:mod:`~reverse_rl.studies.execute`:
 (its own folder under ``OUT/runs/``, reused when finished, never overwritten without
 ``--force``), so an interrupted run resumes with the structures not yet done.
 
@@ -20,32 +20,29 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from reverse_rl.experiments.config import (
-    Preset,
-)
-from reverse_rl.experiments.experiment import Experiment, seed_values
-from reverse_rl.experiments.figures import EVAL_EVERY, first_success_steps, read_metrics
+from reverse_rl.experiments import presets
+from reverse_rl.experiments.config import Preset
 from reverse_rl.experiments.logging import csv_text, six_digits
-from reverse_rl.experiments.reproduce import default_cache_dir, run_experiments, versions
-from reverse_rl.experiments.tables import learner_columns, learner_name, read_episodes
+from reverse_rl.experiments.resolve import study_config
 from reverse_rl.io import atomic_write_text
 from reverse_rl.structures import dumps, load, random_structure
+from reverse_rl.studies.figures import EVAL_EVERY, first_success_steps
+from reverse_rl.studies.job import Job, smoke
+from reverse_rl.studies.store import folder, read_episodes, read_metrics
+from reverse_rl.studies.tables import learner_columns, learner_name
 
 __all__ = [
     "SEEDS",
     "SIZES",
     "SMOKE_SIZES",
     "STRUCTURES",
-    "ScalingExperiment",
-    "scaling",
-    "scaling_experiments",
+    "Scaling",
     "scaling_rows",
     "structure_file",
     "zero_shot_rows",
@@ -67,34 +64,6 @@ RUN_COLUMNS = ("bricks", "structure", "seed", "steps", "first_success_step",
 """Columns of ``scaling_runs.csv``: one row per run (structure and seed)."""
 
 
-@dataclasses.dataclass(frozen=True)
-class ScalingExperiment(Experiment):
-    """Corrected Reverse RL on one random structure, every seed: an :class:`Experiment`
-    whose structure is a file written beside the results."""
-
-    index: int = 1
-    """Which random structure of its size: ``random_structure(bricks, seed=index)``."""
-    structure: str = ""
-    """Path of the structure's JSON file (:func:`structure_file`)."""
-
-    @property
-    def name(self) -> str:
-        """Folder name, e.g. ``scaling-100-2``."""
-        return f"scaling-{self.bricks}-{self.index}"
-
-    @property
-    def structure_spec(self) -> str:
-        """The structure's file, not a preset's name."""
-        return self.structure
-
-    def settings(self) -> dict[str, Any]:
-        """:meth:`Experiment.settings` with the structure's connections, so that another
-        structure under the same name is never taken for a finished one."""
-        structure = load(self.structure)
-        return {**super().settings(), "goal": [list(map(int, structure.parent)),
-                                               list(map(int, structure.position))]}  # fmt: skip
-
-
 def structure_file(out: Path, bricks: int, index: int) -> Path:
     """``OUT/structures/random-N-k.json``: random structure ``k`` of ``N`` bricks, written
     (atomically) if it is not there yet."""
@@ -107,24 +76,51 @@ def structure_file(out: Path, bricks: int, index: int) -> Path:
     return path
 
 
-def scaling_experiments(
-    out: Path,
-    preset: Preset = "fast",
-    seeds: Sequence[int] = (100, 200, 300, 400),
-    sizes: Sequence[int] = SIZES,
-    structures: int = STRUCTURES,
-    smoke: bool = False,
-) -> list[ScalingExperiment]:
-    """One experiment per random structure (``structures`` of each size), structure files
-    written under ``out``."""
-    experiments = []
-    for n in sizes:
-        for k in range(1, structures + 1):
-            path = str(structure_file(out, n, k))
-            exp = ScalingExperiment("rrl", "corrected", str(n), preset, tuple(seeds), smoke,
-                                    index=k, structure=path)  # fmt: skip
-            experiments.append(exp)
-    return experiments
+@dataclasses.dataclass(frozen=True)
+class Scaling:
+    """Corrected Reverse RL on :data:`STRUCTURES` random structures of each size; with
+    ``policy`` (a goal-conditioned run folder) also its zero-shot success on the same
+    structures (:func:`zero_shot_rows`). ``smoke`` runs :data:`SMOKE_SIZES`, one structure
+    each, with tiny budgets: it exercises the pipeline, its numbers mean nothing."""
+
+    preset: Preset = "fast"
+    seeds: tuple[int, ...] = (100, 200, 300, 400)
+    sizes: tuple[int, ...] = SIZES
+    structures: int = STRUCTURES
+    smoke: bool = False
+    policy: Path | None = None
+    name: str = "scaling"
+
+    def jobs(self, out: Path) -> list[Job]:
+        """One job per random structure, its file written under ``out``."""
+        sizes, structures = (SMOKE_SIZES, 1) if self.smoke else (self.sizes, self.structures)
+        jobs = []
+        for n in sizes:
+            for k in range(1, structures + 1):
+                path = str(structure_file(out, n, k))
+                config = study_config(path, "rrl", self.preset, self.seeds)
+                if self.smoke:
+                    config = smoke(config)
+                pad = presets.preset(self.preset).pad(n)
+                labels = (("bricks", str(n)), ("index", str(k)))
+                jobs.append(Job(f"scaling-{n}-{k}", config, max_bricks=pad, labels=labels))
+        return jobs
+
+    def report(
+        self, jobs: Sequence[Job], out: Path, meta: dict[str, Any], log: Callable[[str], None]
+    ) -> None:
+        zero_shot = zero_shot_rows(jobs, Path(self.policy)) if self.policy is not None else []
+        rows = scaling_rows(jobs, out, zero_shot)
+        runs = run_rows(jobs, out)
+        sizes = SMOKE_SIZES if self.smoke else self.sizes
+        meta = {"preset": self.preset, "sizes": list(sizes), "structures": self.structures,
+                "seeds": list(self.seeds), "smoke": self.smoke,
+                "zero_shot_policy": None if self.policy is None else str(self.policy),
+                **meta}  # fmt: skip
+        write_table(rows, runs, out, meta, zero_shot)
+        paths = scaling_figure(runs, out, zero_shot)
+        log(markdown(rows))
+        log("figure: " + ", ".join(str(p) for p in paths))
 
 
 # --------------------------------------------------------------------------------------------
@@ -132,12 +128,12 @@ def scaling_experiments(
 # --------------------------------------------------------------------------------------------
 
 
-def _wall(exp: Experiment, out: Path) -> float:
-    summary = json.loads((out / "runs" / exp.name / "summary.json").read_text())
+def _wall(job: Job, out: Path) -> float:
+    summary = json.loads((folder(out, job.name) / "summary.json").read_text())
     return float(summary["wall_seconds_of_group"])
 
 
-def run_rows(experiments: Sequence[ScalingExperiment], out: Path) -> list[dict[str, Any]]:
+def run_rows(experiments: Sequence[Job], out: Path) -> list[dict[str, Any]]:
     """Every run of ``experiments`` on disk: :data:`RUN_COLUMNS`.
 
     ``first_success_step`` is the first deterministic assembly evaluation (one every
@@ -151,13 +147,13 @@ def run_rows(experiments: Sequence[ScalingExperiment], out: Path) -> list[dict[s
     the budget has to cover the settling, not the first success."""
     rows = []
     for exp in experiments:
-        m = read_metrics(exp, out)
+        m = read_metrics(out, exp.name)
         steps = m["charts/global_step"][0]
         batch, updates = int(steps[0]), len(steps)
         success = m["assembly/eval/success_rate"] > 0.5
         firsts = first_success_steps(success, batch, EVAL_EVERY)
-        final = read_episodes(exp, out)["assembly"]
-        built = final[:, :, 2].mean(axis=1) == 1.0
+        final = read_episodes(out, exp.name, "assembly")
+        built = final["success"].mean(axis=1) == 1.0
         # From each update on, is every later evaluation (the final one too) a success?
         stays = np.flip(np.cumprod(np.flip(success, axis=1), axis=1), axis=1).astype(bool)
         stays &= built[:, None]
@@ -169,11 +165,12 @@ def run_rows(experiments: Sequence[ScalingExperiment], out: Path) -> list[dict[s
                 batch * updates if built[s] else None)  # fmt: skip
             seconds = None if first is None else per_update * -(-first // batch)
             rows.append({
-                "bricks": int(exp.bricks), "structure": exp.index, "seed": seed,
+                "bricks": int(exp.label("bricks")), "structure": int(exp.label("index")),
+                "seed": seed,
                 "steps": batch * updates, "first_success_step": first,
                 "first_success_seconds": seconds, "stable_step": stable,
-                "final_success_rate": float(final[s, :, 2].mean()),
-                "final_return": float(final[s, :, 0].mean()),
+                "final_success_rate": float(final["success"][s].mean()),
+                "final_return": float(final["return_normalized"][s].mean()),
             })  # fmt: skip
     return rows
 
@@ -190,7 +187,7 @@ def _mean(values: Sequence[float]) -> float | None:
 
 
 def scaling_rows(
-    experiments: Sequence[ScalingExperiment], out: Path,
+    experiments: Sequence[Job], out: Path,
     zero_shot: Sequence[dict[str, Any]] = (),
 ) -> list[dict[str, Any]]:  # fmt: skip
     """One row per size: the learner (update, head, mask, preset), the budget, runs
@@ -199,15 +196,14 @@ def scaling_rows(
     structures (None without)."""
     runs = run_rows(experiments, out)
     rows = []
-    for n in sorted({int(e.bricks) for e in experiments}):
-        exps = [e for e in experiments if int(e.bricks) == n]
-        settings = exps[0].settings()
+    for n in sorted({int(e.label("bricks")) for e in experiments}):
+        exps = [e for e in experiments if int(e.label("bricks")) == n]
         mine = [r for r in runs if r["bricks"] == n]
         firsts = [r["first_success_step"] for r in mine if r["first_success_step"] is not None]
         seconds = [r["first_success_seconds"] for r in mine if r["first_success_step"] is not None]
         row = {
             "method": "rrl", "reversal": "corrected",
-            **learner_columns(settings), "preset": exps[0].preset,
+            **learner_columns(exps[0]), "preset": exps[0].config.preset,
             "bricks": n, "structures": len(exps), "seeds": len(exps[0].seeds),
             "runs": len(mine), "steps": mine[0]["steps"],
             "solved_at_end": sum(r["final_success_rate"] == 1.0 for r in mine),
@@ -230,17 +226,19 @@ ZERO_SHOT_RUN_COLUMNS = ("bricks", "structure", "policy_seed", "episodes", "succ
 
 
 def zero_shot_rows(
-    experiments: Sequence[ScalingExperiment], policy: Path, episodes: int = 1
+    experiments: Sequence[Job], policy: Path, episodes: int = 1
 ) -> list[dict[str, Any]]:
     """The assembly policy of the goal-conditioned run ``policy`` (``rrl train
     --structures ...``), every seed of it, greedily on each experiment's structure, under
     the rules and mask it was trained with: :data:`ZERO_SHOT_RUN_COLUMNS`."""
     from reverse_rl.experiments.evaluate import zero_shot
 
-    rows = zero_shot(policy, [e.structure for e in experiments], episodes=episodes)
-    by_name = {load(e.structure).name: e for e in experiments}
+    files = [e.config.world.structure for e in experiments]
+    rows = zero_shot(policy, files, episodes=episodes)
+    by_name = {load(f).name: e for f, e in zip(files, experiments, strict=True)}
     return [
-        {"bricks": int(by_name[r["structure"]].bricks), "structure": by_name[r["structure"]].index,
+        {"bricks": int(by_name[r["structure"]].label("bricks")),
+         "structure": int(by_name[r["structure"]].label("index")),
          "policy_seed": int(r["seed"]), "episodes": int(r["episodes"]),
          "success_rate": float(r["success_rate"]),
          "return_normalized": float(r["return_normalized"])}
@@ -332,7 +330,7 @@ def scaling_figure(
     goal-conditioned policy's success on the same structures."""
     from matplotlib.ticker import NullLocator
 
-    from reverse_rl.experiments.figures import _figure, _save
+    from reverse_rl.studies.figures import _figure, _save
 
     fig, axes = _figure(3 if zero_shot else 2)
     sizes = sorted({r["bricks"] for r in runs})
@@ -378,60 +376,3 @@ def scaling_figure(
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7, loc="lower left")
     return _save(fig, out / "scaling")
-
-
-# --------------------------------------------------------------------------------------------
-# The command
-# --------------------------------------------------------------------------------------------
-
-
-def scaling(
-    preset: Preset = "fast",
-    seeds: int = SEEDS,
-    out: Path = Path("results/fast"),
-    sizes: Sequence[int] = SIZES,
-    structures: int = STRUCTURES,
-    smoke: bool = False,
-    force: bool = False,
-    workers: int = 2,
-    cache: bool = True,
-    progress: bool = False,
-    policy: Path | None = None,
-    argv: Sequence[str] = (),
-    log: Callable[[str], None] = print,
-) -> dict[str, Any]:
-    """Run (or reuse) every structure's experiment, then write the table and the figure;
-    with ``policy`` (a goal-conditioned run folder) also its zero-shot success on the same
-    structures (:func:`zero_shot_rows`).
-
-    ``smoke`` runs :data:`SMOKE_SIZES`, one structure each, with tiny budgets: it
-    exercises the pipeline, its numbers mean nothing."""
-    if smoke:
-        sizes, structures = SMOKE_SIZES, 1
-    start = time.perf_counter()
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    experiments = scaling_experiments(out, preset, seed_values(seeds),
-                                      sizes, structures, smoke)  # fmt: skip
-    summary = run_experiments(
-        experiments, out, force=force, workers=workers,
-        cache_dir=default_cache_dir() if cache else None, progress=progress, log=log,
-    )  # fmt: skip
-    zero_shot = zero_shot_rows(experiments, Path(policy)) if policy is not None else []
-    rows = scaling_rows(experiments, out, zero_shot)
-    runs = run_rows(experiments, out)
-    meta = {
-        "preset": preset, "sizes": list(sizes), "structures": structures,
-        "seeds": list(seed_values(seeds)), "smoke": smoke,
-        "command": " ".join(["rrl", *list(argv)[1:]]) if argv else "",
-        "zero_shot_policy": None if policy is None else str(policy),
-        "versions": versions(), **summary,
-        "wall_seconds": round(time.perf_counter() - start, 3),
-    }  # fmt: skip
-    write_table(rows, runs, out, meta, zero_shot)
-    paths = scaling_figure(runs, out, zero_shot)
-    log(markdown(rows))
-    log("figure: " + ", ".join(str(p) for p in paths))
-    log(f"done in {time.perf_counter() - start:.1f} s ({summary['programs']} program(s) "
-        f"trained, {summary['reused']} experiment(s) reused); results in {out}")  # fmt: skip
-    return meta

@@ -6,7 +6,6 @@ reference's shipped curves; nothing is recomputed here.
 
 from __future__ import annotations
 
-import csv
 import io
 from collections.abc import Sequence
 from pathlib import Path
@@ -14,12 +13,12 @@ from typing import Any
 
 import numpy as np
 
-from reverse_rl.experiments import presets
-from reverse_rl.experiments.experiment import Experiment
 from reverse_rl.experiments.logging import csv_text
-from reverse_rl.experiments.reference import reference_curves
-from reverse_rl.experiments.stats import iqm_band, stratified_bootstrap_ci
 from reverse_rl.io import atomic_write_bytes, atomic_write_text
+from reverse_rl.studies.job import Job
+from reverse_rl.studies.reference import reference_curves
+from reverse_rl.studies.stats import iqm_band, stratified_bootstrap_ci
+from reverse_rl.studies.store import read_metrics
 
 EVAL_EVERY = 1000
 """The reference evaluated every 1000 environment steps."""
@@ -37,31 +36,11 @@ LABEL = {
 """Colour and legend of each kind of experiment (see :func:`variant`)."""
 
 
-def variant(exp: Experiment) -> str:
-    """``ppo``, ``corrected`` (the preset's corrected RRL), ``algorithm1`` (corrected
-    with the paper's update and head), ``reference``, or the experiment's name for any
-    other assembly learner."""
-    if exp.method == "ppo":
-        return "ppo"
-    if not exp.update and not exp.head:
-        return exp.reversal
-    return "algorithm1" if (exp.update, exp.head) == ("ppo", "factorized") else exp.name
-
-
-def read_metrics(exp: Experiment, out: Path) -> dict[str, np.ndarray]:
-    """``metrics.csv`` of one experiment as arrays ``[seeds, updates]`` by name."""
-    with (out / "runs" / exp.name / "metrics.csv").open(newline="") as f:
-        rows = list(csv.DictReader(f))
-    seeds = sorted({int(r["seed"]) for r in rows})
-    updates = 1 + max(int(r["update"]) for r in rows)
-    names = [k for k in rows[0] if k not in ("seed", "update")]
-    arrays = {k: np.full((len(seeds), updates), np.nan) for k in names}
-    index = {s: i for i, s in enumerate(seeds)}
-    for r in rows:
-        i, u = index[int(r["seed"])], int(r["update"])
-        for k in names:
-            arrays[k][i, u] = float(r[k]) if r[k] not in ("", "nan") else np.nan
-    return arrays
+def variant(job: Job) -> str:
+    """The kind of a Table 1 job, as its study labels it: ``ppo``, ``corrected`` (the
+    preset's corrected RRL), ``algorithm1`` (corrected with the paper's update and head),
+    ``reference``, or its name for any other assembly learner."""
+    return job.label("variant", job.name)
 
 
 BAND_NOTE = "lines: IQM over seeds; bands: 95% bootstrap interval of the IQM, clipped to {}"
@@ -125,7 +104,7 @@ def _figure(ncols: int, nrows: int = 1) -> tuple[Any, Any]:
     return fig, axes
 
 
-def figure3(experiments: Sequence[Experiment], out: Path) -> list[Path]:
+def figure3(jobs: Sequence[Job], out: Path) -> list[Path]:
     """The paper's Figure 3: training progress of direct PPO on assembly (rollout return,
     normalized) and of RRL's disassembly (rollout episode length, where disassembly
     learning shows: the normalized return reaches 1 early in every variant, while the
@@ -134,10 +113,10 @@ def figure3(experiments: Sequence[Experiment], out: Path) -> list[Path]:
     fig, axes = _figure(2, 2)
     refs = {m: reference_curves("train", m) for m in ("return_normalized", "episode_length")}
     # The disassembly learner is the same in every corrected variant: show the preset's.
-    by: dict[tuple[str, str, str], Experiment] = {
-        (e.method, e.reversal, e.bricks): e
-        for e in experiments
-        if variant(e) in VARIANT and variant(e) != "algorithm1"
+    by: dict[tuple[str, str, str], Job] = {
+        (j.config.algo, j.config.rrl.reversal if j.config.rrl else "", j.label("bricks")): j
+        for j in jobs
+        if variant(j) in VARIANT and variant(j) != "algorithm1"
     }
     panels = [
         (0, 0, "assembly", "5", [("ppo", "")]),
@@ -150,11 +129,11 @@ def figure3(experiments: Sequence[Experiment], out: Path) -> list[Path]:
         length = task == "disassembly"
         rules = "reference"
         for i, (method, reversal) in enumerate(variants):
-            exp = by.get((method, reversal, bricks))
-            if exp is None:
+            job = by.get((method, reversal, bricks))
+            if job is None:
                 continue
-            rules = presets.env_settings(exp.preset)["rules"]
-            m = read_metrics(exp, out)
+            rules = str(job.config.world.rules)
+            m = read_metrics(out, job.name)
             prefix = "" if method == "ppo" else "disassembly/"
             y = m[f"{prefix}rollout/{'ep_length_mean' if length else 'ep_return_mean'}"]
             x = m["charts/global_step"][0]
@@ -206,7 +185,7 @@ def first_success_steps(
     return out
 
 
-def assembly_curves(experiments: Sequence[Experiment], out: Path) -> tuple[list[Path], str]:
+def assembly_curves(jobs: Sequence[Job], out: Path) -> tuple[list[Path], str]:
     """The figure the paper lacks: the assembly policy's deterministic evaluation during
     training, RRL against direct PPO (IQM and 95% bootstrap interval over seeds), with
     each seed's first full assembly marked.
@@ -217,14 +196,14 @@ def assembly_curves(experiments: Sequence[Experiment], out: Path) -> tuple[list[
     rows = []
     for col, bricks in enumerate(("5", "10")):
         ax = axes[0][col]
-        for exp in (e for e in experiments if e.bricks == bricks):
-            m = read_metrics(exp, out)
-            prefix = "" if exp.method == "ppo" else "assembly/"
+        for job in (j for j in jobs if j.label("bricks") == bricks):
+            m = read_metrics(out, job.name)
+            prefix = "" if job.config.algo == "ppo" else "assembly/"
             y = m[f"{prefix}eval/return_normalized"]
             steps = m["charts/global_step"][0]
             batch = int(steps[0])
             x = steps - batch  # the policy of update u collected steps u*B .. (u+1)*B
-            kind = variant(exp)
+            kind = variant(job)
             if kind not in VARIANT:
                 continue
             _band(ax, x, y, VARIANT[kind], LABEL[kind], dashed=False, clip=(0.0, 1.0))
@@ -232,9 +211,9 @@ def assembly_curves(experiments: Sequence[Experiment], out: Path) -> tuple[list[
             hit = [f for f in firsts if f is not None]
             level = -0.02 - 0.025 * list(VARIANT).index(kind)
             ax.plot(hit, [level] * len(hit), "|", color=VARIANT[kind], ms=8)
-            for seed, first in zip(exp.seeds, firsts, strict=True):
-                rows.append([exp.method, exp.reversal, exp.update, exp.head, bricks, seed,
-                             first if first else ""])  # fmt: skip
+            for seed, first in zip(job.seeds, firsts, strict=True):
+                rows.append([job.config.algo, job.label("reversal"), job.label("update"),
+                             job.label("head"), bricks, seed, first if first else ""])  # fmt: skip
         ax.set_title(f"Assembly policy, {bricks} bricks", fontsize=10)
         _steps_axis(ax)
         ax.set_ylabel("greedy evaluation return (normalized)")
@@ -249,14 +228,13 @@ def assembly_curves(experiments: Sequence[Experiment], out: Path) -> tuple[list[
     return _save(fig, out / "assembly_curves"), text
 
 
-def sweep_figure(spec: Any, rows: Sequence[Sequence[Any]], stem: Path) -> list[Path]:
+def sweep_figure(
+    spec: Any, columns: Sequence[str], rows: Sequence[Sequence[Any]], stem: Path
+) -> list[Path]:
     """A sweep's final evaluations: per evaluated direction, every cell's normalized
     return, IQM over seeds with its 95% bootstrap interval (clipped to [0, 1]) and the
-    seeds as dots. ``rows`` are ``sweep.csv``'s; ``spec`` is the sweep's
-    :class:`~reverse_rl.experiments.sweep.Spec`."""
-    from reverse_rl.experiments.sweep import sweep_columns
-
-    columns = sweep_columns(spec)
+    seeds as dots. ``columns`` and ``rows`` are ``sweep.csv``'s; ``spec`` is the sweep's
+    :class:`~reverse_rl.studies.sweep.Spec`."""
     at = {c: i for i, c in enumerate(columns)}
     directions = sorted({r[at["evaluated_on"]] for r in rows})
     cells = [c for c in spec.cells if any(r[0] == c.name for r in rows)]

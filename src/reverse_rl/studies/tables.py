@@ -1,20 +1,21 @@
-"""Table 1 from the experiments on disk, beside the paper's numbers: rows, text, Markdown."""
+"""Table 1 from the jobs on disk, beside the paper's numbers: rows, text, Markdown.
+
+Each job is labelled by its study (:mod:`reverse_rl.studies.table1`) with its
+``variant`` and the names of its learner; everything else is read from its config."""
 
 from __future__ import annotations
 
-import csv
 import json
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
-from reverse_rl.experiments.experiment import Experiment
 from reverse_rl.experiments.logging import csv_text, six_digits
-from reverse_rl.experiments.reference import paper_table
-from reverse_rl.experiments.stats import bricks_short, fisher_exact, stratified_bootstrap_ci
 from reverse_rl.io import atomic_write_text
+from reverse_rl.studies.job import Job
+from reverse_rl.studies.reference import paper_table
+from reverse_rl.studies.stats import bricks_short, fisher_exact, stratified_bootstrap_ci
+from reverse_rl.studies.store import read_episodes
 
 TABLE1_COLUMNS = (
     "method", "reversal", "assembly_update", "assembly_head", "head", "mask", "timeouts",
@@ -26,31 +27,19 @@ TABLE1_COLUMNS = (
 """Columns of ``table1.csv``."""
 
 
-def read_episodes(exp: Experiment, out: Path) -> dict[str, np.ndarray]:
-    """Final evaluation episodes of one experiment by direction: ``[seeds, episodes, 3]``
-    (return, length, success)."""
-    with (out / "runs" / exp.name / "episodes.csv").open(newline="") as f:
-        rows = list(csv.DictReader(f))
-    result = {}
-    for direction in exp.evaluated_on:
-        sel = [r for r in rows if r["evaluated_on"] == direction]
-        arr = np.array([[float(r["return_normalized"]), float(r["episode_length"]),
-                         float(r["success"])] for r in sel])  # fmt: skip
-        result[direction] = arr.reshape(len(exp.seeds), -1, 3)
-    return result
-
-
-def learner_columns(settings: dict[str, Any]) -> dict[str, str]:
+def learner_columns(job: Job) -> dict[str, str]:
     """What made a row: the update and head of the learner evaluated, the acting
-    (PPO or disassembly) learner's head, the mask and the preset's timeouts."""
-    rrl = settings.get("rrl")
-    ppo = settings["ppo"] if rrl is None else rrl["ppo"]
+    (PPO or disassembly) learner's head, the mask and the PPO config's timeouts."""
+    cfg = job.config
+    assert cfg.ppo is not None  # resolved
+    rrl = cfg.rrl
     return {
-        "assembly_update": rrl["assembly_update"] if rrl else "",
-        "assembly_head": rrl["assembly_head"] if rrl else "",
-        "head": rrl["disassembly_head"] if rrl else ppo["head"],
-        "mask": settings["mask"],
-        "timeouts": ppo.get("timeouts", "bootstrap"),
+        "assembly_update": rrl.assembly_update if rrl else "",
+        "assembly_head": rrl.assembly_head if rrl else "",
+        "head": rrl.disassembly_head if rrl else cfg.ppo.head,
+        "mask": str(cfg.world.mask),
+        "network": cfg.ppo.network,
+        "timeouts": cfg.ppo.timeouts,
     }
 
 
@@ -63,34 +52,32 @@ def learner_name(row: dict[str, Any]) -> str:
             f"(disassembly: PPO + {row['head']} head)")  # fmt: skip
 
 
-def _num_updates(cfg: dict[str, Any]) -> int:
-    batch = cfg["num_envs"] * cfg["num_steps"]
-    return max(1, -(-cfg["total_timesteps"] // batch))
-
-
-def table1_rows(experiments: Sequence[Experiment], out: Path) -> list[dict[str, Any]]:
-    """Table 1 rows (see :data:`TABLE1_COLUMNS`) from the experiments on disk, with IQM."""
+def table1_rows(jobs: Sequence[Job], out: Path) -> list[dict[str, Any]]:
+    """Table 1 rows (see :data:`TABLE1_COLUMNS`) from the jobs on disk, with IQM."""
     paper = paper_table()
     rows = []
-    for exp in experiments:
-        settings = exp.settings()
-        cfg = settings.get("ppo") or settings["rrl"]["ppo"]
-        steps = cfg["num_envs"] * cfg["num_steps"] * _num_updates(cfg)
-        for direction, arr in read_episodes(exp, out).items():
-            ret, length, success = arr[..., 0], arr[..., 1], arr[..., 2]
-            ref = paper.get((exp.method, exp.trained_on, direction, exp.bricks), {})
+    for job in jobs:
+        cfg = job.config
+        assert cfg.ppo is not None  # resolved
+        steps = cfg.ppo.batch_size * cfg.ppo.num_updates
+        bricks = job.label("bricks")
+        for direction in job.evaluated_on:
+            episodes = read_episodes(out, job.name, direction)
+            ret, length = episodes["return_normalized"], episodes["episode_length"]
+            success = episodes["success"]
+            ref = paper.get((cfg.algo, cfg.trained_on, direction, bricks), {})
             point, low, high = stratified_bootstrap_ci([ret], seed=0)
             solved = int((success.mean(axis=1) == 1.0).sum())
             rows.append({
-                "method": exp.method,
-                "reversal": exp.reversal,
-                **learner_columns(settings),
-                "preset": exp.preset,
-                "trained_on": exp.trained_on,
+                "method": cfg.algo,
+                "reversal": cfg.rrl.reversal if cfg.rrl else "",
+                **learner_columns(job),
+                "preset": cfg.preset,
+                "trained_on": cfg.trained_on,
                 "evaluated_on": direction,
-                "bricks": int(exp.bricks),
+                "bricks": int(bricks),
                 "steps": steps,
-                "seeds": len(exp.seeds),
+                "seeds": len(job.seeds),
                 "return_mean": float(ret.mean()),
                 "return_std": float(ret.std()),
                 "length_mean": float(length.mean()),
@@ -100,9 +87,9 @@ def table1_rows(experiments: Sequence[Experiment], out: Path) -> list[dict[str, 
                 "return_iqm": point,
                 "return_iqm_ci95": [low, high],
                 "seeds_solved": solved,
-                "bricks_short": bricks_short(ret, int(exp.bricks)),
+                "bricks_short": bricks_short(ret, int(bricks)),
                 # Could ours and the paper's seeds share one success rate? (Fisher, 2-sided)
-                "solved_p_value": fisher_exact(solved, len(exp.seeds), ref["seeds_solved"],
+                "solved_p_value": fisher_exact(solved, len(job.seeds), ref["seeds_solved"],
                                                ref["seeds"]) if ref else None,
             })  # fmt: skip
     return rows

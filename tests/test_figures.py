@@ -9,16 +9,16 @@ import numpy as np
 import pytest
 from matplotlib.collections import PolyCollection
 
-from reverse_rl.experiments import figures
-from reverse_rl.experiments.experiment import table1_experiments
 from reverse_rl.experiments.logging import csv_text
+from reverse_rl.studies import figures
+from reverse_rl.studies.table1 import Table1
 
 
 def _write_metrics(exp, out, rng):
     """Noisy learning curves near the top of the range, where mean ± std would leave it."""
     updates, batch = 12, 512
     names = ["charts/global_step"]
-    prefixes = [""] if exp.method == "ppo" else ["assembly/", "disassembly/"]
+    prefixes = [""] if exp.config.algo == "ppo" else ["assembly/", "disassembly/"]
     for p in prefixes:
         names += [f"{p}eval/return_normalized", f"{p}eval/success_rate",
                   f"{p}rollout/ep_return_mean", f"{p}rollout/ep_length_mean"]  # fmt: skip
@@ -31,7 +31,7 @@ def _write_metrics(exp, out, rng):
                 if name == "charts/global_step":
                     values.append((u + 1) * batch)
                 elif "length" in name:
-                    values.append(float(int(exp.bricks) + 20 * (1 - level) + rng.random()))
+                    values.append(float(int(exp.label("bricks")) + 20 * (1 - level) + rng.random()))
                 elif "success" in name:
                     values.append(float(level >= 1.0 and rng.random() < 0.8))
                 else:
@@ -52,7 +52,7 @@ def _bands(fig):
 @pytest.fixture(scope="module")
 def drawn(tmp_path_factory):
     out = tmp_path_factory.mktemp("figures")
-    experiments = table1_experiments("fast", (100, 200, 300, 400, 500))
+    experiments = Table1("fast", (100, 200, 300, 400, 500)).jobs(out)
     rng = np.random.default_rng(0)
     for exp in experiments:
         _write_metrics(exp, out, rng)

@@ -9,33 +9,45 @@ import json
 import pytest
 
 from reverse_rl.cli import main
-from reverse_rl.experiments.irreversible import CELLS, COLUMNS, MAX_STEPS, METHODS, Cell, cells
+from reverse_rl.studies.execute import group_jobs
+from reverse_rl.studies.irreversible import CELLS, COLUMNS, MAX_STEPS, METHODS, Irreversible
 
 
-def test_the_sweep_is_every_method_at_every_cell():
-    sweep = cells("fast", (100, 200))
-    assert len(sweep) == len(METHODS) * len(CELLS) == 35
-    assert {(c.slip, c.drag) for c in sweep} == set(CELLS)
-    ft = Cell("rrl-finetune", 0.2, 0.0, "fast", (100,)).train_config()
-    got = (ft.algo, ft.finetune, ft.slip, ft.rules, ft.structure)
+def test_the_sweep_is_every_method_at_every_cell(tmp_path):
+    study = Irreversible("fast", (100, 200))
+    jobs = study.jobs(tmp_path)
+    # Every trained method at every cell; the inverted plan is derived from rrl's jobs.
+    assert len(jobs) == (len(METHODS) - 1) * len(CELLS) == 28
+    assert {j.name for j in jobs if j.derived} == {f"rrl-slip{s:g}-drag{d:g}" for s, d in CELLS}
+    assert {j.derived_name("plan") for j in jobs if j.derived} == {
+        f"plan-slip{s:g}-drag{d:g}" for s, d in CELLS
+    }
+    assert {(float(j.label("slip")), float(j.label("drag"))) for j in jobs} == set(CELLS)
+    ft = study.job("rrl-finetune", 0.2, 0.0).config
+    assert ft.rrl is not None and ft.ppo is not None
+    got = (ft.algo, ft.rrl.finetune, ft.world.slip, ft.world.rules, ft.world.structure)
     assert got == ("rrl", 50_000, 0.2, "physical", "10")
-    assert ft.ppo is not None and ft.ppo.eval_episodes == 20
-    bc = Cell("bc", 0.0, 0.5, "fast", (100,)).train_config()
-    assert (bc.assembly_update, bc.drag, bc.finetune) == ("bc", 0.5, 0)
-    assert Cell("ppo", 0.1, 0.0, "fast", (100,)).train_config().algo == "ppo"
+    assert ft.ppo.eval_episodes == 20
+    bc = study.job("bc", 0.0, 0.5).config
+    assert bc.rrl is not None and (bc.rrl.assembly_update, bc.world.drag, bc.rrl.finetune) == (
+        "bc", 0.5, 0)  # fmt: skip
+    assert study.job("ppo", 0.1, 0.0).config.algo == "ppo"
     # The cells of one program train one learner: with slips the entity network (and
     # repairs, for Reverse RL's), without them the exact world's; every episode is cut at
     # MAX_STEPS.
+    groups = group_jobs(jobs)
     for method in ("ppo", "bc", "rrl", "rrl-finetune"):
         for slips in (True, False):
-            mine = [c for c in sweep if c.method == method and (c.slip > 0) == slips]
-            assert len({c.program for c in mine}) == 1
-            configs = [c.train_config() for c in mine]
+            mine = [j for j in jobs if j.label("method") == method
+                    and (float(j.label("slip")) > 0) == slips]  # fmt: skip
+            assert len([g for g in groups if set(g) & set(mine)]) == 1
+            configs = [j.config for j in mine]
             assert len({c.ppo for c in configs}) == 1 and configs[0].ppo is not None
             assert configs[0].ppo.network == ("entity" if slips else "mlp")
-            assert {c.repairs for c in configs} == {slips and method != "ppo"}
-            assert {c.max_steps for c in configs} == {MAX_STEPS}
-    assert len({c.program for c in sweep}) == 8
+            assert {bool(c.rrl and c.rrl.repairs) for c in configs} == {
+                slips and method != "ppo"}  # fmt: skip
+            assert {c.world.max_steps for c in configs} == {MAX_STEPS}
+    assert len(groups) == 8
 
 
 @pytest.mark.slow
@@ -64,7 +76,7 @@ def test_smoke_sweep_writes_the_table_and_the_figure_and_reuses_cells(tmp_path, 
     marks = {p: p.stat().st_mtime_ns for p in out.glob("runs/*/summary.json")}
     assert len(marks) == 35
     assert main(args) == 0
-    assert "reusing 35 finished cell(s)" in capsys.readouterr().out
+    assert "reusing 28 finished job(s)" in capsys.readouterr().out
     assert marks == {p: p.stat().st_mtime_ns for p in out.glob("runs/*/summary.json")}
     meta = json.loads((out / "irreversible.json").read_text())
-    assert meta["reused"] == 35 and meta["trained"] == []
+    assert meta["reused"] == 28 and meta["trained"] == []

@@ -92,7 +92,7 @@ def test_rerun_recomputes_nothing(smoke, capsys):
                  "--no-progress"])  # fmt: skip
     assert code == 0
     printed = capsys.readouterr().out
-    assert "reusing 8 finished experiment(s)" in printed
+    assert "reusing 8 finished job(s)" in printed
     assert "training" not in printed
     assert {p: p.stat().st_mtime_ns for p in marks} == marks
 

@@ -10,7 +10,8 @@ import pytest
 from PIL import Image
 
 from reverse_rl.cli import main
-from reverse_rl.experiments import scaling
+from reverse_rl.studies import scaling
+from reverse_rl.studies.job import fingerprint
 from reverse_rl.structures import load
 
 
@@ -23,14 +24,15 @@ def test_structure_files_are_fixed_random_structures(tmp_path):
     assert structure.n_bricks == 25
     other = load(str(scaling.structure_file(tmp_path, 25, 3)))
     assert other.parent != structure.parent or other.position != structure.position
-    exps = scaling.scaling_experiments(tmp_path, seeds=(100, 200), sizes=(5, 30), structures=2)
+    exps = scaling.Scaling(seeds=(100, 200), sizes=(5, 30), structures=2).jobs(tmp_path)
     assert [e.name for e in exps] == ["scaling-5-1", "scaling-5-2", "scaling-30-1",
                                       "scaling-30-2"]  # fmt: skip
-    # Each structure is its own experiment: another structure never passes for it.
-    assert len({e.fingerprint() for e in exps}) == 4
-    cfg = exps[2].train_config()
+    # Each structure is its own job: another structure never passes for it.
+    assert len({fingerprint(e) for e in exps}) == 4
+    cfg = exps[2].config
+    assert cfg.ppo is not None
     want = ("rrl", "fast", "brick-conditioned", 30_000)
-    assert (cfg.algo, cfg.preset, cfg.head, cfg.total_timesteps) == want
+    assert (cfg.algo, cfg.preset, cfg.ppo.head, cfg.ppo.total_timesteps) == want
     assert exps[0].max_bricks == 10 and exps[2].max_bricks == 30
 
 
@@ -71,7 +73,7 @@ def test_scaling_smoke_writes_table_and_figure_and_resumes(tmp_path, capsys):
     assert len(marks) == len(scaling.SMOKE_SIZES)
     capsys.readouterr()
     assert main(argv) == 0  # a rerun reuses every finished structure
-    assert "reusing 2 finished experiment(s)" in capsys.readouterr().out
+    assert "reusing 2 finished job(s)" in capsys.readouterr().out
     assert marks == {p: p.stat().st_mtime_ns for p in out.glob("runs/*/summary.json")}
 
 

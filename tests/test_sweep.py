@@ -15,7 +15,8 @@ from typing import Any
 import pytest
 
 from reverse_rl.cli import main
-from reverse_rl.experiments import sweep
+from reverse_rl.studies import execute, store, sweep
+from reverse_rl.studies.study import run_study
 
 TINY = """\
 algo = "ppo"
@@ -80,6 +81,9 @@ def test_the_documented_example_expands_to_four_resolved_cells(tmp_path):
         ('out = "x"\n', "out: set by the sweep for each cell"),
         ("seeds = 2\n[grid]\nseeds = [1, 2]\n", "seeds: both fixed and in the grid"),
         ("[grid\n", "not valid TOML"),
+        ("", "an empty spec"),
+        ('algo = "ppo"\n[grid]\n', "grid: an empty table"),
+        ('algo = "ppo"\n[grid]\n"rrl.awr_beta" = [1.0, 2.0]\n', "an option of Reverse RL"),
     ],
 )
 def test_bad_specs_are_one_line_and_exit_2(tmp_path, capsys, text, expected):
@@ -97,7 +101,7 @@ def test_the_driver_starts_neither_jax_nor_ray_to_check_a_spec(tmp_path):
     code = f"""
 import sys
 from reverse_rl.cli import main
-from reverse_rl.experiments import sweep
+from reverse_rl.studies import sweep
 assert sweep.load_spec({str(good)!r}).cells
 print(main(["sweep", {str(bad)!r}]), "jax" in sys.modules, "ray" in sys.modules)
 """
@@ -149,15 +153,29 @@ class InProcessRay:
         self.shut = True
 
 
-def broken_grid(tmp_path: Path) -> tuple[sweep.Spec, Path, sweep.Cell]:
-    """The TINY grid in ``tmp_path / "out"``, with the folder of its last cell taken by a
-    file, so that its run cannot start (twice)."""
+def broken_grid(tmp_path: Path, monkeypatch: Any) -> tuple[sweep.Spec, Path, sweep.Cell]:
+    """The TINY grid in ``tmp_path / "out"``, whose last cell's program fails (in this
+    process) while the ``BROKEN`` file lies beside the spec."""
     spec = sweep.load_spec(write(tmp_path, TINY))
     out = tmp_path / "out"
     broken = spec.cells[3]
-    sweep.cell_folder(out, broken).parent.mkdir(parents=True)
-    sweep.cell_folder(out, broken).write_text("in the way")
+    (tmp_path / "BROKEN").write_text("")
+    program = execute.run_program
+
+    def failing(group: Any, where: str) -> Any:
+        if (tmp_path / "BROKEN").exists() and any(j.name == broken.name for j in group):
+            raise OSError(f"cannot write {broken.name}")
+        return program(group, where)
+
+    monkeypatch.setattr(execute, "run_program", failing)
     return spec, out, broken
+
+
+def run_sweep(spec: sweep.Spec, out: Path, lines: list[str], **how: Any) -> dict[str, Any]:
+    """``rrl sweep``'s study on a local Ray; returns ``sweep.json``."""
+    run_study(sweep.Sweep(spec), out, execute.Execution(address="local", **how),
+              log=lines.append)  # fmt: skip
+    return json.loads((out / "sweep.json").read_text())
 
 
 def check_broken_cell_failed(
@@ -165,37 +183,38 @@ def check_broken_cell_failed(
 ) -> dict[str, Any]:
     """The first sweep of :func:`broken_grid`: its broken cell tried twice and reported,
     nothing skipped. Returns the summary's cells by name."""
-    assert summary["failed"] == 1 and summary["skipped"] == 0
+    assert summary["failed"] == 2 and summary["skipped"] == 0
     by_cell = {c["cell"]: c for c in summary["cells"]}
-    assert by_cell[broken.name]["status"] == "failed" and by_cell[broken.name]["attempts"] == 2
-    assert "is a file" in by_cell[broken.name]["error"]
-    assert any("trying once more" in line for line in lines)
+    assert by_cell[broken.name]["status"] == "failed"
+    assert broken.name in by_cell[broken.name]["error"]  # the program's own error
+    assert sum("trying once more" in line for line in lines) == 1
+    assert any("failed 2 times" in line for line in lines)
     return by_cell
 
 
 def test_the_grid_runs_retries_a_failure_and_skips_on_rerun(tmp_path, monkeypatch):
     # The sweep's own logic on a stand-in for Ray (the real one: the slow test below).
     ray = InProcessRay()
-    monkeypatch.setattr(sweep, "_start_ray", lambda *a: ray)
-    spec, out, broken = broken_grid(tmp_path)
+    monkeypatch.setattr(execute, "start_ray", lambda *a: ray)
+    spec, out, broken = broken_grid(tmp_path, monkeypatch)
     lines: list[str] = []
-    summary = sweep.run_sweep(spec, out, log=lines.append)
+    summary = run_sweep(spec, out, lines)
     assert ray.shut
     by_cell = check_broken_cell_failed(summary, broken, lines)
-    for cell in spec.cells[:3]:
-        assert by_cell[cell.name]["status"] == "done" and by_cell[cell.name]["attempts"] == 1
-        assert sweep.cell_status(out, cell) == "done"
-        assert by_cell[cell.name]["cpu_seconds"] > 0
+    for cell in (spec.cells[0], spec.cells[2]):
+        assert by_cell[cell.name]["status"] == "done" and not by_cell[cell.name]["skipped"]
+        assert store.status(cell.job, out) == "done"
     with (out / "sweep.csv").open(newline="") as f:
         rows = list(csv.DictReader(f))
-    assert {(r["max_steps"], r["seed0"]) for r in rows} == {("20", "100"), ("20", "1000"),
-                                                           ("30", "100")}  # fmt: skip
-    assert {r["seed"] for r in rows} == {"100", "200", "1000", "2000"}
+    # The broken cell's program-mate (same seeds, another episode limit) failed with it.
+    assert {(r["max_steps"], r["seed0"]) for r in rows} == {("20", "100"), ("30", "100")}
+    assert {r["seed"] for r in rows} == {"100", "200"}
 
-    sweep.cell_folder(out, broken).unlink()
-    again = sweep.run_sweep(spec, out, log=lines.append)
-    assert again["skipped"] == 3 and again["failed"] == 0
-    assert [c["cell"] for c in again["cells"] if not c.get("skipped")] == [broken.name]
+    (tmp_path / "BROKEN").unlink()
+    again = run_sweep(spec, out, lines)
+    assert again["skipped"] == 2 and again["failed"] == 0
+    assert [c["cell"] for c in again["cells"] if not c.get("skipped")] == [
+        spec.cells[1].name, broken.name]  # fmt: skip
     with (out / "sweep.csv").open(newline="") as f:
         assert len(list(csv.DictReader(f))) == 4 * 2
 
@@ -208,43 +227,29 @@ def test_the_grid_runs_retries_a_failure_and_skips_on_rerun(tmp_path, monkeypatc
 @pytest.mark.slow
 @pytest.mark.filterwarnings("ignore:os.fork\\(\\) was called:RuntimeWarning")
 @pytest.mark.timeout(1200)
-def test_local_ray_runs_the_grid_retries_a_failure_and_skips_on_rerun(tmp_path):
+def test_local_ray_runs_the_grid_and_skips_on_rerun(tmp_path):
     pytest.importorskip("ray")
-    spec, out, broken = broken_grid(tmp_path)
+    spec = sweep.load_spec(write(tmp_path, TINY))
+    out = tmp_path / "out"
     lines: list[str] = []
     cache = str(tmp_path / "cache")
-    summary = sweep.run_sweep(spec, out, cpus=2, cache_dir=cache, log=lines.append)
-
-    by_cell = check_broken_cell_failed(summary, broken, lines)
-    for cell in spec.cells[:3]:
-        assert by_cell[cell.name]["status"] == "done"
-        assert sweep.cell_status(out, cell) == "done"
+    summary = run_sweep(spec, out, lines, cpus=2, cache_dir=cache)
+    assert summary["failed"] == 0 and summary["skipped"] == 0
+    for cell in spec.cells:
+        assert store.status(cell.job, out) == "done"
     with (out / "sweep.csv").open(newline="") as f:
         rows = list(csv.DictReader(f))
-    assert len(rows) == 3 * 2  # finished cells x seeds (one evaluated direction)
-    assert {(r["max_steps"], r["seed0"]) for r in rows} == {("20", "100"), ("20", "1000"),
-                                                           ("30", "100")}  # fmt: skip
+    assert len(rows) == 4 * 2  # cells x seeds (one evaluated direction)
     assert {r["seed"] for r in rows} == {"100", "200", "1000", "2000"}
     assert all(0.0 <= float(r["return_normalized"]) <= 1.0 for r in rows)
     assert (out / "sweep.png").stat().st_size > 1000
-    assert json.loads((out / "sweep.json").read_text())["failed"] == 1
 
-    # Rerun with the obstacle gone: the finished cells are skipped (their files untouched),
-    # the failed one runs.
-    stamps = {c.name: (sweep.cell_folder(out, c) / "evaluation.csv").stat().st_mtime_ns
-              for c in spec.cells[:3]}  # fmt: skip
-    sweep.cell_folder(out, broken).unlink()
-    lines.clear()
-    again = sweep.run_sweep(spec, out, cpus=2, cache_dir=cache, log=lines.append)
-    assert again["skipped"] == 3 and again["failed"] == 0
-    assert lines[0].startswith("skipping 3 finished cell(s) of 4")
-    for cell in spec.cells[:3]:
-        stamp = (sweep.cell_folder(out, cell) / "evaluation.csv").stat().st_mtime_ns
-        assert stamp == stamps[cell.name]
-    with (out / "sweep.csv").open(newline="") as f:
-        assert len(list(csv.DictReader(f))) == 4 * 2
-
-    # Once every cell is finished, a rerun starts no Ray at all.
+    # A rerun skips the finished cells (their files untouched) and starts no Ray at all.
+    stamps = {c.name: (store.folder(out, c.name) / "evaluation.csv").stat().st_mtime_ns
+              for c in spec.cells}  # fmt: skip
     with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(sweep, "_start_ray", lambda *a: pytest.fail("Ray started"))
-        assert sweep.run_sweep(spec, out, log=lines.append)["skipped"] == 4
+        mp.setattr(execute, "start_ray", lambda *a: pytest.fail("Ray started"))
+        assert run_sweep(spec, out, lines)["skipped"] == 4
+    for cell in spec.cells:
+        stamp = (store.folder(out, cell.name) / "evaluation.csv").stat().st_mtime_ns
+        assert stamp == stamps[cell.name]

@@ -346,7 +346,8 @@ def _on_ray(
                     submit(group)
                     continue
                 log(f"{name}: failed {ATTEMPTS} times: {error}")
-                failed.update({job.name: error for job in group})
+                # The jobs it wrote before it failed are finished; the others failed.
+                failed.update({j.name: error for j in group if store.status(j, out) != "done"})
                 continue
             times.update(done)
             _said(done, log)

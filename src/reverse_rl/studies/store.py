@@ -57,6 +57,8 @@ def versions() -> dict[str, Any]:
 
 
 def _status(path: Path, mark: str) -> str:
+    if path.exists() and not path.is_dir():
+        return "different"  # something else is in its place
     summary = path / "summary.json"
     if not summary.is_file():
         return "different" if path.exists() and any(path.iterdir()) else "missing"

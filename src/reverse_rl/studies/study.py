@@ -62,6 +62,7 @@ def run_study(
         "versions": versions(),
         **summary,
     }
+    meta["wall_seconds"] = round(time.perf_counter() - start, 3)  # so far: the training's
     finished = [job for job in jobs if job.name not in summary["failed"]]
     study.report(finished, out, meta, log)
     meta["wall_seconds"] = round(time.perf_counter() - start, 3)

@@ -229,9 +229,9 @@ class Sweep:
             state = {"status": "failed", "error": failed[c.name]} if c.name in failed else {
                 "status": "done", "skipped": c.name not in trained}  # fmt: skip
             cells.append({"cell": c.name, "values": dict(c.values), **state})
-        summary = {"spec": str(spec.path), "grid": spec.grid, "fixed": spec.fixed,
+        summary = {**meta, "spec": str(spec.path), "grid": spec.grid, "fixed": spec.fixed,
                    "cells": cells, "skipped": sum(c.get("skipped") is True for c in cells),
-                   "failed": len(failed), **meta}  # fmt: skip
+                   "failed": len(failed)}  # fmt: skip
         atomic_write_text(out / "sweep.json", json.dumps(summary, indent=1, default=str) + "\n")
         if rows:
             from reverse_rl.studies.figures import sweep_figure

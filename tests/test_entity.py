@@ -262,7 +262,7 @@ def _learns_a_distribution(rules: str, sizes: tuple[int, ...], unseen_size: int,
     """Goal-conditioned Reverse RL (the fast distribution preset's network) on random
     structures of ``sizes``: its first evaluations' success and its greedy success on six
     unseen structures of ``unseen_size``."""
-    from reverse_rl.agents.reverse import make_rrl_train
+    from reverse_rl.agents.rrl.trainer import make_rrl_train
     from reverse_rl.experiments.evaluate import _evaluate_group
     from reverse_rl.experiments.presets import FAST_DISTRIBUTION
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from reverse_rl.agents.config import PPOConfig, RRLConfig
-from reverse_rl.agents.finetune import FinetuneTrainer, make_finetune_train
+from reverse_rl.agents.rrl.finetune import FinetuneTrainer, make_finetune_train
 from reverse_rl.env import make
 
 TINY = PPOConfig(num_envs=2, num_steps=16, minibatch_size=32, update_epochs=1,

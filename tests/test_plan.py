@@ -6,7 +6,7 @@ import jax
 import numpy as np
 
 from reverse_rl.agents.plan import disassembly_plan, evaluate_plan
-from reverse_rl.agents.reverse import first_allowed
+from reverse_rl.agents.rrl.corrected import first_allowed
 from reverse_rl.env import AssemblyEnv, make
 
 

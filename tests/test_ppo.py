@@ -15,7 +15,7 @@ import pytest
 from reverse_rl.agents.config import PPOConfig, RRLConfig
 from reverse_rl.agents.networks import forward
 from reverse_rl.agents.ppo import Learner, make_train
-from reverse_rl.agents.reverse import make_rrl_train
+from reverse_rl.agents.rrl.trainer import make_rrl_train
 from reverse_rl.env import AutoReset, make
 from reverse_rl.experiments import runs
 

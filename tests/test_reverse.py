@@ -11,17 +11,16 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from reverse_rl.agents.reverse import (
+from reverse_rl.agents.rollout import make_transition
+from reverse_rl.agents.rrl.corrected import (
     kept_fraction,
-    make_rrl_train,
     repair_rollout,
     replays,
     reverse_rollout,
-    reverse_rollout_reference,
     segment_permutation,
-    stale_augmentation,
 )
-from reverse_rl.agents.rollout import make_transition
+from reverse_rl.agents.rrl.published import reverse_rollout_reference, stale_augmentation
+from reverse_rl.agents.rrl.trainer import make_rrl_train
 from reverse_rl.env import AssemblyEnv, AutoReset, make
 from reverse_rl.env import rules as R
 from reverse_rl.structures import load, random_structure
@@ -317,7 +316,7 @@ def test_rrl_learns_5_brick_assembly_from_disassembly():
     """The paper's budget (50k steps, SB3 defaults, no mask): the assembly policy, which
     never acted in the assembly environment, completes the assembly."""
     from reverse_rl.agents.config import RRLConfig
-    from reverse_rl.agents.reverse import make_rrl_train
+    from reverse_rl.agents.rrl.trainer import make_rrl_train
     from reverse_rl.env import make
 
     trainer = make_rrl_train(RRLConfig(), *make("disassembly", "5"))

@@ -15,8 +15,8 @@ import json
 import sys
 import time
 
-from reverse_rl.agents.finetune import make_finetune_train
-from reverse_rl.agents.reverse import make_rrl_train
+from reverse_rl.agents.rrl.finetune import make_finetune_train
+from reverse_rl.agents.rrl.trainer import make_rrl_train
 from reverse_rl.env import make
 from reverse_rl.experiments import driver, presets
 from reverse_rl.experiments.config import TrainConfig, resolve

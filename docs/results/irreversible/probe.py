@@ -14,7 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from reverse_rl.agents.networks import forward
-from reverse_rl.agents.reverse import make_rrl_train
+from reverse_rl.agents.rrl.trainer import make_rrl_train
 from reverse_rl.env import make
 from reverse_rl.env import rules as R
 from reverse_rl.experiments import driver, presets

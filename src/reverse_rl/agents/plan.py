@@ -2,7 +2,7 @@
 
 The simplest use of a disassembly is to play it backwards. The plan is the list of the
 augmented actions of one successful greedy disassembly, last removal first, keeping only
-the steps that the reversal's self-check (:func:`~reverse_rl.agents.reverse.replays`)
+the steps that the reversal's self-check (:func:`~reverse_rl.agents.rrl.corrected.replays`)
 accepts. Replayed in the assembly world it builds the structure exactly when the world
 is reversible; it never looks at the state, so a slipped brick is never taken off again.
 This is the baseline that Reverse RL's closed-loop policy has to beat where the reversal
@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from reverse_rl.agents.reverse import replays
+from reverse_rl.agents.rrl.corrected import replays
 from reverse_rl.env.assembly import AssemblyEnv
 from reverse_rl.env.disassembly import DisassemblyEnv
 from reverse_rl.env.types import EnvParams

@@ -2,7 +2,7 @@
 trainers in one compiled program.
 
 PPO's :class:`~reverse_rl.agents.ppo.PPOTrainer` and Reverse RL's
-:class:`~reverse_rl.agents.reverse.RRLTrainer` both satisfy :class:`Trainer`;
+:class:`~reverse_rl.agents.rrl.trainer.RRLTrainer` both satisfy :class:`Trainer`;
 the experiment layer drives them only through it. Both get ``init``,
 ``init_many``, ``run`` and ``__call__`` from :class:`TrainerBase`, so how a run
 is initialized, scanned and batched over seeds is written once.

@@ -1,54 +1,32 @@
-"""Reverse RL: an assembly policy trained from reversed disassembly experience.
+"""Reverse RL's corrected reversal: each episode of a disassembly rollout reversed on its own.
 
-PPO learns to take the structure apart. Every disassembly rollout, reversed
-in time per episode, with each removal's augmented action ``(brick, parent,
-position)`` as the assembly action, is assembly experience: the assembly
-transition of disassembly step ``t`` goes from ``s_{t+1}`` to ``s_t``. A second
-actor-critic learns from it in the same iteration (the paper's Algorithm 1).
-
-:func:`reverse_rollout` is the corrected reversal; :func:`reverse_rollout_reference`
-reproduces the published update (whole-buffer flip, stale augmentation,
-log-probabilities and values borrowed from the wrong state-action pairs) so that
-the two can be compared on the same code. Both read the states they swap from
-the rollout's transitions.
-
-The trainer is composed of PPO's parts: the disassembly learner is PPO's
-:meth:`~reverse_rl.agents.ppo.Learner.learn` on its own rollout; the assembly
-learner is the same :func:`~reverse_rl.agents.ppo.update_learner` on the reversed
-batch, with the loss ``assembly_update`` names.
+Every disassembly rollout, reversed in time per episode, with each removal's augmented
+action ``(brick, parent, position)`` as the assembly action, is assembly experience: the
+assembly transition of disassembly step ``t`` goes from ``s_{t+1}`` to ``s_t``
+(:func:`reverse_rollout`, which reads the states it swaps from the rollout's transitions).
+Steps that did nothing are sanitized into no-ops of weight 0; every kept step is replayed
+in the assembly world (:func:`replays`); where placements slip, each kept placement can
+be followed by its repair (:func:`repair_rollout`). :func:`corrected_batch` turns the
+reversed steps into the assembly learner's batch, with the assembly networks' own
+log-probabilities and values.
 """
 
 from __future__ import annotations
 
-import dataclasses
-import functools
-from typing import Any, TypeVar
+from typing import Any
 
 import jax
 import jax.numpy as jnp
 from flax import struct
 
-from reverse_rl.agents.config import RRLConfig
-from reverse_rl.agents.losses import (
-    Batch,
-    LossFn,
-    action_terms,
-    compute_gae,
-    ppo_loss,
-    regression_loss,
-)
-from reverse_rl.agents.networks import PolicySpec, forward
-from reverse_rl.agents.ppo import Learner, LearnerState
-from reverse_rl.agents.rollout import EpisodeWindow, Transition, reset_envs
-from reverse_rl.agents.trainer import LearnerInit, RunnerBase, TrainerBase
+from reverse_rl.agents.losses import Batch, action_terms, compute_gae
+from reverse_rl.agents.networks import forward
+from reverse_rl.agents.ppo import Learner
+from reverse_rl.agents.rollout import Transition
 from reverse_rl.env import rules as R
 from reverse_rl.env.assembly import AssemblyEnv
-from reverse_rl.env.bank import StructureBank, Tasks
-from reverse_rl.env.base import BrickEnv
-from reverse_rl.env.disassembly import DisassemblyEnv
+from reverse_rl.env.bank import Tasks
 from reverse_rl.env.types import EnvParams, Observation, State
-from reverse_rl.env.wrappers import AutoReset
-from reverse_rl.evaluation import EpisodeStats, bucket_metrics, eval_metrics, run_episode
 
 # --------------------------------------------------------------------------------------------
 # The reversal (pure, one environment column; vmap over columns)
@@ -238,82 +216,6 @@ def reverse_rollout(traj: Transition, assembly_env: AssemblyEnv, params: Tasks) 
     return jax.tree.map(lambda x: x[perm], steps)
 
 
-def stale_augmentation(
-    traj: Transition, channel: jax.Array, evaluation: jax.Array, every_step: bool = False
-) -> tuple[jax.Array, jax.Array]:
-    """The published augmentation of one column: ``(actions int32 [T, 3], channel [2])``.
-
-    The reference's side channel holds the last ``(parent, position)`` it was sent;
-    after every step, branches 1 and 2 of the stored action are overwritten with it.
-    A successful removal sends its connection. With ``every_step`` every step first
-    sends the action's own target and position (so a failed removal keeps its
-    sampled branches); without it a failed removal sends nothing and leaves the
-    previous values. ``channel`` [2] is its value before the column's first step
-    (zeros at the start of training). An evaluation on the training environment
-    after a step (``traj.restarted``) leaves the last removal of its episodes,
-    ``evaluation`` ``(brick, parent, position)`` (-1s where it removed nothing, which
-    leaves the channel as it was). Returns the stored actions and the channel after
-    the column."""
-    moved = evaluation[0] >= 0
-
-    def step(last: jax.Array, xs: tuple[jax.Array, ...]) -> tuple[jax.Array, jax.Array]:
-        action, augmented, effective, restarted = xs
-        if every_step:
-            last = action[1:]
-        last = jnp.where(effective, augmented[1:], last)
-        stored = jnp.concatenate([action[:1], last])
-        return jnp.where(restarted & moved, evaluation[1:], last), stored
-
-    xs = (traj.action, traj.augmented_action, traj.effective, traj.restarted)
-    channel, actions = jax.lax.scan(step, channel, xs)
-    return actions, channel
-
-
-def reverse_rollout_reference(
-    traj: Transition,
-    actions: jax.Array,
-    assembly_env: AssemblyEnv,
-    params: EnvParams,
-    reset_state: State,
-) -> ReversedSteps:
-    """The published reversal of one column: the whole buffer flipped at once.
-
-    ``actions`` [T, 3] are the stored, augmented actions (:func:`stale_augmentation`).
-    The second buffer stored each step's *returned* observation, which at an
-    episode's end is already the next episode's first, ``reset_state`` (the
-    disassembly start), not the state the episode ended in.
-    Episode boundaries are ignored (a ``done`` only stops GAE, at a flipped
-    position), failed removals keep weight 1 and a stale augmented action,
-    and the extra final disassembly step enters the data. The borrowed
-    log-probabilities and values are added by the trainer, which owns the
-    assembly network.
-    """
-    done = traj.terminated | traj.truncated
-    stored = jax.tree.map(lambda r, s: jnp.where(done.reshape((-1,) + (1,) * r.ndim), r, s),
-                          reset_state, traj.next_state)  # fmt: skip
-    obs = jax.vmap(assembly_env.observe, in_axes=(0, None))(stored, params)
-    # The second buffer stores each step's own ``done`` as the episode start of the
-    # entry before it (and of the last entry), so after the flip SB3's GAE, which
-    # cuts where the next entry starts an episode, cuts flipped position i at the
-    # done of original step T-1-i; at the last position it reads the rollout's
-    # last ``done`` (reference README, detail 5).
-    next_start = jnp.concatenate([done[::-1][:-1], done[-1:]])
-    steps = ReversedSteps(
-        state=stored,
-        obs=obs,
-        action=actions,
-        reward=traj.reward,
-        next_state=traj.state,
-        next_features=traj.features,
-        terminated=jnp.zeros_like(done),
-        cut=jnp.zeros_like(done),
-        weight=jnp.ones_like(traj.reward),
-        source=jnp.arange(done.shape[0], dtype=jnp.int32),
-    )
-    flipped = jax.tree.map(lambda x: x[::-1], steps)
-    return flipped.replace(terminated=next_start)
-
-
 # --------------------------------------------------------------------------------------------
 # The assembly learner's batch
 # --------------------------------------------------------------------------------------------
@@ -353,56 +255,10 @@ def corrected_batch(
     advantages, targets = compute_gae(
         rev.reward, values, next_values, rev.terminated, rev.cut, cfg.gamma, cfg.gae_lambda
     )
-    return _batch(rev, learner, log_prob, values, advantages, targets), weight, fixed
+    return reversed_batch(rev, learner, log_prob, values, advantages, targets), weight, fixed
 
 
-def reference_batch(
-    traj: Transition,
-    actions: jax.Array,
-    learner: Learner,
-    params: Any,
-    env: AssemblyEnv,
-    env_params: EnvParams,
-    key: jax.Array,
-    last_value: jax.Array,
-) -> tuple[Batch, jax.Array]:
-    """The published assembly batch of a disassembly rollout ``[T, E]`` with its stored
-    actions ``[T, E, 3]``: the whole buffer flipped (:func:`reverse_rollout_reference`),
-    with the borrowed numbers.
-
-    The assembly policy is queried at ``s_t`` (the disassembly observation, under
-    the assembly mask), samples its own action there with ``key`` and keeps that
-    action's log-probability and the value of ``s_t``, stored beside
-    ``(s_{t+1}, a^_t)``; GAE runs over the flipped buffer, bootstrapped at its end
-    with ``last_value`` [E], the *disassembly* critic's value of the rollout's last
-    next state, as the published code passed it. Returns the batch ``[T, E]`` and the
-    weights (all 1)."""
-    cfg = learner.config
-    network, head = learner.network, learner.head
-    reset_state = DisassemblyEnv(env.max_bricks, env.rules, env.mask).initial_state(env_params)
-    rev = jax.vmap(reverse_rollout_reference, in_axes=(1, 1, None, None, None), out_axes=1)(
-        traj, actions, env, env_params, reset_state
-    )
-    logits_t, values_t = forward(network, params, traj.features)
-    observe = jax.vmap(jax.vmap(env.observe, in_axes=(0, None)), in_axes=(0, None))
-    asm_mask_t = observe(traj.state, env_params).action_mask
-    sample_keys = jax.random.split(key, traj.reward.size)
-    own = jax.vmap(head.sample)(
-        sample_keys, logits_t.reshape(-1, logits_t.shape[-1]),
-        asm_mask_t.reshape(-1, *asm_mask_t.shape[2:]),
-    ).reshape((*traj.reward.shape, 3))  # fmt: skip
-    own_log_prob = jax.vmap(jax.vmap(head.log_prob))(logits_t, asm_mask_t, own)
-    log_prob = own_log_prob[::-1]
-    values = values_t[::-1]
-    next_values = jnp.concatenate([values[1:], last_value[None]], axis=0)
-    advantages, targets = compute_gae(
-        rev.reward, values, next_values, rev.terminated, jnp.zeros_like(rev.terminated),
-        cfg.gamma, cfg.gae_lambda,
-    )  # fmt: skip
-    return _batch(rev, learner, log_prob, values, advantages, targets), rev.weight
-
-
-def _batch(
+def reversed_batch(
     rev: ReversedSteps,
     learner: Learner,
     log_prob: jax.Array,
@@ -410,6 +266,9 @@ def _batch(
     advantages: jax.Array,
     targets: jax.Array,
 ) -> Batch:
+    """The assembly learner's batch ``[T, E]`` of the reversed steps ``rev``, with what its
+    networks made of them: the old ``log_prob`` and ``values``, and the ``advantages`` and
+    ``targets`` of GAE over them (both reversals build theirs here)."""
     # What the reversal gives, then what the assembly networks made of it.
     return Batch(
         features=rev.obs.features,
@@ -429,221 +288,3 @@ def kept_fraction(traj: Transition, weighted: jax.Array) -> jax.Array:
     no removal took effect: nothing was dropped)."""
     effective = jnp.mean(traj.effective.astype(jnp.float32))
     return jnp.where(effective > 0, weighted / jnp.maximum(effective, 1e-9), 1.0)
-
-
-def assembly_loss(config: RRLConfig) -> LossFn:
-    """The assembly learner's loss: PPO's clipped surrogate, or the regression loss as
-    advantage-weighted regression (``awr``) or cloning (``bc``)."""
-    if config.assembly_update == "ppo":
-        return ppo_loss
-    beta = config.awr_beta if config.assembly_update == "awr" else None
-    return functools.partial(regression_loss, beta=beta, max_weight=config.awr_max_weight)
-
-
-# --------------------------------------------------------------------------------------------
-# Training
-# --------------------------------------------------------------------------------------------
-
-DIRECTIONS = ("disassembly", "assembly")
-"""Reverse RL's two learners, in the order their keys are split."""
-
-
-@struct.dataclass
-class RRLRunner(RunnerBase):
-    """What an RRL run carries between updates (one seed): both learners, and the
-    disassembly environments (the disassembly learner acts, the assembly one only learns)."""
-
-    disassembly: LearnerState
-    assembly: LearnerState
-    channel: jax.Array
-    """int32 [E, 2]: the published side channel's last ``(parent, position)`` per
-    environment, which the ``reference`` reversal writes into the stored actions
-    (zeros at the start, as the reference's; unused by the corrected reversal)."""
-
-
-RRLRunnerT = TypeVar("RRLRunnerT", bound=RRLRunner)
-
-
-@struct.dataclass
-class RRLTrainer(TrainerBase):
-    """Reverse RL on one structure: two of PPO's learners, one learning disassembly on
-    its own rollouts and one learning assembly from them, reversed."""
-
-    config: RRLConfig = struct.field(pytree_node=False)
-    disassembly_env: DisassemblyEnv = struct.field(pytree_node=False)
-    assembly_env: AssemblyEnv = struct.field(pytree_node=False)
-    env_params: Tasks
-    """Shared by both directions: the same structure and limits, or the same bank of
-    structures (each episode's drawn at its reset, the reversal reading it back)."""
-
-    def learner(self, direction: str) -> Learner:
-        """The learner of ``direction``: the shared PPO config with its head."""
-        return Learner(self.config.learner_config(direction), self.env(direction).max_bricks)
-
-    def env(self, direction: str) -> BrickEnv:
-        """The task of ``direction``."""
-        return self.disassembly_env if direction == "disassembly" else self.assembly_env
-
-    def learners_to_init(self) -> tuple[LearnerInit, ...]:
-        """Disassembly's learner, then assembly's."""
-        return tuple(self.learner(d) for d in DIRECTIONS)
-
-    def start(self, learners: tuple[Any, ...], key: jax.Array) -> RRLRunner:
-        """A seed's runner: both learners and ``num_envs`` fresh disassembly environments."""
-        disassembly, assembly = learners
-        env = AutoReset(self.disassembly_env)
-        key, env_state, obs = reset_envs(env, self.env_params, self.config.ppo.num_envs, key)
-        channel = jnp.zeros((self.config.ppo.num_envs, 2), jnp.int32)
-        return RRLRunner(env_state, obs, EpisodeWindow.empty(), key, jnp.int32(0), disassembly,
-                         assembly, channel)  # fmt: skip
-
-    def policy_specs(self) -> dict[str, PolicySpec]:
-        """How to rebuild each policy's network, by direction."""
-        return {d: self.learner(d).spec for d in DIRECTIONS}
-
-    def states(self, runner: RRLRunner) -> dict[str, LearnerState]:
-        """Both learners' states by direction (one seed)."""
-        return {"disassembly": runner.disassembly, "assembly": runner.assembly}
-
-    def policies(self, runner: RRLRunner) -> dict[str, Any]:
-        """Trained parameters by direction (one seed)."""
-        return {d: state.params for d, state in self.states(runner).items()}
-
-    def assembly_batch(
-        self, traj: Transition, runner: RRLRunner, key: jax.Array, evaluation: jax.Array
-    ) -> tuple[Batch, jax.Array, dict[str, jax.Array]]:
-        """The assembly learner's batch from a disassembly rollout ``[T, E]`` collected
-        by ``runner`` (as it was before the rollout), by the configured reversal; ``key``
-        draws the sides of the repairs' slips (``config.repairs``) and the published
-        reversal's own actions; ``evaluation`` (the last removal of the disassembly
-        policy's evaluation, see :func:`stale_augmentation`) is only used by the published
-        one.
-
-        Returns the flattened batch, the fraction of reversed steps that carry weight,
-        and the reversal's metrics (``reversal/*``, corrected reversal only)."""
-        learner = self.learner("assembly")
-        params = runner.assembly.params
-        if self.config.reversal == "corrected":
-            repair_key = key if self.config.repairs else None
-            batch, weight, fixed = corrected_batch(traj, learner, params, self.assembly_env,
-                                                   self.env_params, repair_key)  # fmt: skip
-            used = jnp.mean(weight)
-            stats = {"reversal/kept_fraction": kept_fraction(traj, used)}
-            if self.config.repairs:
-                # Of the kept placements, those whose slip lands on a slot and is repaired.
-                stats["reversal/repair_fraction"] = jnp.sum(fixed) / jnp.maximum(
-                    jnp.sum(weight), 1.0
-                )
-            return batch.flatten(), used, stats
-        else:
-            actions, _ = self.stored_actions(traj, runner.channel, evaluation)
-            dis = self.learner("disassembly")
-            _, last_value = forward(dis.network, runner.disassembly.params,
-                                    traj.next_features[-1])  # fmt: skip
-            assert isinstance(self.env_params, EnvParams)  # make_rrl_train refuses a bank
-            batch, weight = reference_batch(traj, actions, learner, params, self.assembly_env,
-                                            self.env_params, key, last_value)  # fmt: skip
-        return batch.flatten(), jnp.mean(weight), {}
-
-    def stored_actions(
-        self, traj: Transition, channel: jax.Array, evaluation: jax.Array
-    ) -> tuple[jax.Array, jax.Array]:
-        """The published code's stored actions of a rollout ``[T, E]`` and the side
-        channel after it ``[E, 2]`` (:func:`stale_augmentation`, per column)."""
-        every_step = self.config.side_channel == "every_step"
-        per_column = jax.vmap(
-            functools.partial(stale_augmentation, every_step=every_step),
-            in_axes=(1, 0, None), out_axes=(1, 0),
-        )  # fmt: skip
-        actions, channel = per_column(traj, channel, evaluation)
-        return actions, channel
-
-    def update(self, runner: RRLRunner) -> tuple[RRLRunner, dict[str, jax.Array]]:
-        """One disassembly rollout; a PPO update of disassembly; the reversal; an
-        update of assembly on it (one seed)."""
-        runner, metrics, _ = self.reverse_step(runner)
-        return runner, metrics
-
-    def reverse_step(
-        self, runner: RRLRunnerT
-    ) -> tuple[RRLRunnerT, dict[str, jax.Array], Transition]:
-        """:meth:`update`, also returning the disassembly rollout ``[T, E]`` it reversed."""
-        cfg = self.config
-        key, rollout_key, dis_key, asm_key, rev_key, eval_key = jax.random.split(runner.key, 6)
-        metrics: dict[str, jax.Array] = {
-            "charts/global_step": (runner.update + 1) * cfg.ppo.batch_size,
-        }
-        # Both policies as this update finds them, as PPOTrainer.update evaluates its own.
-        evaluation = {}
-        for direction, state in self.states(runner).items():
-            eval_key, sub = jax.random.split(eval_key)
-            policy = self.learner(direction).policy(state.params)
-            stats = run_episode(self.env(direction), self.env_params, policy, sub)
-            metrics.update(eval_metrics(stats, prefix=f"{direction}/eval"))
-            if direction == "assembly":  # by size, where the structures are drawn
-                eval_key, sub = jax.random.split(eval_key)
-                metrics.update(bucket_metrics(self.env(direction), self.env_params, policy, sub,
-                                              prefix=f"{direction}/eval"))  # fmt: skip
-            evaluation[direction] = stats.last_effect
-        removal = evaluation["disassembly"]
-
-        # -- disassembly: PPO on its own rollout --------------------------------------------
-        # The published code wrote the augmentation into the action array that the
-        # disassembly buffer stores too.
-        relabel = None
-        if cfg.reversal == "reference":
-            channel = runner.channel
-
-            def relabel(traj: Transition) -> jax.Array:
-                return self.stored_actions(traj, channel, removal)[0]
-
-        before = runner
-        disassembly, runner, traj, dis_metrics = self.learner("disassembly").learn(
-            runner.disassembly, runner, AutoReset(self.disassembly_env), self.env_params,
-            rollout_key, dis_key, relabel,
-        )  # fmt: skip
-        metrics.update({f"disassembly/{k}": v for k, v in dis_metrics.items()})
-        if cfg.reversal == "reference":
-            channel = self.stored_actions(traj, before.channel, removal)[1]
-            runner = dataclasses.replace(runner, channel=channel)
-
-        # -- assembly: the same update on the same experience, reversed ---------------------
-        asm_batch, used, reversal = self.assembly_batch(traj, before, rev_key, removal)
-        assembly, asm_losses = self.learner("assembly").update(
-            runner.assembly, asm_batch, asm_key, assembly_loss(cfg)
-        )
-        metrics.update({f"assembly/{k}": v for k, v in asm_losses.items()})
-        metrics["assembly/rollout/weighted_fraction"] = used
-        metrics.update(reversal)
-
-        runner = dataclasses.replace(runner, disassembly=disassembly, assembly=assembly,
-                                     key=key, update=runner.update + 1)  # fmt: skip
-        return runner, metrics, traj
-
-    def final_evaluations(self, runner: RRLRunner) -> dict[str, EpisodeStats]:
-        """Deterministic final evaluation of both policies on their own tasks (one seed)."""
-        return {
-            d: self.learner(d).evaluate(state.params, self.env(d), self.env_params, runner.key,
-                                        self.config.eval_episodes)
-            for d, state in self.states(runner).items()
-        }  # fmt: skip
-
-
-def make_rrl_train(config: RRLConfig, env: BrickEnv, env_params: Tasks) -> RRLTrainer:
-    """Reverse RL on the disassembly task ``env`` with ``env_params`` (one task or a bank):
-    call the result with a key. The assembly learner's environment has the same size,
-    rules, mask and observation."""
-    config.validate()
-    if not isinstance(env, DisassemblyEnv):
-        raise ValueError(f"Reverse RL learns from disassembly; got a {env.direction} environment")
-    if config.ppo.network != "mlp" and not env.goal_in_obs:
-        raise ValueError(f"the {config.ppo.network} network reads the goal: the environment "
-                         "needs goal_in_obs")  # fmt: skip
-    if isinstance(env_params, StructureBank) and config.reversal != "corrected":
-        raise ValueError(
-            "a structure distribution needs the corrected reversal (the published one flips "
-            "whole buffers across episodes of different structures)"
-        )
-    asm_env = AssemblyEnv(max_bricks=env.max_bricks, rules=env.rules, mask=env.mask,
-                          goal_in_obs=env.goal_in_obs)  # fmt: skip
-    return RRLTrainer(config, env, asm_env, env_params)

@@ -31,8 +31,8 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from reverse_rl.agents.reverse import RRLRunner, RRLTrainer, assembly_loss, make_rrl_train
 from reverse_rl.agents.rollout import EpisodeWindow, Transition, collect_rollout, reset_envs
+from reverse_rl.agents.rrl.trainer import RRLRunner, RRLTrainer, assembly_loss, make_rrl_train
 from reverse_rl.agents.trainer import RunnerBase
 from reverse_rl.env.base import BrickEnv
 from reverse_rl.env.types import EnvParams
@@ -187,7 +187,7 @@ class FinetuneTrainer(RRLTrainer):
 
 def make_finetune_train(config: Any, env: BrickEnv, env_params: EnvParams) -> FinetuneTrainer:
     """Reverse RL with forward fine-tuning (``config.finetune > 0``) on the disassembly task
-    ``env``; built as :func:`~reverse_rl.agents.reverse.make_rrl_train` builds RRL's."""
+    ``env``; built as :func:`~reverse_rl.agents.rrl.trainer.make_rrl_train` builds RRL's."""
     rrl = make_rrl_train(config, env, env_params)
     fields = {f.name: getattr(rrl, f.name) for f in dataclasses.fields(rrl)}
     return FinetuneTrainer(**fields)

@@ -7,7 +7,6 @@ compiled once and reused (a second compile costs ~15 s on two cores).
 from __future__ import annotations
 
 import csv
-import dataclasses
 import datetime
 import importlib.util
 import json
@@ -30,8 +29,11 @@ from reverse_rl.experiments import config as C
 from reverse_rl.experiments import logging as run_logging
 from reverse_rl.experiments.evaluate import EVALUATION_COLUMNS
 from reverse_rl.experiments.factory import build_trainer
+from reverse_rl.experiments.resolve import train_config
 
-TINY_PPO = {"num_steps": 32, "minibatch_size": 16, "update_epochs": 1}
+TINY = {"seeds": 2, "total_timesteps": 128, "checkpoint_every": 2, "progress": False,
+        "ppo.num_steps": 32, "ppo.minibatch_size": 16, "ppo.update_epochs": 1}  # fmt: skip
+"""The options of :func:`tiny`, by field path or short name (as a sweep gives them)."""
 TINY_ARGS = [
     "--seeds",
     "2",
@@ -58,11 +60,9 @@ OUTPUTS = (
 
 
 def tiny(out: Path, **changes: object) -> C.TrainConfig:
-    """The shared tiny run (5-brick assembly, paper preset shrunk) into ``out``."""
-    cfg = C.TrainConfig(
-        seeds=2, total_timesteps=128, checkpoint_every=2, progress=False, out=str(out)
-    )
-    return C.resolve(dataclasses.replace(cfg, **changes), TINY_PPO)
+    """The shared tiny run (5-brick assembly, paper preset shrunk) into ``out``, resolved;
+    ``changes`` by field path or short name."""
+    return train_config({**TINY, "out": str(out), **changes})
 
 
 def same_outputs(a: Path, b: Path) -> bool:
@@ -85,7 +85,7 @@ def reference(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 def test_run_folder_layout(reference: Path) -> None:
     saved = json.loads((reference / "config.json").read_text())
-    assert saved["config"]["ppo"]["num_steps"] == 32 and saved["config"]["mask"] == "none"
+    assert saved["config"]["ppo"]["num_steps"] == 32 and saved["config"]["world"]["mask"] == "none"
     assert {"python", "jax", "jaxlib", "numpy", "flax", "optax", "reverse_rl"} <= set(
         saved["versions"]
     )
@@ -169,14 +169,18 @@ def test_checkpoint_round_trip_and_refusals(reference: Path, tmp_path: Path) -> 
     assert copy.path.read_bytes() == (reference / "checkpoints/latest.msgpack").read_bytes()
 
     with pytest.raises(UsageError, match=r"another config: --ppo\.gamma 0\.99 \(now 0\.9\)"):
-        other = tiny(reference, ppo=dataclasses.replace(cfg.ppo, gamma=0.9))
+        other = tiny(reference, **{"ppo.gamma": 0.9})
         runs.load_checkpoint(other, build_trainer(other))
     (tmp_path / "damaged.msgpack").write_bytes(copy.path.read_bytes()[:100])
-    with pytest.raises(UsageError, match="cannot read checkpoint"):
+    (tmp_path / "damaged.json").write_bytes(copy.sidecar.read_bytes())
+    with pytest.raises(UsageError, match=r"damaged\.msgpack is damaged or incomplete"):
         runs.load_checkpoint(cfg, trainer, tmp_path / "damaged.msgpack")
     state = flax.serialization.msgpack_restore(copy.path.read_bytes())
     state["runner"]["window"]["returns"] = np.zeros((2, 3), np.float32)
-    (tmp_path / "reshaped.msgpack").write_bytes(flax.serialization.msgpack_serialize(state))
+    info = json.loads(copy.sidecar.read_text())
+    checkpoint.write_pair(  # a complete file, its checksums right, of another shape
+        tmp_path / "reshaped.msgpack", flax.serialization.msgpack_serialize(state), info
+    )
     with pytest.raises(UsageError, match=r"does not fit this run: .*window.*returns"):
         runs.load_checkpoint(cfg, trainer, tmp_path / "reshaped.msgpack")
     with pytest.raises(UsageError, match="not found"):
@@ -219,6 +223,10 @@ def test_refusals_before_anything_runs(reference: Path, tmp_path: Path) -> None:
         runs.train(tiny(tmp_path / "empty", resume=True))
     with pytest.raises(UsageError, match="exclude each other"):
         tiny(reference, resume=True, force=True)
+    # A run takes its config resolved (train_config's), never one made by hand.
+    with pytest.raises(ValueError, match="needs a resolved config"):
+        runs.train(C.TrainConfig(seeds=2, out=str(tmp_path / "raw")))
+    assert not (tmp_path / "raw").exists()
     if not any(importlib.util.find_spec(m) for m in ("tensorboardX", "tensorboard")):
         with pytest.raises(UsageError, match="--tensorboard: TensorBoard output is unavailable"):
             runs.train(tiny(tmp_path / "board", tensorboard=True))

@@ -26,10 +26,22 @@ import numpy as np
 from reverse_rl.rulesets import RuleSet
 from reverse_rl.structures import Structure, StructureError, load, random_structure
 
-__all__ = ["RANDOM_PER_SIZE", "TRAINING_STREAM", "Distribution", "parse", "training_rng"]
+__all__ = [
+    "MAX_RANDOM_BRICKS",
+    "RANDOM_PER_SIZE",
+    "TRAINING_STREAM",
+    "Distribution",
+    "parse",
+    "training_rng",
+]
 
 RANDOM_PER_SIZE = 256
 """Random structures generated per size for ``random:MIN-MAX``."""
+
+MAX_RANDOM_BRICKS = 200
+"""The largest size of ``random:MIN-MAX``: generating a structure costs about N² (0.06 s
+at 200 bricks on a 2-core CPU, so random:2-200 takes about a quarter of an hour), and
+every environment step builds an ``N x N x 7`` action mask."""
 
 TRAINING_STREAM = 0x5EED_7A11
 """First word of the seed sequence the training bank's random structures come from."""
@@ -80,6 +92,12 @@ def parse(spec: str, rules: str | RuleSet = "reference") -> Distribution:
         if low < 2 or high < low:
             raise StructureError(
                 f"--structures {spec}: need 2 <= MIN <= MAX bricks in random:MIN-MAX"
+            )
+        if high > MAX_RANDOM_BRICKS:  # before generating any
+            raise StructureError(
+                f"--structures {spec}: at most {MAX_RANDOM_BRICKS} bricks in random:MIN-MAX "
+                f"(each size takes {RANDOM_PER_SIZE} generated structures and every step an "
+                f"N x N x 7 action mask)"
             )
         out = []
         for n in range(low, high + 1):

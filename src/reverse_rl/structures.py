@@ -366,6 +366,8 @@ def load(spec: Any, rules: str | RuleSet = "reference") -> Structure:
         if text in PRESETS:
             return Structure.from_goal(PRESETS[text], name=f"{text} bricks", rules=rules)
         path = Path(text)
+        if path.is_dir():
+            raise StructureError(f"structure {text!r} is a folder, not a .json/.toml file")
         if path.suffix.lower() not in (".json", ".toml"):
             raise StructureError(
                 f"unknown structure {text!r}: not a preset ({', '.join(PRESETS)}) "

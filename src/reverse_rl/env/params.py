@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -14,6 +16,26 @@ REWARD = 0.1
 
 
 REWARD_MODES = ("per_step", "completion")
+
+
+MAX_STEPS = 2**31 - 1
+"""The largest episode limit: steps are counted in int32."""
+
+
+def check_settings(max_steps: Any, slip: Any, drag: Any) -> None:
+    """:class:`StructureError` (a ``ValueError``) for an episode limit that is not a whole
+    number of steps in ``[1, MAX_STEPS]`` (None: the structure's default) or chances
+    outside ``[0, 1]``."""
+    if max_steps is not None:
+        whole = isinstance(max_steps, (int, np.integer)) and not isinstance(max_steps, bool)
+        if not whole or not 1 <= max_steps <= MAX_STEPS:
+            raise StructureError(
+                f"max_steps must be a whole number of steps from 1 to {MAX_STEPS}, "
+                f"got {max_steps!r}"
+            )
+    for name, chance in (("slip", slip), ("drag", drag)):
+        if not isinstance(chance, (int, float, np.number)) or not 0.0 <= chance <= 1.0:
+            raise StructureError(f"{name} must be a chance between 0 and 1, got {chance!r}")
 
 
 def make_params(
@@ -51,13 +73,8 @@ def host_params(
         raise StructureError(f"structure has {n} bricks, more than max_bricks={size}")
     if reward_mode not in REWARD_MODES:
         raise StructureError(f"unknown reward mode {reward_mode!r}; choose per_step or completion")
+    check_settings(max_steps, slip, drag)
     steps = default_max_steps(n) if max_steps is None else max_steps
-    if steps < 1:
-        raise StructureError(f"max_steps must be at least 1, got {steps}")
-
-    for name, chance in (("slip", slip), ("drag", drag)):
-        if not 0.0 <= chance <= 1.0:  # also refuses NaN
-            raise StructureError(f"{name} must be a chance between 0 and 1, got {chance}")
 
     def padded(values: np.ndarray, fill: int) -> np.ndarray:
         out = np.full(size, fill, dtype=np.int32)

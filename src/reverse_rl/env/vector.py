@@ -201,7 +201,9 @@ class BrickVectorEnv(VectorEnv):
                 f"got shape {a.shape} and dtype {a.dtype}"
             )
         if (a < 0).any() or (a >= self._upper).any():
-            raise ValueError(f"actions out of range: each must be below {tuple(self._upper)}")
+            raise ValueError(
+                f"actions out of range: each must be below {tuple(self._upper.tolist())}"
+            )
         self._state, out = _step_jit(self.env, self._state, a.astype(np.int32), self.params)
         out = jax.device_get(out)
         done = out["terminated"] | out["truncated"]

@@ -111,10 +111,9 @@ def bytes_per_seed(cfg: TrainConfig) -> int:
     n = _bricks(cfg.world)
     goal = cfg.world.structures is not None or cfg.ppo.network != "mlp"
     observation = (6 if goal else 3) * n
+    heads: tuple[str, ...] = (cfg.ppo.head,)
     if cfg.algo == "rrl" and cfg.rrl is not None:
         heads = (cfg.rrl.disassembly_head, cfg.rrl.assembly_head)
-    else:
-        heads = (cfg.ppo.head,)
     return sum(_learner_bytes(cfg.ppo, h, n, observation) for h in heads)
 
 

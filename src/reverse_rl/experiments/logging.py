@@ -10,9 +10,7 @@ name) and the log appends them to every sink it keeps. A sink is anything with
 
 from __future__ import annotations
 
-import csv
 import importlib.util
-import io
 import math
 import sys
 import time
@@ -23,64 +21,9 @@ from typing import Any, Protocol, TextIO
 import numpy as np
 
 from reverse_rl.errors import UsageError
-from reverse_rl.io import atomic_write_text
-
-
-def csv_text(header: Sequence[Any], rows: Sequence[Sequence[Any]]) -> str:
-    """A CSV file's text: ``header``, then ``rows``, ``\\n`` line ends."""
-    buf = io.StringIO()
-    writer = csv.writer(buf, lineterminator="\n")
-    writer.writerow(header)
-    writer.writerows(rows)
-    return buf.getvalue()
-
-
-def six_digits(x: Any) -> Any:
-    """A float as text with 6 significant digits (the reproduction's files); else ``x``."""
-    if isinstance(x, (float, np.floating)):
-        return f"{float(x):.6g}"
-    return x
-
-
-def _text(value: Any) -> str:
-    """A CSV cell: integers as integers, float32 by its shortest exact text."""
-    value = np.asarray(value)
-    if value.dtype.kind in "iub":
-        return str(int(value))
-    return str(np.float32(value)) if value.dtype == np.float32 else repr(float(value))
-
-
-class MetricsCSV:
-    """``metrics.csv``: ``seed, update, <metric names sorted>``, appended chunk by chunk."""
-
-    def __init__(self, path: Path, names: Sequence[str]):
-        self.path = path
-        self.header = ["seed", "update", *sorted(names)]
-
-    def truncate(self, updates: int) -> None:
-        """Drop rows past ``updates`` (written after the checkpoint that a resume starts from)."""
-        if not self.path.exists():
-            return
-        with self.path.open(newline="") as f:
-            rows = list(csv.reader(f))
-        if rows and rows[0] != self.header:
-            raise UsageError(f"{self.path} has other columns than this run's metrics")
-        kept = [r for r in rows[1:] if r and int(r[1]) <= updates]
-        atomic_write_text(self.path, csv_text(self.header, kept))
-
-    def append(
-        self, seeds: Sequence[int], first: int, metrics: Mapping[str, np.ndarray], count: int
-    ) -> None:
-        """Add rows for updates ``first .. first + count - 1`` of every seed (metrics [S, L])."""
-        if not self.path.exists():
-            atomic_write_text(self.path, csv_text(self.header, []))
-        names = self.header[2:]
-        with self.path.open("a", newline="") as f:
-            writer = csv.writer(f, lineterminator="\n")
-            for i in range(count):
-                for s, seed in enumerate(seeds):
-                    writer.writerow([seed, first + i, *(_text(metrics[n][s, i]) for n in names)])
-            f.flush()
+from reverse_rl.experiments.metrics_csv import MetricsCSV
+from reverse_rl.experiments.metrics_csv import csv_text as csv_text  # where callers find it
+from reverse_rl.experiments.metrics_csv import six_digits as six_digits
 
 
 def tensorboard_writer_class() -> Any:
@@ -463,8 +406,8 @@ class RunLog:
     def _csv(self, metrics: Mapping[str, np.ndarray]) -> MetricsCSV:
         if self.csv is None:
             self.csv = MetricsCSV(self.path, list(metrics))
-            if self.resumed_at is not None:
-                self.csv.truncate(self.resumed_at)
+            if self.resumed_at is not None:  # cut back before anything compiled
+                self.csv.check_header()
         return self.csv
 
     def append(self, first: int, metrics: Mapping[str, np.ndarray], count: int) -> None:

@@ -38,6 +38,7 @@ from gymnasium import spaces
 
 from reverse_rl.env import make
 from reverse_rl.env import rules as R
+from reverse_rl.env.params import check_settings
 from reverse_rl.env.types import NUM_POSITIONS, State
 from reverse_rl.rulesets import RuleSet
 from reverse_rl.structures import load
@@ -112,6 +113,9 @@ class BrickGymEnv(gymnasium.Env[Any, np.ndarray]):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             modes = ", ".join(self.metadata["render_modes"])
             raise ValueError(f"unknown render_mode {render_mode!r}; choose None, {modes}")
+        if mask not in R.MASKS:
+            raise ValueError(f"unknown mask {mask!r}; choose one of {', '.join(R.MASKS)}")
+        check_settings(max_steps, slip, drag)  # here, not at the first reset
         self.render_mode = render_mode
         self.structure = load(structure, rules=rules)
         """The target structure."""

@@ -48,7 +48,7 @@ def time_group(group: list[Any]) -> dict[str, Any]:
     from reverse_rl.experiments.factory import build_trainer
 
     marks = [_clock()]
-    trainers = [build_trainer(exp.train_config(), max_bricks=exp.max_bricks) for exp in group]
+    trainers = [build_trainer(job.config, max_bricks=job.max_bricks) for job in group]
     batched, runner = driver.start_runs(trainers, group[0].seeds)
     jax.block_until_ready(runner)
     marks.append(_clock())
@@ -97,22 +97,18 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.seeds < 1:
         parser.error(f"--seeds must be at least 1, got {args.seeds}")
-    from reverse_rl.experiments.experiment import (
-        group_experiments,
-        seed_values,
-        table1_experiments,
-        update_experiments,
-    )
+    from reverse_rl.studies.execute import group_jobs
+    from reverse_rl.studies.table1 import Table1, seed_values
 
-    make = table1_experiments if args.what == "table1" else update_experiments
-    groups = group_experiments(make(args.preset, seed_values(args.seeds)))
+    study = Table1(args.preset, seed_values(args.seeds), what=args.what)
+    groups = group_jobs(study.jobs(Path(".")))
     groups = [g for g in groups if not args.only or any(e.name == args.only for e in g)]
     if not groups:
         parser.error(f"--only {args.only}: no experiment of that name")
     if args.core >= 0 and hasattr(os, "sched_setaffinity"):
         cores = sorted(os.sched_getaffinity(0))
         os.sched_setaffinity(0, {cores[args.core % len(cores)]})
-    from reverse_rl.experiments.reproduce import versions
+    from reverse_rl.studies.store import versions
 
     rows = []
     for group in groups:

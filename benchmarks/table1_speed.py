@@ -19,8 +19,11 @@ import time
 from pathlib import Path
 
 import reverse_rl  # noqa: F401  (the safe XLA flag before any JAX import)
-from reverse_rl.experiments.reproduce import reproduce, table1_experiments, versions
 from reverse_rl.io import atomic_write_text
+from reverse_rl.studies.execute import Execution
+from reverse_rl.studies.store import versions
+from reverse_rl.studies.study import run_study
+from reverse_rl.studies.table1 import Table1
 
 
 def sb3_seconds_per_step(results: Path, bricks: str) -> float | None:
@@ -47,14 +50,14 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"--keep {args.keep} exists: the timing must start from nothing")
     with tempfile.TemporaryDirectory() as tmp:
         start = time.perf_counter()
-        meta = reproduce(what="table1", preset="paper", out=Path(args.keep or tmp),
-                         workers=args.workers, cache=False, log=print)  # fmt: skip
+        study = Table1("paper", what="table1")
+        meta = run_study(study, Path(args.keep or tmp), Execution(workers=args.workers))
         wall = time.perf_counter() - start
     steps = {"5": 0, "10": 0}
-    experiments = table1_experiments("paper")
+    experiments = study.jobs(Path("."))
     for exp in experiments:
-        cfg = exp.settings().get("ppo") or exp.settings()["rrl"]["ppo"]
-        steps[exp.bricks] += len(exp.seeds) * cfg["total_timesteps"]
+        assert exp.config.ppo is not None
+        steps[exp.label("bricks")] += len(exp.seeds) * exp.config.ppo.total_timesteps
     rates = {b: sb3_seconds_per_step(results, b) for b in steps}
     sb3 = sum(steps[b] * rates[b] for b in steps) if all(rates.values()) else None
     summary = {

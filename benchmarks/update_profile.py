@@ -60,9 +60,12 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.seeds < 1 or args.repeats < 1:
         parser.error("--seeds and --repeats must be at least 1")
-    from reverse_rl.experiments.experiment import seed_values, table1_experiments
+    from pathlib import Path
 
-    experiments = {e.name: e for e in table1_experiments(args.preset, seed_values(args.seeds))}
+    from reverse_rl.studies.table1 import Table1, seed_values
+
+    jobs = Table1(args.preset, seed_values(args.seeds)).jobs(Path("."))
+    experiments = {job.name: job for job in jobs}
     if args.only not in experiments:
         parser.error(f"--only {args.only}: choose one of {', '.join(experiments)}")
     if args.core >= 0 and hasattr(os, "sched_setaffinity"):
@@ -79,7 +82,7 @@ def main(argv: list[str] | None = None) -> int:
     from reverse_rl.experiments.factory import build_trainer
 
     exp = experiments[args.only]
-    trainer = build_trainer(exp.train_config(), max_bricks=exp.max_bricks)
+    trainer = build_trainer(exp.config, max_bricks=exp.max_bricks)
     batched, runner = driver.start_runs([trainer], exp.seeds)
     print(f"{exp.name} ({args.preset} preset), {len(exp.seeds)} seeds vmapped:", flush=True)
     if isinstance(trainer, PPOTrainer):

@@ -10,9 +10,9 @@ import pytest
 from PIL import Image
 
 from reverse_rl.cli import main
+from reverse_rl.structures import load
 from reverse_rl.studies import scaling
 from reverse_rl.studies.job import fingerprint
-from reverse_rl.structures import load
 
 
 def test_structure_files_are_fixed_random_structures(tmp_path):

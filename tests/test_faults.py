@@ -120,6 +120,29 @@ def test_killed_anywhere_resumes_to_the_same_bytes_with_one_writer(
         assert (out / name).read_bytes() == (ref / name).read_bytes(), name
 
 
+def test_a_second_ctrl_c_inside_a_checkpoint_write_stops_in_one_line(
+    reference: tuple[Path, Path], tmp_path: Path
+) -> None:
+    out = tmp_path / "run"
+    proc = _start(out, reference[1], fault="pause:latest.msgpack:2")
+    assert proc.stderr is not None
+    lines = iter(proc.stderr.readline, "")
+    assert any(line.startswith("test fault: paused writing") for line in lines)
+    proc.send_signal(signal.SIGINT)  # the first: stop after this chunk
+    time.sleep(0.5)
+    proc.send_signal(signal.SIGINT)  # the second: at once, inside the write
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and err.strip().splitlines()[-1] == (
+        f"rrl train: stopped at once; continue with: rrl train --resume --out {out}"
+    )
+    assert not list(out.rglob("*.tmp")) and not (out / lock.LOCK_NAME).exists()
+    cfg = saved_config(out)
+    assert cfg is not None
+    found = Checkpoint.of(out / "checkpoints/latest.msgpack", cfg, load_structure(cfg)).find()
+    assert found.update == 0  # the checkpoint before the write, complete
+
+
 def test_a_stale_lock_is_taken_over_and_a_live_one_refused(tmp_path: Path) -> None:
     (tmp_path / lock.LOCK_NAME).write_text("999999999 nowhere\n")  # a holder long gone
     with lock.hold(tmp_path) as path:
@@ -185,8 +208,8 @@ def test_evaluate_and_resume_name_the_damaged_file(
     metrics = run / "metrics.csv"
     metrics.write_bytes(metrics.read_bytes()[:50] + b"\xff\xfe" + metrics.read_bytes()[52:])
     assert cli.main(["train", "--resume", "--out", str(run)]) == 2  # before anything compiles
-    err = capsys.readouterr().err.strip().splitlines()
-    assert err[-1].startswith(f"rrl train: error: {metrics} is damaged"), err
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"rrl train: error: {metrics} is damaged")
     metrics.unlink()
     assert cli.main(["train", "--resume", "--out", str(run)]) == 2
     assert f"{metrics} is missing" in capsys.readouterr().err

@@ -4,6 +4,7 @@ files, and the Gymnasium faces' constructors."""
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -64,6 +65,20 @@ def test_a_run_folder_that_cannot_be_made_is_one_line(
     assert line.startswith(f"rrl train: error: --out: cannot create {run}: "), line
 
 
+def test_ctrl_c_before_training_is_one_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from reverse_rl.experiments import runs
+
+    def interrupted(cfg: object) -> None:
+        raise KeyboardInterrupt  # as Ctrl-C lands while the seeds' trainers are built
+
+    monkeypatch.setattr(runs, "build_trainer", interrupted)
+    assert cli.main(["train", *TINY, "--seeds", "2", "--out", str(tmp_path / "r")]) == 130
+    assert capsys.readouterr().err == "rrl train: interrupted\n"
+    assert not (tmp_path / "r").exists()
+
+
 def test_a_folder_is_not_a_structure_file(tmp_path: Path) -> None:
     (tmp_path / "s.json").mkdir()
     for spec in (tmp_path / "s.json", tmp_path):
@@ -99,7 +114,7 @@ def test_evaluate_out_is_checked_first(tmp_path: Path, capsys: pytest.CaptureFix
         ({"slip": 1.5}, "slip must be a chance"),
     ],
 )
-def test_gym_constructor_checks_its_settings(settings: dict[str, object], words: str) -> None:
+def test_gym_constructor_checks_its_settings(settings: dict[str, Any], words: str) -> None:
     with pytest.raises(ValueError, match=words):
         gym.make("reverse_rl/BrickAssembly-v0", structure="5", **settings)
 

@@ -23,9 +23,9 @@ from pathlib import Path
 
 import reverse_rl  # noqa: F401  (the safe XLA flag before any JAX import)
 from reverse_rl.distributions import parse
-from reverse_rl.experiments.resolve import saved_config
 from reverse_rl.experiments.evaluate import zero_shot
 from reverse_rl.experiments.provenance import machine, versions
+from reverse_rl.experiments.resolve import saved_config
 from reverse_rl.io import atomic_write_text
 from reverse_rl.structures import load
 

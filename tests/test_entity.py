@@ -13,7 +13,8 @@ import pytest
 
 from reverse_rl.agents.config import PPOConfig, RRLConfig
 from reverse_rl.agents.entity import brick_graph, goal_geometry
-from reverse_rl.agents.networks import PolicySpec, forward, init_params
+from reverse_rl.agents.networks import forward, init_params
+from reverse_rl.agents.policy import PolicySpec
 from reverse_rl.env import make, make_env
 from reverse_rl.env.bank import StructureBank, make_bank
 from reverse_rl.env.types import NUM_POSITIONS, State

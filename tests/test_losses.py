@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from reverse_rl.agents.config import PPOConfig
-from reverse_rl.agents.distributions import JointHead
+from reverse_rl.agents.heads import JointHead
 from reverse_rl.agents.losses import (
     Batch,
     compute_gae,

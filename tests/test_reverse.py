@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 
 import jax
@@ -21,7 +22,7 @@ from reverse_rl.agents.rrl.corrected import (
 )
 from reverse_rl.agents.rrl.published import reverse_rollout_reference, stale_augmentation
 from reverse_rl.agents.rrl.trainer import make_rrl_train
-from reverse_rl.env import AssemblyEnv, AutoReset, make
+from reverse_rl.env import AssemblyEnv, AutoReset, effects, make
 from reverse_rl.env import rules as R
 from reverse_rl.structures import load, random_structure
 
@@ -178,7 +179,7 @@ def test_repairs_are_the_reversed_placements_slipped_and_taken_off_again(slip):
         others = np.arange(params.goal_parent.shape[0]) != brick
         np.testing.assert_array_equal(slipped.parent[others], before.parent[others])
         # ...where a slip can land it: the placement from ``before`` with the slip drawn.
-        lands, where = R.slip_outcome(before, params, target, position,
+        lands, where = effects.slip_outcome(before, params, target, position,
                                       jnp.array([0.0, 0.0]), asm_env.rules)  # fmt: skip
         assert bool(lands) and {int(where)} <= {position - 1, position + 1}
         # Its repair is allowed, takes it off for no reward and leads back to ``before``.
@@ -331,13 +332,16 @@ def test_corrected_rrl_fast_preset_builds_five_bricks_in_every_seed():
     """The default suite's learning test: corrected RRL with the fast preset (masked,
     AWR, joint head, its 10k-step budget) builds the 5-brick structure in all 8 seeds,
     from disassembly experience alone."""
-    from reverse_rl.experiments import presets
+    from reverse_rl.agents.config import RRLConfig
+    from reverse_rl.env import from_world
+    from reverse_rl.experiments.presets import FAST
+    from reverse_rl.world import World
 
-    ppo = presets.ppo_config("fast", 5, "rrl")
-    config = presets.rrl_config("fast", "corrected", ppo)
-    env_settings = presets.env_settings("fast")
-    env, params = make("disassembly", "5", max_bricks=presets.padded_bricks("fast", 5),
-                       **env_settings)  # fmt: skip
+    world = World(structure="5").resolved(FAST.rules, FAST.mask)  # type: ignore[arg-type]
+    ppo = FAST.ppo_config(world, "rrl")
+    config = RRLConfig.of(FAST.rrl_settings("corrected", ppo), ppo)
+    env, params = from_world("disassembly", world, max_bricks=FAST.pad(5))
+    assert (env.max_bricks, env.mask) == (10, "feasible")
     trainer = make_rrl_train(config, env, params)
     _, _, finals = trainer(jax.random.split(jax.random.key(0), 8))
     assembly = finals["assembly"]
@@ -346,17 +350,24 @@ def test_corrected_rrl_fast_preset_builds_five_bricks_in_every_seed():
 
 
 @pytest.mark.slow  # about 70 s of CPU under load: over the default suite's budget
-def test_fast_preset_builds_a_30_brick_structure_with_the_brick_conditioned_head():
+def test_fast_preset_builds_a_30_brick_structure_with_the_brick_conditioned_head(tmp_path):
     """Above 25 bricks the fast preset's assembly head is the brick-conditioned chain and
     its budget grows with the size (30k steps here); corrected RRL builds a random 30-brick
     structure with it (one seed, to stay short; 2 of 2 seeds passed when written)."""
-    from reverse_rl.experiments import presets
+    from reverse_rl.agents.config import RRLConfig
+    from reverse_rl.env import from_world
+    from reverse_rl.experiments.presets import FAST
+    from reverse_rl.structures import save
+    from reverse_rl.world import World
 
-    ppo = presets.ppo_config("fast", 30, "rrl")
-    config = presets.rrl_config("fast", "corrected", ppo)
+    path = tmp_path / "random-30.json"
+    save(random_structure(30, seed=1), path)
+    world = World(structure=str(path)).resolved(FAST.rules, FAST.mask)  # type: ignore[arg-type]
+    ppo = FAST.ppo_config(world, "rrl")
+    assert ppo.total_timesteps == 30_000
+    config = RRLConfig.of(FAST.rrl_settings("corrected", ppo), ppo)
     assert config.assembly_head == "brick-conditioned"
-    env, params = make("disassembly", random_structure(30, seed=1),
-                       **presets.env_settings("fast"))  # fmt: skip
+    env, params = from_world("disassembly", world)
     trainer = make_rrl_train(config, env, params)
     _, _, finals = trainer(jax.random.split(jax.random.key(0), 2)[:1])
     np.testing.assert_array_equal(finals["assembly"].success, True)
@@ -367,11 +378,17 @@ def test_fast_preset_builds_a_30_brick_structure_with_the_brick_conditioned_head
 def test_brick_conditioned_head_learns_ten_bricks_in_the_default_budget():
     """The default suite's learning test of the brick-conditioned head: corrected RRL with
     the fast preset and its 10k budget, the head swapped in, builds the 10-brick preset."""
-    from reverse_rl.experiments import presets
+    from reverse_rl.agents.config import RRLConfig
+    from reverse_rl.env import from_world
+    from reverse_rl.experiments.presets import FAST
+    from reverse_rl.world import World
 
-    ppo = presets.ppo_config("fast", 10, "rrl")
-    config = presets.rrl_config("fast", "corrected", ppo, assembly_head="brick-conditioned")
-    env, params = make("disassembly", "10", **presets.env_settings("fast"))
+    world = World(structure="10").resolved(FAST.rules, FAST.mask)  # type: ignore[arg-type]
+    ppo = FAST.ppo_config(world, "rrl")
+    settings = dataclasses.replace(FAST.rrl_settings("corrected", ppo),
+                                   assembly_head="brick-conditioned")  # fmt: skip
+    config = RRLConfig.of(settings, ppo)
+    env, params = from_world("disassembly", world)
     trainer = make_rrl_train(config, env, params)
     _, _, finals = trainer(jax.random.split(jax.random.key(0), 2))
     np.testing.assert_array_equal(finals["assembly"].success, True)
@@ -383,11 +400,11 @@ def test_with_repairs_reverse_rl_builds_through_slips():
     fast preset's Reverse RL (entity network, repairs), which never acted in the assembly
     world, builds the structure in every evaluation episode, repairing as it goes."""
     from reverse_rl.experiments import driver
-    from reverse_rl.experiments.config import TrainConfig, resolve
     from reverse_rl.experiments.factory import build_trainer
+    from reverse_rl.experiments.resolve import train_config
 
-    cfg = resolve(TrainConfig(structure="5", algo="rrl", preset="fast", rules="physical",
-                              slip=0.2, seeds=1))  # fmt: skip
+    cfg = train_config({"structure": "5", "algo": "rrl", "preset": "fast", "rules": "physical",
+                        "slip": 0.2, "seeds": 1})  # fmt: skip
     trainer = build_trainer(cfg)
     assert trainer.config.repairs and trainer.config.ppo.network == "entity"
     batched, runner = driver.start_runs([trainer], cfg.seed_values)

@@ -6,7 +6,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from reverse_rl.agents.distributions import make_head
+from reverse_rl.agents.heads import make_head
 from reverse_rl.agents.networks import ActorCritic, init_params
 from reverse_rl.agents.rollout import (
     WINDOW,

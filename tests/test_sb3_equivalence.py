@@ -17,7 +17,7 @@ th = pytest.importorskip("torch")
 sb3 = pytest.importorskip("stable_baselines3")
 
 from reverse_rl.agents.config import PPOConfig  # noqa: E402
-from reverse_rl.agents.distributions import make_head  # noqa: E402
+from reverse_rl.agents.heads import make_head  # noqa: E402
 from reverse_rl.agents.losses import Batch, ppo_loss  # noqa: E402
 from reverse_rl.agents.networks import ActorCritic  # noqa: E402
 from reverse_rl.agents.ppo import LearnerState, init_opt_state, make_optimizer, update_learner  # noqa: E402

@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from reverse_rl.env import rules as R
+from reverse_rl.env import effects
 from reverse_rl.env.bank import StructureBank
 from reverse_rl.env.base import BrickEnv
 from reverse_rl.env.types import EnvParams, Observation
@@ -78,7 +78,7 @@ def run_episode(
     state, ts = env.reset(reset_key, params)
 
     deterministic = isinstance(policy, DeterministicPolicy)
-    can_stick = ~R.effects_on(params) if deterministic else jnp.bool_(False)
+    can_stick = ~effects.effects_on(params) if deterministic else jnp.bool_(False)
 
     def cond(carry: tuple[Any, ...]) -> jax.Array:
         return ~carry[1].done & ~carry[5]

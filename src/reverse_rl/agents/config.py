@@ -26,7 +26,7 @@ Reversal = Literal["corrected", "reference"]
 SideChannel = Literal["every_step", "removals"]
 """What the published reversal's side channel reported (:attr:`RRLSettings.side_channel`)."""
 Network = Literal["mlp", "entity", "entity-studs", "entity-state"]
-"""Actor-critic networks (see :class:`reverse_rl.agents.networks.PolicySpec`)."""
+"""Actor-critic networks (see :class:`reverse_rl.agents.policy.PolicySpec`)."""
 Timeouts = Literal["bootstrap", "terminal"]
 """What a learner makes of an episode cut by the step limit (:attr:`PPOConfig.timeouts`)."""
 Activation = Literal["tanh", "relu"]

@@ -19,7 +19,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from reverse_rl.agents.config import PPOConfig
-from reverse_rl.agents.distributions import ActionHead, AutoregressiveHead
+from reverse_rl.agents.heads import ActionHead, AutoregressiveHead
 from reverse_rl.agents.networks import ActorCritic, forward
 
 # --------------------------------------------------------------------------------------------
@@ -141,7 +141,7 @@ def action_terms(
     give the logits along an action's prefix (the entity network with the
     autoregressive head), only those are computed: the log-probabilities are the same
     numbers, and the entropy is the prefix entropy of
-    :meth:`~reverse_rl.agents.distributions.AutoregressiveHead.along`.
+    :meth:`~reverse_rl.agents.heads.AutoregressiveHead.along`.
     """
     if not exact_entropy and network.along_action and type(head) is AutoregressiveHead:
         out = network.apply(params, features, action)

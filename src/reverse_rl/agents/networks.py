@@ -8,7 +8,6 @@ with gain ``1``; every bias starts at zero.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from collections.abc import Callable, Sequence
 from typing import Any, ClassVar, cast
@@ -16,9 +15,6 @@ from typing import Any, ClassVar, cast
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
-
-from reverse_rl.agents.config import PPOConfig
-from reverse_rl.agents.distributions import ActionHead, make_head
 
 __all__ = [
     "ACTIVATIONS",
@@ -140,63 +136,3 @@ def init_params_batched(
         raise ValueError("init_params_batched needs at least one key")
     per_seed = [init_params(network, keys[i], feature_size) for i in range(len(keys))]
     return jax.tree.map(lambda *x: jnp.stack(x), *per_seed)
-
-
-@dataclasses.dataclass(frozen=True)
-class PolicySpec:
-    """What it takes to rebuild a saved policy: its head and network shape."""
-
-    head: str
-    """Action head kind."""
-    max_bricks: int
-    """``N`` the policy was built for (fixes its input and output sizes)."""
-    hidden: tuple[int, ...]
-    """Hidden widths."""
-    activation: str
-    """Hidden activation."""
-    network: str = "mlp"
-    """``mlp`` (:class:`ActorCritic`), ``entity`` (the per-brick graph network of
-    :mod:`reverse_rl.agents.entity`, reading the goal-conditioned observation) or
-    ``entity-studs`` (the same, relating bricks that cover each other's studs in the
-    goal) or ``entity-state`` (the entity network blind to the goal columns)."""
-
-    @classmethod
-    def of(cls, config: PPOConfig, max_bricks: int) -> PolicySpec:
-        """The spec of a learner trained with ``config`` on ``max_bricks`` bricks."""
-        return cls(config.head, max_bricks, tuple(config.hidden), config.activation,
-                   config.network)  # fmt: skip
-
-    @property
-    def any_size(self) -> bool:
-        """Whether the parameters fit every number of bricks (the entity networks')."""
-        return self.network != "mlp"
-
-    @property
-    def feature_size(self) -> int:
-        """Length of the observation the network reads: 3 numbers per brick, 6 with the
-        goal (the entity networks read the goal-conditioned observation)."""
-        from reverse_rl.env.rules import GOAL_FEATURES
-
-        return (GOAL_FEATURES if self.any_size else 3) * self.max_bricks
-
-    def resized(self, max_bricks: int) -> PolicySpec:
-        """The same policy at another size (for networks of :attr:`any_size`)."""
-        if not self.any_size and max_bricks != self.max_bricks:
-            raise ValueError(f"an {self.network} policy is built for {self.max_bricks} bricks")
-        return dataclasses.replace(self, max_bricks=max_bricks)
-
-    def build(self) -> tuple[ActorCritic, ActionHead]:
-        """The network and head."""
-        head = make_head(self.head, self.max_bricks)
-        if self.network in ("entity", "entity-studs", "entity-state"):
-            from reverse_rl.agents.entity import EntityActorCritic
-
-            entity = EntityActorCritic(
-                head.num_logits, self.hidden, self.activation, head=self.head,
-                use_goal=self.network != "entity-state", studs=self.network == "entity-studs",
-            )  # fmt: skip
-            return entity, head
-        if self.network != "mlp":
-            raise ValueError(f"unknown network {self.network!r}; choose mlp, entity, "
-                             "entity-studs or entity-state")  # fmt: skip
-        return ActorCritic(head.num_logits, self.hidden, self.activation), head

@@ -19,7 +19,6 @@ keys. Rollouts are :mod:`~reverse_rl.agents.rollout`'s, the losses
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable
 from typing import Any, TypeVar
 
 import jax
@@ -29,9 +28,10 @@ from flax import struct
 from jax.flatten_util import ravel_pytree
 
 from reverse_rl.agents.config import PPOConfig
-from reverse_rl.agents.distributions import ActionHead
+from reverse_rl.agents.heads import ActionHead
 from reverse_rl.agents.losses import Batch, LossFn, compute_gae, explained_variance, ppo_loss
-from reverse_rl.agents.networks import ActorCritic, PolicySpec, forward, init_params_batched
+from reverse_rl.agents.networks import ActorCritic, forward, init_params_batched
+from reverse_rl.agents.policy import PolicySpec
 from reverse_rl.agents.rollout import (
     EpisodeWindow,
     Transition,
@@ -199,10 +199,10 @@ class Learner:
         """``episodes`` deterministic episodes of the greedy policy on ``env``."""
         return evaluate(env, env_params, self.policy(params), key, episodes)
 
-    def own_batch(self, params: Any, traj: Transition, action: jax.Array | None = None) -> Batch:
+    def own_batch(self, params: Any, traj: Transition) -> Batch:
         """The flat PPO batch of a rollout ``[T, E]`` this learner collected with
         ``params``: GAE with the value of each step's true next state, every sample of
-        weight 1, and ``action`` (default the rollout's) as the actions taken.
+        weight 1.
 
         A step cut by the time limit bootstraps (``timeouts="bootstrap"``) or ends its
         episode like a termination (``"terminal"``)."""
@@ -218,7 +218,7 @@ class Learner:
         batch = Batch(
             features=traj.features,
             mask=traj.mask,
-            action=traj.action if action is None else action,
+            action=traj.action,
             log_prob=traj.log_prob,
             value=traj.value,
             advantage=advantages,
@@ -234,6 +234,32 @@ class Learner:
         return update_learner(state, batch, key, self.network, self.head, self.optimizer,
                               self.config, loss_fn)  # fmt: skip
 
+    def collect(
+        self, state: LearnerState, runner: RunnerT, env: AutoReset, env_params: Tasks,
+        key: jax.Array,
+    ) -> tuple[RunnerT, Transition]:  # fmt: skip
+        """``num_steps`` steps of every environment of ``runner`` with the sampling policy
+        of ``state``. Returns ``runner`` with its environments after the rollout and its
+        window holding the rollout's episodes (its learners, key and counter untouched),
+        and the rollout ``[T, E]``."""
+        cfg = self.config
+        env_state, obs, traj = collect_rollout(
+            state.params, runner.env_state, runner.obs, key, env, env_params,
+            self.network, self.head, cfg.num_steps, cfg.eval_on_train_env,
+            runner.update * cfg.num_steps,
+        )  # fmt: skip
+        window = runner.window.add_rollout(traj)
+        return dataclasses.replace(runner, env_state=env_state, obs=obs, window=window), traj
+
+    def learn_from(
+        self, state: LearnerState, traj: Transition, window: EpisodeWindow, key: jax.Array
+    ) -> tuple[LearnerState, dict[str, jax.Array]]:
+        """One PPO update on a rollout ``[T, E]`` collected with the parameters of
+        ``state``. Returns the new state, and the ``rollout/*`` (of ``traj``, with the
+        episode ``window`` that holds it) and ``losses/*`` metrics."""
+        state, losses = self.update(state, self.own_batch(state.params, traj), key)
+        return state, {**rollout_metrics(traj, window), **losses}
+
     def learn(
         self,
         state: LearnerState,
@@ -242,29 +268,14 @@ class Learner:
         env_params: Tasks,
         rollout_key: jax.Array,
         update_key: jax.Array,
-        relabel: Callable[[Transition], jax.Array] | None = None,
     ) -> tuple[LearnerState, RunnerT, Transition, dict[str, jax.Array]]:
-        """PPO's step on its own rollout: ``num_steps`` steps of every environment of
-        ``runner`` with the sampling policy of ``state``, then one PPO update on them.
+        """PPO's step on its own rollout: :meth:`collect`, then :meth:`learn_from`.
 
-        ``relabel(traj)``, if given, replaces the actions the update sees (Reverse
-        RL's published variant). Returns the new state; ``runner`` with its
-        environments after the rollout and its window holding the rollout's
-        episodes (its learners, key and counter untouched); the rollout ``[T, E]``;
-        and the ``rollout/*`` and ``losses/*`` metrics.
-        """
-        cfg = self.config
-        env_state, obs, traj = collect_rollout(
-            state.params, runner.env_state, runner.obs, rollout_key, env, env_params,
-            self.network, self.head, cfg.num_steps, cfg.eval_on_train_env,
-            runner.update * cfg.num_steps,
-        )  # fmt: skip
-        action = None if relabel is None else relabel(traj)
-        batch = self.own_batch(state.params, traj, action)
-        state, losses = self.update(state, batch, update_key)
-        window = runner.window.add_rollout(traj)
-        runner = dataclasses.replace(runner, env_state=env_state, obs=obs, window=window)
-        return state, runner, traj, {**rollout_metrics(traj, window), **losses}
+        Returns the new state, ``runner`` after the rollout, the rollout ``[T, E]`` and
+        the ``rollout/*`` and ``losses/*`` metrics."""
+        runner, traj = self.collect(state, runner, env, env_params, rollout_key)
+        state, metrics = self.learn_from(state, traj, runner.window, update_key)
+        return state, runner, traj, metrics
 
 
 # --------------------------------------------------------------------------------------------

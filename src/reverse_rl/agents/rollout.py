@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from reverse_rl.agents.distributions import ActionHead
+from reverse_rl.agents.heads import ActionHead
 from reverse_rl.agents.losses import weighted_mean
 from reverse_rl.agents.networks import ActorCritic, forward
 from reverse_rl.env.bank import Tasks

@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from reverse_rl.agents.networks import PolicySpec
+from reverse_rl.agents.policy import PolicySpec
 from reverse_rl.agents.rollout import EpisodeWindow
 from reverse_rl.env.types import Observation
 from reverse_rl.env.wrappers import AutoResetState

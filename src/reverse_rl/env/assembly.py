@@ -6,6 +6,7 @@ import dataclasses
 
 import jax.numpy as jnp
 
+from reverse_rl.env import effects
 from reverse_rl.env import rules as R
 from reverse_rl.env.base import BrickEnv
 from reverse_rl.env.types import Array, EnvParams, State
@@ -21,7 +22,7 @@ class AssemblyEnv(BrickEnv):
     the step that completes the structure.
 
     With slips (``params.slip > 0``) such a placement may land one position off
-    (:func:`rules.slip_outcome`), for reward 0, and the action ``(b, b, 0)``
+    (:func:`effects.slip_outcome`), for reward 0, and the action ``(b, b, 0)``
     (never a placement) takes brick ``b`` off again where nothing rests on it:
     reward 0 for a brick that was not at its goal, -0.1 for one that was (its
     placement's reward returned), so a normalized return stays at most 1.
@@ -39,11 +40,11 @@ class AssemblyEnv(BrickEnv):
 
     def can_act(self, state: State, action: Array, params: EnvParams) -> Array:
         """The placement is the goal's (see :func:`rules.can_place`), or a repair
-        (:func:`rules.can_repair`)."""
+        (:func:`effects.can_repair`)."""
         places = R.can_place(state, params, action[0], action[1], action[2], self.rules)
         return places | R.when(
             params.slip > 0,
-            lambda: R.can_repair(state, params, action, self.rules),
+            lambda: effects.can_repair(state, params, action, self.rules),
             lambda: R.array_namespace(state.parent).zeros_like(places),
         )
 
@@ -63,7 +64,7 @@ class AssemblyEnv(BrickEnv):
         if draws is None:
             lands, where = xp.asarray(True), position
         else:
-            lands, where = R.slip_outcome(state, params, target, position, draws, self.rules)
+            lands, where = effects.slip_outcome(state, params, target, position, draws, self.rules)
         # A repair is never a placement (a brick is never its own target): one or the other.
         nxt = dataclasses.replace(
             state,

@@ -19,6 +19,7 @@ from typing import ClassVar
 import jax
 import jax.numpy as jnp
 
+from reverse_rl.env import effects
 from reverse_rl.env import rules as R
 from reverse_rl.env.types import NUM_POSITIONS, Array, EnvParams, Observation, State, TimeStep
 from reverse_rl.rulesets import REFERENCE, RuleSet
@@ -90,7 +91,7 @@ class BrickEnv:
         self, state: State, action: Array, params: EnvParams, draws: Array | None = None
     ) -> tuple[State, Array, Array, Array]:
         """What an in-range ``action`` that :meth:`can_act` allows does, given the step's
-        ``draws`` (:func:`rules.effect_draws`; None where :meth:`chancy` does not hold):
+        ``draws`` (:func:`effects.effect_draws`; None where :meth:`chancy` does not hold):
         ``(state, lands, removed, gain)``, the state it leads to, whether it took
         effect (bool []), the bricks it took off (bool [N]) and the net goal
         connections it made (int32 [], see :func:`rules.step_reward`)."""
@@ -161,10 +162,12 @@ class BrickEnv:
 
     def start(self, params: EnvParams, key: Array) -> State:
         """The initial state of an episode reset with ``key``: its ``State.key`` is
-        :func:`rules.episode_key` of it where the world has effects, zeros (nothing
+        :func:`effects.episode_key` of it where the world has effects, zeros (nothing
         draws from it) where it has none (what ``reset`` and ``AutoReset`` use)."""
         state = self.initial_state(params)
-        key = R.when(R.effects_on(params), lambda: R.episode_key(key), lambda: state.key)
+        key = R.when(
+            effects.effects_on(params), lambda: effects.episode_key(key), lambda: state.key
+        )
         return dataclasses.replace(state, key=key)
 
     def reset(self, key: Array, params: EnvParams) -> tuple[State, TimeStep]:
@@ -214,8 +217,10 @@ class BrickEnv:
         # Without effects (parameters shared by every environment, as in training) the
         # branch skips the draws and the effects' rules altogether.
         moved, lands, removed, gain = R.when(
-            R.effects_on(params),
-            lambda: self.act(state, safe, params, R.effect_draws(state.key, state.step_count)),
+            effects.effects_on(params),
+            lambda: self.act(
+                state, safe, params, effects.effect_draws(state.key, state.step_count)
+            ),
             lambda: self.act(state, safe, params),
         )
         effective = self.can_act(state, safe, params) & in_range & lands

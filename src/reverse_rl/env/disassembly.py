@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
+from reverse_rl.env import effects
 from reverse_rl.env import rules as R
 from reverse_rl.env.base import BrickEnv
 from reverse_rl.env.types import Array, EnvParams, State
@@ -38,29 +39,29 @@ class DisassemblyEnv(BrickEnv):
 
     def can_act(self, state: State, action: Array, params: EnvParams) -> Array:
         """Nothing rests on the brick (see :func:`rules.can_remove`), or, with drag,
-        something does (:func:`rules.can_drag`)."""
+        something does (:func:`effects.can_drag`)."""
         removes = R.can_remove(state, params, action[0], self.rules)
         return removes | R.when(
             params.drag > 0,
-            lambda: R.can_drag(state, params, action[0], self.rules),
+            lambda: effects.can_drag(state, params, action[0], self.rules),
             lambda: R.array_namespace(state.parent).zeros_like(removes),
         )
 
     def chancy(self, state: State, action: Array, params: EnvParams) -> Array:
         """A removal of a brick that others rest on, in a world with drag."""
-        return R.can_drag(state, params, action[0], self.rules)
+        return effects.can_drag(state, params, action[0], self.rules)
 
     def act(
         self, state: State, action: Array, params: EnvParams, draws: Array | None = None
     ) -> tuple[State, Array, Array, Array]:
         """Detach the brick; a dragged one, with chance ``params.drag``, together with
-        everything resting on it (:func:`rules.sub_assembly`)."""
+        everything resting on it (:func:`effects.sub_assembly`)."""
         xp = R.array_namespace(state.parent)
         brick = action[0]
         if draws is None:  # a plain removal
             taken = xp.arange(self.max_bricks) == brick
             return R.remove(state, brick), xp.asarray(True), taken, xp.asarray(1, dtype=xp.int32)
-        taken = R.sub_assembly(state, params, brick, self.rules)
+        taken = effects.sub_assembly(state, params, brick, self.rules)
         dragged = taken.sum() > 1
         lands = ~dragged | (draws[0] < params.drag)
         return R.remove_all(state, taken), lands, taken, taken.sum().astype(xp.int32)

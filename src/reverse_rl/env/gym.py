@@ -12,7 +12,7 @@ object's methods, the pieces ``BrickEnv.step`` is made of, called on numpy
 arrays: ``effective_actions`` (``can_act`` of every action), ``chancy``,
 ``act``, ``augmented_action``, ``is_done_state``, ``outcome`` and
 ``action_mask``. Where an effect may happen (``chancy``), the step's draws
-come from the core's own ``rules.effect_draws`` with the episode's key, so
+come from the core's own ``effects.effect_draws`` with the episode's key, so
 face and core agree given the same keys.
 
 Speed: a jitted core step called from Python costs 50 to 150 µs of dispatch
@@ -36,7 +36,7 @@ import jax
 import numpy as np
 from gymnasium import spaces
 
-from reverse_rl.env import make
+from reverse_rl.env import effects, make
 from reverse_rl.env import rules as R
 from reverse_rl.env.params import check_settings
 from reverse_rl.env.types import NUM_POSITIONS, State
@@ -51,7 +51,7 @@ CACHE_BYTES = 8 << 20
 (each holds two ``N x N x 7`` bool tables: 1.4 KB at 10 bricks, 8.8 KB at 25)."""
 
 
-_effect_draws = jax.jit(R.effect_draws)
+_effect_draws = jax.jit(effects.effect_draws)
 """The core's draws of one step, on the host: called only where an effect may happen."""
 
 
@@ -230,7 +230,7 @@ class BrickGymEnv(gymnasium.Env[Any, np.ndarray]):
                 key = (
                     self.key if self._episode == 0 else jax.random.fold_in(self.key, self._episode)
                 )
-                self._episode_key = np.asarray(R.episode_key(key))
+                self._episode_key = np.asarray(effects.episode_key(key))
         return self._episode_key
 
     def _facts(self, board: State) -> _Facts:

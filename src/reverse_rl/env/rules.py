@@ -16,10 +16,8 @@ What differs between rule sets is a field of :class:`RuleSet` (defined in
 environment, ``PHYSICAL`` the same world with supports, solid bricks and a
 recorded terminal state.
 
-The non-reversible effects (``EnvParams.slip`` and ``drag``) are rules too:
-:func:`slip_outcome` and :func:`sub_assembly` decide what a placement or a
-removal does given the step's chances (:func:`effect_draws`), so that the
-core and the Gymnasium face, given the same draws, do the same thing.
+The non-reversible effects (``EnvParams.slip`` and ``drag``) are rules of their own,
+built on these: :mod:`reverse_rl.env.effects`.
 """
 
 from __future__ import annotations
@@ -38,12 +36,11 @@ from reverse_rl.rulesets import PHYSICAL, REFERENCE, RULE_SETS, RuleSet, rule_se
 __all__ = [
     "GOAL_FEATURES", "MASKS", "PHYSICAL", "REFERENCE", "RULE_SETS", "RuleSet",
     "array_namespace",
-    "at_goal", "brick_rows", "brick_x", "can_drag", "can_place", "can_remove", "can_repair",
-    "carried", "carries", "effect_draws", "effects_on", "episode_key", "features",
-    "goal_features", "has_children", "in_structure", "is_complete", "is_disassembled",
-    "movable", "movable_bricks", "never_empty", "occupied_slots", "place", "placement_mask",
-    "real_bricks", "removal_mask", "remove", "remove_all", "resting", "rule_set",
-    "slip_outcome", "slot_free", "state_from_features", "step_reward", "sub_assembly", "when"
+    "at_goal", "brick_rows", "brick_x", "can_place", "can_remove", "carried", "carries",
+    "features", "goal_features", "has_children", "in_structure", "is_complete",
+    "is_disassembled", "movable", "movable_bricks", "never_empty", "occupied_slots", "place",
+    "placement_mask", "real_bricks", "removal_mask", "remove", "remove_all", "repeat",
+    "resting", "rule_set", "slot_free", "state_from_features", "step_reward", "when"
 ]  # fmt: skip
 
 MASKS = ("none", "brick", "feasible")
@@ -58,7 +55,7 @@ def array_namespace(array: Any) -> Any:
     return np if isinstance(array, np.ndarray) else jnp
 
 
-def _repeat(times: int, body: Any, init: Any) -> Any:
+def repeat(times: int, body: Any, init: Any) -> Any:
     """``body`` applied ``times`` times to ``init``: a Python loop on the host, a
     ``lax.fori_loop`` in the core (one small loop in the program, not ``times``
     copies of its body)."""
@@ -77,11 +74,6 @@ def when(condition: Any, then: Any, otherwise: Any) -> Any:
     if isinstance(condition, (bool, np.bool_, np.ndarray)):
         return then() if bool(condition) else otherwise()
     return jax.lax.cond(condition, then, otherwise)
-
-
-def effects_on(params: EnvParams) -> Array:
-    """bool []: the world has a non-reversible effect (``slip`` or ``drag`` above 0)."""
-    return (params.slip > 0) | (params.drag > 0)
 
 
 def _set(array: Any, index: Any, value: Any) -> Any:
@@ -180,7 +172,7 @@ def brick_x(state: State, params: EnvParams) -> Array:
         below = xp.maximum(state.parent, 0)  # the base (and loose bricks) add nothing
         # A chain of parents holds at most N - 1 bricks above the base: N - 2 passes
         # carry every error to the top.
-        shift = _repeat(
+        shift = repeat(
             max(size - 2, 0),
             lambda shift: error + xp.where(state.connected, shift[below], 0),
             error.astype(xp.int32),
@@ -218,20 +210,6 @@ def carried(state: State, params: EnvParams, rules: RuleSet) -> Array:
     if not rules.held_by_studs:
         return has_children(state)
     return resting(state, params, rules).any(axis=0)
-
-
-def sub_assembly(state: State, params: EnvParams, brick: Array, rules: RuleSet) -> Array:
-    """bool [N]: ``brick`` and everything resting on it, directly or through others:
-    what comes off with it when it is dragged out."""
-    xp = array_namespace(state.parent)
-    size = state.parent.shape[0]
-    rests = resting(state, params, rules)
-    # Every pass reaches one layer higher; N - 1 passes reach the top of any chain.
-    return _repeat(
-        size - 1,
-        lambda taken: taken | (rests & taken[None, :]).any(axis=1),
-        xp.asarray(xp.arange(size) == brick),
-    )
 
 
 def _in_the_way(state: State, params: EnvParams, layer: Array, x: Array, rules: RuleSet) -> Array:
@@ -300,53 +278,6 @@ def can_place(
     )
 
 
-def can_repair(state: State, params: EnvParams, action: Array, rules: RuleSet) -> Array:
-    """bool []: ``action`` is the assembly's repair ``(b, b, 0)`` of a brick that can come
-    off (:func:`can_remove`), in a world with slips, where a brick may need taking off
-    again. Never a placement: a brick is never its own target."""
-    brick, target, position = action[0], action[1], action[2]
-    return (
-        (params.slip > 0)
-        & (brick == target)
-        & (position == 0)
-        & can_remove(state, params, brick, rules)
-    )
-
-
-def effect_draws(key: Array, step_count: Array) -> jax.Array:
-    """float32 [2]: the chances of one step, uniform in [0, 1): whether its effect
-    happens, and which way a slip goes. ``key`` is ``State.key``; the draws depend
-    on nothing else than the key and the step, so any caller gets the same."""
-    base = jax.random.wrap_key_data(jnp.asarray(key, dtype=jnp.uint32))
-    return jax.random.uniform(jax.random.fold_in(base, step_count), (2,), dtype=jnp.float32)
-
-
-def episode_key(key: Array) -> jax.Array:
-    """uint32 [2]: ``State.key`` of an episode reset with ``key`` (typed or raw): a
-    stream of its own, so that a caller who keeps using ``key`` draws other numbers."""
-    return jax.random.key_data(jax.random.fold_in(key, 0x51_1D))
-
-
-def slip_outcome(
-    state: State, params: EnvParams, target: Array, position: Array, draws: Array,
-    rules: RuleSet,
-) -> tuple[Array, Array]:  # fmt: skip
-    """``(lands, position)`` of a placement that would be correct at ``position``.
-
-    With chance ``params.slip`` (``draws[0] < slip``) it slips to ``position - 1``
-    or ``position + 1``, whichever slot is free (:func:`slot_free`), the two
-    equally likely (``draws[1]``); where neither is, the brick stays loose
-    (``lands`` False). Otherwise it lands where it was put.
-    """
-    xp = array_namespace(state.parent)
-    slips = draws[0] < params.slip
-    left = slot_free(state, params, target, position - 1, rules)
-    right = slot_free(state, params, target, position + 1, rules)
-    go_left = left & (~right | (draws[1] < 0.5))
-    shifted = xp.where(go_left, position - 1, position + 1)
-    return ~slips | left | right, xp.where(slips, shifted, position)
-
-
 def place(state: State, brick: Array, target: Array, position: Array) -> State:
     """The state with ``brick`` attached to ``target`` at ``position``."""
     return dataclasses.replace(
@@ -363,13 +294,6 @@ def can_remove(state: State, params: EnvParams, brick: Array, rules: RuleSet = R
     if not rules.held_by_studs:
         return movable(brick, params) & state.connected[brick] & ~carries(state, brick)
     return movable(brick, params) & state.connected[brick] & ~carried(state, params, rules)[brick]
-
-
-def can_drag(state: State, params: EnvParams, brick: Array, rules: RuleSet) -> Array:
-    """bool []: ``brick`` is connected with bricks resting on it, in a world with drag:
-    pulling it takes it off, with everything on it, with chance ``params.drag``."""
-    held = carried(state, params, rules)[brick] if rules.held_by_studs else carries(state, brick)
-    return (params.drag > 0) & movable(brick, params) & state.connected[brick] & held
 
 
 def remove(state: State, brick: Array) -> State:
@@ -400,7 +324,8 @@ def placement_mask(state: State, params: EnvParams, rules: RuleSet) -> Array:
     brick's footprint (:func:`slot_free` is the same test for one slot).
     Present bricks sit where they are (:func:`brick_x`): at their goal's
     geometry unless they or a brick below them slipped. With ``params.slip >
-    0``, ``(b, b, 0)`` is allowed for every ``b`` that :func:`can_repair` allows.
+    0``, ``(b, b, 0)`` is allowed for every ``b`` that
+    :func:`~reverse_rl.env.effects.can_repair` allows.
     """
     xp = array_namespace(state.parent)
     size = state.parent.shape[0]
@@ -434,7 +359,8 @@ def removal_mask(state: State, params: EnvParams, rules: RuleSet = REFERENCE) ->
     """bool [N, N, P]: removable bricks, each at its own ``(parent, position)``.
 
     Removable: connected with nothing resting on it (:func:`can_remove`), or,
-    in a world with drag, with bricks resting on it (:func:`can_drag`). Only
+    in a world with drag, with bricks resting on it
+    (:func:`~reverse_rl.env.effects.can_drag`). Only
     the brick matters to a removal; marking its current connection makes the
     joint mask of disassembly exactly the set of augmented actions."""
     xp = array_namespace(state.parent)

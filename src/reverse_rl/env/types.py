@@ -62,7 +62,7 @@ class EnvParams:
     the task, nothing per step (the ``completion`` reward mode); False in the reference."""
     slip: Array
     """float32 []: chance that a placement which would be correct lands one position off
-    (see :func:`reverse_rl.env.rules.slip_outcome`); 0 switches slips off, and with
+    (see :func:`reverse_rl.env.effects.slip_outcome`); 0 switches slips off, and with
     them the assembly's repair action ``(b, b, 0)``, which takes brick ``b`` off."""
     drag: Array
     """float32 []: chance that a removal of a brick with bricks resting on it takes it
@@ -82,7 +82,7 @@ class State:
     """int32 []: decisions taken in this episode."""
     key: Array = struct.field(default_factory=lambda: np.zeros(2, dtype=np.uint32))
     """uint32 [2]: the raw data of the episode's key (``jax.random.key_data``), from
-    which each step draws its chances (:func:`reverse_rl.env.rules.effect_draws`);
+    which each step draws its chances (:func:`reverse_rl.env.effects.effect_draws`);
     constant within an episode. Only the effects (``EnvParams.slip``, ``drag``) read
     it: with both 0 the world is deterministic. Zeros unless given."""
 

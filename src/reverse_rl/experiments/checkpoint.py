@@ -6,7 +6,7 @@ states, PRNG keys, counters) and the best policies so far, with the update
 count and the config hash it belongs to. A policy file
 (``models/{last,best}/<direction>.msgpack``) holds one direction's parameters
 of every seed (leading axis ``[S]``); its ``.json`` names the
-:class:`~reverse_rl.agents.networks.PolicySpec` that rebuilds the network, the
+:class:`~reverse_rl.agents.policy.PolicySpec` that rebuilds the network, the
 task and the seeds. Every file is written by an atomic rename, the msgpack
 first and its sidecar after it with the msgpack's sha256
 (:mod:`reverse_rl.experiments.integrity`); every load checks the checksums and
@@ -30,7 +30,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from reverse_rl.agents.networks import PolicySpec
+from reverse_rl.agents.policy import PolicySpec
 from reverse_rl.errors import UsageError
 from reverse_rl.experiments.codec import option_name, to_dict
 from reverse_rl.experiments.config import RUN_CONTROL, TrainConfig

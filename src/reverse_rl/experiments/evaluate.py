@@ -19,7 +19,7 @@ from reverse_rl.io import atomic_write_text
 from reverse_rl.structures import Structure
 
 if TYPE_CHECKING:
-    from reverse_rl.agents.networks import PolicySpec
+    from reverse_rl.agents.policy import PolicySpec
     from reverse_rl.evaluation import EpisodeStats
 
 EVALUATION_COLUMNS = (

@@ -23,6 +23,7 @@ from reverse_rl.agents.losses import Batch, action_terms, compute_gae
 from reverse_rl.agents.networks import forward
 from reverse_rl.agents.ppo import Learner
 from reverse_rl.agents.rollout import Transition
+from reverse_rl.env import effects
 from reverse_rl.env import rules as R
 from reverse_rl.env.assembly import AssemblyEnv
 from reverse_rl.env.bank import Tasks
@@ -121,7 +122,7 @@ def slipped_repair(
 
     Where placements slip, a reversed disassembly only shows placements that landed:
     the assembly policy never sees a brick one position off, nor the repair ``(b, b, 0)``
-    it then needs. The assembly world's own rule (:func:`rules.slip_outcome`, made to
+    it then needs. The assembly world's own rule (:func:`effects.slip_outcome`, made to
     slip, ``draw`` choosing the side where both are free) says where the brick would
     land; taking it off again from there leads back to ``before``. Returns ``(slipped,
     repair, ok)``: ``ok`` where the placement was kept, the slip lands the brick on a
@@ -129,7 +130,9 @@ def slipped_repair(
     repair in this world, back to exactly ``before``)."""
     brick, target, position = action[0], action[1], action[2]
     forced = jnp.stack([jnp.float32(-1.0), draw])  # below any slip chance: it slips
-    lands, where = R.slip_outcome(before, params, target, position, forced, assembly_env.rules)
+    lands, where = effects.slip_outcome(
+        before, params, target, position, forced, assembly_env.rules
+    )
     slipped = R.place(before, brick, target, where)
     repair = jnp.stack([brick, brick, jnp.zeros_like(brick)]).astype(jnp.int32)
     ok = kept & lands & replays(slipped, repair, before, assembly_env, params)

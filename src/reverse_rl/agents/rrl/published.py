@@ -4,7 +4,7 @@ The published update flips the whole disassembly buffer at once
 (:func:`reverse_rollout_reference`: episode boundaries ignored, failed removals kept with
 weight 1), stores actions whose target and position come from a side channel that
 outlives the step that wrote it (:func:`stale_augmentation`, also the actions the
-disassembly learner's own update sees: :func:`learn_relabelled`), and borrows
+disassembly learner's own update sees: :func:`relabel`), and borrows
 log-probabilities and values from the wrong state-action pairs
 (:func:`reference_batch`). It reproduces the paper's numbers on the same code as the
 corrected reversal (:mod:`reverse_rl.agents.rrl.corrected`).
@@ -12,6 +12,7 @@ corrected reversal (:mod:`reverse_rl.agents.rrl.corrected`).
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from typing import Any
 
@@ -70,6 +71,18 @@ def stored_actions(
     )  # fmt: skip
     actions, channel = per_column(traj, channel, evaluation)
     return actions, channel
+
+
+def relabel(
+    traj: Transition, channel: jax.Array, evaluation: jax.Array, every_step: bool = False
+) -> tuple[Transition, jax.Array]:
+    """The rollout ``[T, E]`` as the published code stored it for the disassembly
+    learner's own update, and the side channel after it ``[E, 2]``: the published code
+    wrote the augmentation into the action array that the disassembly buffer stores too,
+    so that update sees the stored actions (:func:`stored_actions`), not the sampled
+    ones."""
+    actions, channel = stored_actions(traj, channel, evaluation, every_step)
+    return dataclasses.replace(traj, action=actions), channel
 
 
 def reverse_rollout_reference(

@@ -3,7 +3,9 @@
 PPO learns to take the structure apart; a second actor-critic learns assembly from the
 same rollouts, reversed, in the same iteration (the paper's Algorithm 1). The trainer is
 composed of PPO's parts: the disassembly learner is PPO's
-:meth:`~reverse_rl.agents.ppo.Learner.learn` on its own rollout; the assembly learner is
+:meth:`~reverse_rl.agents.ppo.Learner.learn` on its own rollout (for the published
+ablation, its rollout and update with the actions relabelled between them, as
+:func:`~reverse_rl.agents.rrl.published.relabel` says); the assembly learner is
 the same :func:`~reverse_rl.agents.ppo.update_learner` on the reversed batch
 (:mod:`~reverse_rl.agents.rrl.corrected`, or the published ablation of
 :mod:`~reverse_rl.agents.rrl.published`), with the loss ``assembly_update`` names.
@@ -21,11 +23,12 @@ from flax import struct
 
 from reverse_rl.agents.config import RRLConfig
 from reverse_rl.agents.losses import Batch, LossFn, ppo_loss, regression_loss
-from reverse_rl.agents.networks import PolicySpec, forward
+from reverse_rl.agents.networks import forward
+from reverse_rl.agents.policy import PolicySpec
 from reverse_rl.agents.ppo import Learner, LearnerState
 from reverse_rl.agents.rollout import EpisodeWindow, Transition, reset_envs
 from reverse_rl.agents.rrl.corrected import corrected_batch, kept_fraction
-from reverse_rl.agents.rrl.published import reference_batch, stored_actions
+from reverse_rl.agents.rrl.published import reference_batch, relabel, stored_actions
 from reverse_rl.agents.trainer import LearnerInit, RunnerBase, TrainerBase
 from reverse_rl.env.assembly import AssemblyEnv
 from reverse_rl.env.bank import StructureBank, Tasks
@@ -137,7 +140,7 @@ class RRLTrainer(TrainerBase):
                 )
             return batch.flatten(), used, stats
         else:
-            actions, _ = self.stored_actions(traj, runner.channel, evaluation)
+            actions, _ = stored_actions(traj, runner.channel, evaluation, self.every_step)
             dis = self.learner("disassembly")
             _, last_value = forward(dis.network, runner.disassembly.params,
                                     traj.next_features[-1])  # fmt: skip
@@ -146,13 +149,10 @@ class RRLTrainer(TrainerBase):
                                             self.env_params, key, last_value)  # fmt: skip
         return batch.flatten(), jnp.mean(weight), {}
 
-    def stored_actions(
-        self, traj: Transition, channel: jax.Array, evaluation: jax.Array
-    ) -> tuple[jax.Array, jax.Array]:
-        """The published code's stored actions of a rollout ``[T, E]`` and the side
-        channel after it ``[E, 2]`` (:func:`~reverse_rl.agents.rrl.published.stored_actions`
-        with the configured ``side_channel``)."""
-        return stored_actions(traj, channel, evaluation, self.config.side_channel == "every_step")
+    @property
+    def every_step(self) -> bool:
+        """Whether the published side channel is sent on every step (``side_channel``)."""
+        return self.config.side_channel == "every_step"
 
     def update(self, runner: RRLRunner) -> tuple[RRLRunner, dict[str, jax.Array]]:
         """One disassembly rollout; a PPO update of disassembly; the reversal; an
@@ -184,24 +184,22 @@ class RRLTrainer(TrainerBase):
         removal = evaluation["disassembly"]
 
         # -- disassembly: PPO on its own rollout --------------------------------------------
-        # The published code wrote the augmentation into the action array that the
-        # disassembly buffer stores too.
-        relabel = None
-        if cfg.reversal == "reference":
-            channel = runner.channel
-
-            def relabel(traj: Transition) -> jax.Array:
-                return self.stored_actions(traj, channel, removal)[0]
-
         before = runner
-        disassembly, runner, traj, dis_metrics = self.learner("disassembly").learn(
-            runner.disassembly, runner, AutoReset(self.disassembly_env), self.env_params,
-            rollout_key, dis_key, relabel,
-        )  # fmt: skip
-        metrics.update({f"disassembly/{k}": v for k, v in dis_metrics.items()})
+        learner, env = self.learner("disassembly"), AutoReset(self.disassembly_env)
         if cfg.reversal == "reference":
-            channel = self.stored_actions(traj, before.channel, removal)[1]
+            # The published update learned disassembly from the actions it stored, not the
+            # sampled ones: PPO's rollout and update with the relabelling between them.
+            runner, traj = learner.collect(runner.disassembly, runner, env, self.env_params,
+                                           rollout_key)  # fmt: skip
+            stored, channel = relabel(traj, runner.channel, removal, self.every_step)
+            disassembly, dis_metrics = learner.learn_from(runner.disassembly, stored,
+                                                          runner.window, dis_key)  # fmt: skip
             runner = dataclasses.replace(runner, channel=channel)
+        else:
+            disassembly, runner, traj, dis_metrics = learner.learn(
+                runner.disassembly, runner, env, self.env_params, rollout_key, dis_key
+            )
+        metrics.update({f"disassembly/{k}": v for k, v in dis_metrics.items()})
 
         # -- assembly: the same update on the same experience, reversed ---------------------
         asm_batch, used, reversal = self.assembly_batch(traj, before, rev_key, removal)

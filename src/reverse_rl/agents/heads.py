@@ -6,10 +6,10 @@ function here handles ONE example without a batch axis; callers ``vmap``. All
 heads are frozen dataclasses, so they are hashable and can be closed over or
 passed as static arguments to ``jax.jit``.
 
-Every head is built from the single masked categorical below
-(:func:`masked_log_softmax`, :func:`masked_entropy`, :func:`masked_sample`,
-:func:`masked_argmax`), so the masking rule lives in one place: a masked logit
-becomes ``jnp.finfo(dtype).min`` and a masked option contributes exactly zero to
+Every head is built from the single masked categorical of :mod:`reverse_rl.agents.masked`
+(:func:`~reverse_rl.agents.masked.masked_log_softmax`, ``masked_entropy``,
+``masked_sample``, ``masked_argmax``), so the masking rule lives in one place: a masked
+logit becomes ``jnp.finfo(dtype).min`` and a masked option contributes exactly zero to
 the entropy.
 """
 
@@ -22,6 +22,15 @@ import jax
 import jax.numpy as jnp
 from jax.typing import ArrayLike
 
+from reverse_rl.agents.masked import (
+    branch_masks,
+    masked_argmax,
+    masked_entropy,
+    masked_log_softmax,
+    masked_sample,
+    safe_rows,
+    sum_log_probs,
+)
 from reverse_rl.env.types import NUM_POSITIONS
 
 __all__ = [
@@ -32,120 +41,12 @@ __all__ = [
     "BrickHead",
     "FactorizedHead",
     "JointHead",
-    "branch_masks",
     "make_head",
-    "mask_logits",
-    "masked_argmax",
-    "masked_entropy",
-    "masked_log_softmax",
-    "masked_sample",
 ]
-
-
-# --------------------------------------------------------------------------- #
-# The one masked categorical (over the last axis; leading axes are rows).
-# --------------------------------------------------------------------------- #
-
-
-def mask_logits(logits: ArrayLike, mask: ArrayLike) -> jax.Array:
-    """Replace masked logits by the dtype's most negative finite value.
-
-    The finite floor (rather than ``-inf``) keeps ``logits - max`` and every
-    product with a zero probability finite, so neither values nor gradients can
-    become NaN; ``exp`` of it still underflows to exactly zero.
-    """
-    logits = jnp.asarray(logits)
-    return jnp.where(jnp.asarray(mask, bool), logits, jnp.finfo(logits.dtype).min)
-
-
-def masked_log_softmax(logits: ArrayLike, mask: ArrayLike) -> jax.Array:
-    """Log-probabilities over the last axis, renormalized over allowed entries.
-
-    Masked entries get a huge negative (finite) value and zero gradient. Each
-    row must allow at least one entry.
-    """
-    return jax.nn.log_softmax(mask_logits(logits, mask), axis=-1)
-
-
-def masked_entropy(logits: ArrayLike, mask: ArrayLike) -> jax.Array:
-    """Entropy of each row's masked categorical (reduces the last axis)."""
-    mask = jnp.asarray(mask, bool)
-    log_p = masked_log_softmax(logits, mask)
-    # Masked probabilities already underflow to 0; the ``where`` makes the zero
-    # term (and its zero gradient) a rule instead of a numerical accident.
-    terms = jnp.where(mask, jnp.exp(log_p) * log_p, 0.0)
-    return -jnp.sum(terms, axis=-1)
-
-
-def _scores(logits: ArrayLike, mask: ArrayLike) -> jax.Array:
-    # Allowed entries are clamped to the finite floor and masked ones pushed to
-    # -inf, so the argmax lands on an allowed entry even when allowed logits
-    # are themselves extreme.
-    logits = jnp.asarray(logits)
-    floor = jnp.finfo(logits.dtype).min
-    return jnp.where(jnp.asarray(mask, bool), jnp.maximum(logits, floor), -jnp.inf)
-
-
-def masked_argmax(logits: ArrayLike, mask: ArrayLike) -> jax.Array:
-    """Index (int32) of the largest allowed logit in each row (the first of equals, as
-    ``jnp.argmax``)."""
-    scores = _scores(logits, mask)
-    # XLA's CPU argmax is a reduction over (value, index) pairs that does not vectorize:
-    # on 128 rows of the joint head's 700 logits it took 0.39 ms where a max followed by
-    # a min over the indices of the maximum takes 0.11 ms, with the same result.
-    top = jnp.max(scores, axis=-1, keepdims=True)
-    size = scores.shape[-1]
-    index = jnp.arange(size, dtype=jnp.int32)
-    first = jnp.min(jnp.where(scores == top, index, size), axis=-1)
-    # A NaN score matches nothing; keep the index in range.
-    return jnp.minimum(first, size - 1)
-
-
-def masked_sample(key: jax.Array, logits: ArrayLike, mask: ArrayLike) -> jax.Array:
-    """Sample an allowed index (int32) per row from the masked softmax.
-
-    Gumbel-max: the argmax of ``logits + Gumbel noise`` is distributed as the
-    softmax, and restricting the argmax to allowed entries renormalizes it.
-    """
-    logits = jnp.asarray(logits)
-    noise = jax.random.gumbel(key, logits.shape, logits.dtype)
-    return masked_argmax(logits + noise, mask)
-
-
-def _safe_rows(mask: jax.Array) -> jax.Array:
-    # A conditional row is empty only when it conditions on a disallowed choice.
-    # The floor alone would keep it finite, but an unrestricted row does so
-    # without relying on that; its weight is zero either way.
-    return jnp.where(jnp.any(mask, axis=-1, keepdims=True), mask, True)
-
-
-def branch_masks(mask: ArrayLike) -> tuple[jax.Array, jax.Array, jax.Array]:
-    """Marginal masks ``(brick [N], target [N], position [P])`` of a joint mask.
-
-    An option is allowed in a branch when some allowed triple uses it.
-    """
-    mask = jnp.asarray(mask, bool)
-    return (
-        jnp.any(mask, axis=(1, 2)),
-        jnp.any(mask, axis=(0, 2)),
-        jnp.any(mask, axis=(0, 1)),
-    )
-
-
-def _sum_log_probs(*terms: jax.Array) -> jax.Array:
-    # Two floored terms would add up to -inf; keeping the floor keeps a masked
-    # action's log-probability finite, so ratios of two of them stay defined.
-    total = sum(terms[1:], start=terms[0])
-    return jnp.maximum(total, jnp.finfo(total.dtype).min)
 
 
 def _triple(b: jax.Array, w: jax.Array, p: jax.Array) -> jax.Array:
     return jnp.stack([b, w, p]).astype(jnp.int32)
-
-
-# --------------------------------------------------------------------------- #
-# Heads.
-# --------------------------------------------------------------------------- #
 
 
 @dataclasses.dataclass(frozen=True)
@@ -265,7 +166,7 @@ class FactorizedHead(ActionHead):
         logits, mask = self._check(logits, mask)
         action = jnp.asarray(action)
         (l_b, l_w, l_p), (m_b, m_w, m_p) = self._branches(logits), self._branches(mask)
-        return _sum_log_probs(
+        return sum_log_probs(
             masked_log_softmax(l_b, m_b)[action[0]],
             masked_log_softmax(l_w, m_w)[action[1]],
             masked_log_softmax(l_p, m_p)[action[2]],
@@ -344,7 +245,7 @@ class AutoregressiveHead(ActionHead):
     @staticmethod
     def _masks(mask: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
         # Conditional masks for every prefix at once: [N], [N, N], [N, N, P].
-        return jnp.any(mask, axis=(1, 2)), _safe_rows(jnp.any(mask, axis=2)), _safe_rows(mask)
+        return jnp.any(mask, axis=(1, 2)), safe_rows(jnp.any(mask, axis=2)), safe_rows(mask)
 
     def sample(self, key: jax.Array, logits: ArrayLike, mask: ArrayLike) -> jax.Array:
         """Sample b, then w given b, then p given (b, w)."""
@@ -378,7 +279,7 @@ class AutoregressiveHead(ActionHead):
         m_b, m_w, m_p = self._masks(mask)
         action = jnp.asarray(action)
         b, w, p = action[0], action[1], action[2]
-        return _sum_log_probs(
+        return sum_log_probs(
             masked_log_softmax(brick, m_b)[b],
             masked_log_softmax(target[b], m_w[b])[w],
             masked_log_softmax(position[b, w], m_p[b, w])[p],
@@ -408,7 +309,7 @@ class AutoregressiveHead(ActionHead):
         b, w, a_p = action[0], action[1], action[2]
         brick, target, position = logits[:n], logits[n : 2 * n], logits[2 * n :]
         m_b, m_w, m_p = self._masks(mask)
-        log_prob = _sum_log_probs(
+        log_prob = sum_log_probs(
             masked_log_softmax(brick, m_b)[b],
             masked_log_softmax(target, m_w[b])[w],
             masked_log_softmax(position, m_p[b, w])[a_p],

@@ -14,11 +14,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from reverse_rl.agents.distributions import (
-    HEAD_KINDS,
-    AutoregressiveHead,
+from reverse_rl.agents.heads import HEAD_KINDS, AutoregressiveHead, make_head
+from reverse_rl.agents.masked import (
     branch_masks,
-    make_head,
     mask_logits,
     masked_argmax,
     masked_entropy,

@@ -91,7 +91,11 @@ def test_timeouts_is_validated_and_reaches_both_rrl_learners() -> None:
 
 @pytest.mark.slow
 def test_fast_preset_solves_five_brick_assembly_in_every_seed(tmp_path: Path) -> None:
-    cfg = runs.TrainConfig(structure="5", preset="fast", seeds=8, out=str(tmp_path / "run"))
+    from reverse_rl.experiments.resolve import train_config
+
+    cfg = train_config(
+        {"structure": "5", "preset": "fast", "seeds": 8, "out": str(tmp_path / "run")}
+    )
     assert runs.train(cfg) == 0
     with (tmp_path / "run" / "evaluation.csv").open(newline="") as f:
         rows = list(csv.DictReader(f))

@@ -115,14 +115,14 @@ def run_fast(bricks: str, seeds: list[int], core: int | None) -> dict[str, Any]:
     import jax
     import numpy as np
 
-    from reverse_rl.agents.ppo import make_train
-    from reverse_rl.env import make
-    from reverse_rl.experiments import presets
+    from reverse_rl.experiments.factory import build_trainer
+    from reverse_rl.experiments.resolve import train_config
 
     start = time.perf_counter()
-    cfg = presets.ppo_config("fast", int(bricks), "ppo", "assembly")
-    env, params = make("assembly", bricks, **presets.env_settings("fast"))
-    trainer = make_train(cfg, env, params)
+    run = train_config({"structure": bricks, "preset": "fast", "seeds": len(seeds)})
+    assert run.ppo is not None
+    cfg = run.ppo
+    trainer = build_trainer(run)
     _, _, finals = trainer(jax.numpy.stack([jax.random.key(s) for s in seeds]))
     jax.block_until_ready(finals)
     wall = time.perf_counter() - start

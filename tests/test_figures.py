@@ -18,7 +18,7 @@ def _write_metrics(exp, out, rng):
     """Noisy learning curves near the top of the range, where mean ± std would leave it."""
     updates, batch = 12, 512
     names = ["charts/global_step"]
-    prefixes = [""] if exp.config.algo == "ppo" else ["assembly/", "disassembly/"]
+    prefixes = ["assembly/"] if exp.config.algo == "ppo" else ["assembly/", "disassembly/"]
     for p in prefixes:
         names += [f"{p}eval/return_normalized", f"{p}eval/success_rate",
                   f"{p}rollout/ep_return_mean", f"{p}rollout/ep_length_mean"]  # fmt: skip

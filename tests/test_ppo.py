@@ -31,7 +31,9 @@ def test_trainer_runs_and_reports_every_metric_per_seed() -> None:
     assert metrics["charts/global_step"].tolist() == [[32, 64], [32, 64]]
     for name in ("rollout/ep_return_mean", "losses/approx_kl", "losses/explained_variance",
                  "losses/grad_norm", "eval/return_normalized"):  # fmt: skip
-        assert metrics[name].shape == (2, 2), name
+        # Every metric of the policy carries its direction, as Reverse RL's do.
+        assert metrics[f"assembly/{name}"].shape == (2, 2), name
+        assert name not in metrics
     assert finals["assembly"].length.shape == (2, TINY.eval_episodes)
     assert set(trainer.policy_specs()) == {"assembly"}
 

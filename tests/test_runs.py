@@ -105,7 +105,7 @@ def test_run_folder_layout(reference: Path) -> None:
         (s, u) for u in "1234" for s in ("100", "200")
     ]
     names = list(rows[0])[2:]
-    assert names == sorted(names) and "losses/policy_loss" in names
+    assert names == sorted(names) and "assembly/losses/policy_loss" in names
     assert json.loads((reference / "checkpoints/latest.json").read_text())["update"] == 4
     # The best policy of each seed scores the best of its evaluations (ties: the latest).
     best = json.loads((reference / "models/best/assembly.json").read_text())
@@ -113,7 +113,7 @@ def test_run_folder_layout(reference: Path) -> None:
         r["seed"]: float(r["return_normalized"]) for r in read_csv(reference / "evaluation.csv")
     }
     for i, seed in enumerate(("100", "200")):
-        scores = [float(r["eval/return_normalized"]) for r in rows if r["seed"] == seed]
+        scores = [float(r["assembly/eval/return_normalized"]) for r in rows if r["seed"] == seed]
         assert best["score"][i] == pytest.approx(max(*scores, final[seed]))
     assert [r["evaluated_on"] for r in read_csv(reference / "evaluation.csv")] == ["assembly"] * 2
 
@@ -201,7 +201,9 @@ def test_nonfinite_loss_stops_with_exit_3(
         calls.append(1)
         if len(calls) == 2:  # the second chunk: updates 3 and 4; seed 200 diverges at 3
             metrics = dict(metrics)
-            metrics["losses/value_loss"] = metrics["losses/value_loss"].at[1, 0].set(np.nan)
+            metrics["assembly/losses/value_loss"] = (
+                metrics["assembly/losses/value_loss"].at[1, 0].set(np.nan)
+            )
         return carry, metrics
 
     monkeypatch.setattr(driver, "_chunk_jitted", poisoned)
@@ -318,8 +320,10 @@ def test_tensorboard_events_per_seed(
     monkeypatch.setattr(run_logging, "tensorboard_writer_class", lambda: Writer)
     assert runs.train(tiny(tmp_path / "board", tensorboard=True)) == 0
     assert sorted(written) == ["seed_100", "seed_200"]
-    steps = sorted({step for name, _, step in written["seed_200"] if name == "losses/entropy"})
+    steps = sorted(
+        {step for name, _, step in written["seed_200"] if name == "assembly/losses/entropy"}
+    )
     assert steps == [32, 64, 96, 128]  # charts/global_step of updates 1..4
     rows = [r for r in read_csv(reference / "metrics.csv") if r["seed"] == "200"]
-    logged = [v for name, v, _ in written["seed_200"] if name == "losses/entropy"]
-    assert logged == pytest.approx([float(r["losses/entropy"]) for r in rows])
+    logged = [v for name, v, _ in written["seed_200"] if name == "assembly/losses/entropy"]
+    assert logged == pytest.approx([float(r["assembly/losses/entropy"]) for r in rows])

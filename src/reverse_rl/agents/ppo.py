@@ -337,11 +337,12 @@ class PPOTrainer(TrainerBase):
         state, runner, _, metrics = learner.learn(
             runner.learner, runner, AutoReset(self.env), self.env_params, rollout_key, update_key
         )
+        # Every metric of a policy carries its direction, as Reverse RL's two do: one name
+        # for a policy's evaluation (``assembly/eval/...``) whatever the learner.
+        prefix = f"{self.env.direction}/"
         metrics = {
             "charts/global_step": (runner.update + 1) * self.config.batch_size,
-            **metrics,
-            **eval_metrics(stats),
-            **sizes,
+            **{prefix + k: v for k, v in {**metrics, **eval_metrics(stats), **sizes}.items()},
         }
         return dataclasses.replace(
             runner, learner=state, key=key, update=runner.update + 1

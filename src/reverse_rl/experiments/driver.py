@@ -18,7 +18,7 @@ one of two ways:
   trainer (the structure, say) share the program; :func:`run_to_end` trains
   and evaluates them with the trainers' own batched-run function.
 
-The ``eval/*`` metrics of an update evaluate the policy that collected its
+The ``<direction>/eval/*`` metrics of an update evaluate the policy that collected its
 rollout (the parameters before that update), which is what the best policies
 are chosen by.
 """
@@ -107,8 +107,7 @@ def run_to_end(
 def reported_eval(metrics: Mapping[str, jax.Array]) -> jax.Array:
     """The evaluation a progress line shows: assembly's normalized return where there
     are two policies, else the only one's; NaN where there is none."""
-    for name in ("assembly/eval/return_normalized", "eval/return_normalized",
-                 "disassembly/eval/return_normalized"):  # fmt: skip
+    for name in ("assembly/eval/return_normalized", "disassembly/eval/return_normalized"):
         if name in metrics:
             return metrics[name].astype(jnp.float32)
     return jnp.float32(jnp.nan)
@@ -166,13 +165,10 @@ def initial_best(trainer: Any, runner: Any) -> Best:
     )
 
 
-def _eval_metric(direction: str, metrics: Mapping[str, Any], policies: int) -> str | None:
-    """The metric that evaluates ``direction``'s policy: prefixed, or plain for a lone policy."""
-    if f"{direction}/eval/return_normalized" in metrics:
-        return f"{direction}/eval/return_normalized"
-    if policies == 1 and "eval/return_normalized" in metrics:
-        return "eval/return_normalized"
-    return None
+def _eval_metric(direction: str, metrics: Mapping[str, Any]) -> str | None:
+    """The metric that evaluates ``direction``'s policy, where the update has one."""
+    name = f"{direction}/eval/return_normalized"
+    return name if name in metrics else None
 
 
 def _consider(
@@ -181,7 +177,7 @@ def _consider(
     """Keep ``before`` (evaluated by this update's ``eval/*``) where it scores at least the best."""
     params, score, update = dict(best.params), dict(best.score), dict(best.update)
     for d, p in before.items():
-        name = _eval_metric(d, metrics, len(before))
+        name = _eval_metric(d, metrics)
         if name is None:
             continue
         new = metrics[name].astype(jnp.float32)

@@ -80,8 +80,7 @@ def _step_of(metrics: Mapping[str, np.ndarray], s: int, i: int, first: int) -> i
     return first + i
 
 
-HPARAM_METRICS = ("eval/return_normalized", "assembly/eval/return_normalized",
-                  "disassembly/eval/return_normalized")  # fmt: skip
+HPARAM_METRICS = ("assembly/eval/return_normalized", "disassembly/eval/return_normalized")
 """The scalars that TensorBoard's HPARAMS view shows beside the hyper-parameters."""
 
 
@@ -378,8 +377,7 @@ class ProgressBoard:
 def latest_eval(metrics: Mapping[str, np.ndarray], count: int) -> float:
     """The last update's evaluation return (normalized), mean over seeds; assembly's
     where there are two directions."""
-    for name in ("eval/return_normalized", "assembly/eval/return_normalized",
-                 "disassembly/eval/return_normalized"):  # fmt: skip
+    for name in ("assembly/eval/return_normalized", "disassembly/eval/return_normalized"):
         if name in metrics:
             return _mean(metrics[name][:, count - 1])
     return math.nan

@@ -138,11 +138,7 @@ def _first_nonfinite(metrics: Mapping[str, np.ndarray], count: int) -> tuple[int
     that its phase does not compute as NaN in every seed; that is not a failure.
     """
     phased = "charts/finetuning" in metrics
-    names = [
-        n
-        for n in sorted(metrics)
-        if (n.startswith("losses/") or "/losses/" in n) and not n.endswith("explained_variance")
-    ]
+    names = [n for n in sorted(metrics) if "/losses/" in n and not n.endswith("explained_variance")]
     for i in range(count):
         for name in names:
             column = metrics[name][:, i]

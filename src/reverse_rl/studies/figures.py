@@ -134,7 +134,7 @@ def figure3(jobs: Sequence[Job], out: Path) -> list[Path]:
                 continue
             rules = str(job.config.world.rules)
             m = read_metrics(out, job.name)
-            prefix = "" if method == "ppo" else "disassembly/"
+            prefix = f"{job.config.trained_on}/"
             y = m[f"{prefix}rollout/{'ep_length_mean' if length else 'ep_return_mean'}"]
             x = m["charts/global_step"][0]
             clip = (0.0, np.inf) if length else (0.0, 1.0)
@@ -198,7 +198,7 @@ def assembly_curves(jobs: Sequence[Job], out: Path) -> tuple[list[Path], str]:
         ax = axes[0][col]
         for job in (j for j in jobs if j.label("bricks") == bricks):
             m = read_metrics(out, job.name)
-            prefix = "" if job.config.algo == "ppo" else "assembly/"
+            prefix = "assembly/"
             y = m[f"{prefix}eval/return_normalized"]
             steps = m["charts/global_step"][0]
             batch = int(steps[0])

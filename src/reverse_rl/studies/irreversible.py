@@ -165,7 +165,7 @@ def cell_row(method: str, slip: float, drag: float, job: Job, out: Path) -> dict
         **learner(method, job),
     }  # fmt: skip
     metrics = read_metrics(out, job.name)
-    values = metrics["eval/success_rate" if method == "ppo" else "assembly/eval/success_rate"]
+    values = metrics["assembly/eval/success_rate"]
     steps = metrics["charts/global_step"][0]
     row["env_steps"] = int(steps[-1])
     if method == "plan":

@@ -362,7 +362,7 @@ def test_missing_file_wrong_suffix_and_folder(tmp_path):
         ("seven", "not a preset"),
     ]
     (tmp_path / "folder.json").mkdir()
-    cases.append((tmp_path / "folder.json", "not found"))
+    cases.append((tmp_path / "folder.json", "is a folder"))  # said as it is, not "not found"
     for spec, fault in cases:
         with pytest.raises(StructureError) as excinfo:
             load(spec)

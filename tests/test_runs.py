@@ -210,7 +210,9 @@ def test_nonfinite_loss_stops_with_exit_3(
     out = tmp_path / "diverged"
     assert runs.train(tiny(out)) == runs.EXIT_NONFINITE
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "non-finite losses/value_loss at update 3 of seed 200" in err[0]
+    assert (
+        len(err) == 1 and "non-finite assembly/losses/value_loss at update 3 of seed 200" in err[0]
+    )
     # The good checkpoint stays, and it is the reference run's state after 2 updates.
     assert json.loads((out / "checkpoints/latest.json").read_text())["update"] == 2
     cfg = tiny(out)

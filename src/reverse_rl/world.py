@@ -116,9 +116,15 @@ class World:
         return dataclasses.replace(world, max_steps=steps)
 
 
+WORLD = "world."
+"""The prefix of the world's field paths in a run's config, which their options do not
+carry."""
+
+
 def option(dotted: str) -> str:
-    """The option of a field path: ``ppo.learning_rate`` -> ``--ppo.learning-rate``."""
-    return "--" + dotted.replace("_", "-")
+    """The option of a field path: ``ppo.learning_rate`` -> ``--ppo.learning-rate``,
+    ``world.slip`` (or ``slip``) -> ``--slip``."""
+    return "--" + dotted.removeprefix(WORLD).replace("_", "-")
 
 
 def check_chances(slip: float | None, drag: float | None) -> None:

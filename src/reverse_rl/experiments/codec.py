@@ -16,15 +16,10 @@ from collections.abc import Mapping
 from typing import Any, Literal
 
 from reverse_rl.errors import UsageError
+from reverse_rl.world import WORLD
+from reverse_rl.world import option as option_name
 
-WORLD = "world."
-"""The prefix of the world's fields, which their options do not carry."""
-
-
-def option_name(dotted: str) -> str:
-    """The option of a field path: ``ppo.learning_rate`` -> ``--ppo.learning-rate``,
-    ``world.slip`` -> ``--slip``."""
-    return "--" + dotted.removeprefix(WORLD).replace("_", "-")
+__all__ = ["WORLD", "from_dict", "option_name", "to_dict"]
 
 
 def to_dict(config: Any) -> dict[str, Any]:

@@ -29,6 +29,7 @@ __all__ = [
     "expand_aliases",
     "field_path",
     "given_paths",
+    "leaf_paths",
     "resolve",
     "saved_config",
     "train_config",
@@ -79,7 +80,7 @@ def expand_aliases(argv: Sequence[str]) -> list[str]:
 
 def given_paths(argv: Sequence[str]) -> list[str]:
     """The field paths that a command line (aliases expanded) gives values to, in order."""
-    known = _leaf_paths(TrainConfig)
+    known = leaf_paths(TrainConfig)
     out = []
     for token in argv:
         if not token.startswith("--"):
@@ -95,14 +96,15 @@ def given_paths(argv: Sequence[str]) -> list[str]:
     return out
 
 
-def _leaf_paths(cls: type, prefix: str = "") -> set[str]:
+def leaf_paths(cls: type, prefix: str = "") -> set[str]:
+    """Every field path of a config class down to its plain values (``ppo.gamma``)."""
     hints = typing.get_type_hints(cls, include_extras=False)
     out = set()
     for f in dataclasses.fields(cls):
         inner = [a for a in (hints[f.name], *typing.get_args(hints[f.name])) if
                  dataclasses.is_dataclass(a)]  # fmt: skip
         if inner:
-            out |= _leaf_paths(inner[0], prefix + f.name + ".")  # type: ignore[arg-type]
+            out |= leaf_paths(inner[0], prefix + f.name + ".")  # type: ignore[arg-type]
         else:
             out.add(prefix + f.name)
     return out

@@ -28,6 +28,7 @@ swept fields), ``sweep.json`` every cell's status, and ``sweep.png`` the final r
 from __future__ import annotations
 
 import dataclasses
+import functools
 import itertools
 import json
 import re
@@ -41,7 +42,7 @@ from reverse_rl.experiments.codec import WORLD
 from reverse_rl.experiments.config import TrainConfig
 from reverse_rl.experiments.evaluate import EVALUATION_COLUMNS
 from reverse_rl.experiments.logging import csv_text
-from reverse_rl.experiments.resolve import ALIASES, train_config
+from reverse_rl.experiments.resolve import ALIASES, leaf_paths, train_config
 from reverse_rl.io import atomic_write_text
 from reverse_rl.studies.job import Job, fingerprint
 from reverse_rl.studies.store import folder, read_csv, status
@@ -70,9 +71,10 @@ class Cell:
     config: TrainConfig
     """The resolved config of its run."""
 
-    @property
+    @functools.cached_property
     def job(self) -> Job:
-        """Its job: named by the swept values, readable, then its fingerprint."""
+        """Its job: named by the swept values, readable, then its fingerprint (made once:
+        the fingerprint reads the structure)."""
         job = Job("", self.config)
         words = [f"{field}={_word(value)}" for field, value in self.values]
         slug = re.sub(r"[^A-Za-z0-9._=-]+", "_", "_".join(words))[:80]
@@ -111,9 +113,7 @@ class Spec:
 
 def _fields() -> set[str]:
     """Every name a spec may give: the options of ``rrl train`` as field names."""
-    from reverse_rl.experiments.resolve import _leaf_paths
-
-    names = {path.removeprefix(WORLD) for path in _leaf_paths(TrainConfig)}
+    names = {path.removeprefix(WORLD) for path in leaf_paths(TrainConfig)}
     return (names | set(ALIASES)) - set(NOT_SWEPT)
 
 

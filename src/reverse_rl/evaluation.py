@@ -16,7 +16,6 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from reverse_rl.env import effects
 from reverse_rl.env.bank import StructureBank
 from reverse_rl.env.base import BrickEnv
 from reverse_rl.env.types import EnvParams, Observation
@@ -78,7 +77,7 @@ def run_episode(
     state, ts = env.reset(reset_key, params)
 
     deterministic = isinstance(policy, DeterministicPolicy)
-    can_stick = ~effects.effects_on(params) if deterministic else jnp.bool_(False)
+    can_stick = env.deterministic(params) if deterministic else jnp.bool_(False)
 
     def cond(carry: tuple[Any, ...]) -> jax.Array:
         return ~carry[1].done & ~carry[5]
@@ -89,7 +88,7 @@ def run_episode(
         state, ts = env.step(state, policy(act_key, ts.observation), params)
         last = jnp.where(ts.extras["effective"], ts.extras["augmented_action"], last)
         stuck = can_stick & ~ts.extras["effective"] & ~ts.done
-        return state, ts, total + ts.reward, last, key, stuck
+        return state, ts, total + ts.task_reward, last, key, stuck
 
     start = (state, ts, jnp.float32(0.0), ts.extras["augmented_action"], key, jnp.bool_(False))
     state, ts, total, last, _, stuck = jax.lax.while_loop(cond, body, start)

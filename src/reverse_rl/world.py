@@ -25,6 +25,9 @@ from reverse_rl.errors import UsageError
 from reverse_rl.structures import PRESETS as STRUCTURE_PRESETS
 from reverse_rl.structures import Structure, default_max_steps, load
 
+WorldKind = Literal["bricks", "gripper"]
+"""Worlds: the paper's bricks (an action names brick, target and position, and the brick is
+there) or the gripper world (a gripper moves the bricks with continuous actions)."""
 Rules = Literal["reference", "physical"]
 """Rule sets (:mod:`reverse_rl.rulesets`)."""
 Mask = Literal["none", "brick", "feasible"]
@@ -41,6 +44,10 @@ class World:
     """What a policy acts in: a structure or a distribution of them, the rules, the
     non-reversible effects, the action mask and the time limit."""
 
+    kind: Annotated[WorldKind, arg(name="world")] = "bricks"
+    """Which world: bricks (the paper's, where an action names brick, target and position)
+    or gripper (a gripper moves the bricks with continuous actions: docs/gripper.md; physical
+    rules, the gaussian head)."""
     structure: Annotated[str, arg(metavar="STRUCTURE")] = "5"
     """Target structure: a preset name (5, 10, 25) or a .json/.toml file."""
     structures: Annotated[str | None, arg(metavar="DISTRIBUTION")] = None
@@ -82,7 +89,12 @@ class World:
 
     def check(self) -> None:
         """The checks that need nothing loaded; :class:`UsageError` naming the option."""
-        for name, annotation in (("rules", Rules), ("mask", Mask), ("reward_mode", RewardMode)):
+        for name, annotation in (
+            ("kind", WorldKind),
+            ("rules", Rules),
+            ("mask", Mask),
+            ("reward_mode", RewardMode),
+        ):
             value = getattr(self, name)
             allowed = typing.get_args(annotation)
             if value is not None and value not in allowed:
@@ -94,6 +106,22 @@ class World:
             raise UsageError(
                 f"--max-steps: must be between 1 and {MAX_STEPS_LIMIT}, got {self.max_steps}"
             )
+        if self.kind == "gripper":
+            self._check_gripper()
+
+    def _check_gripper(self) -> None:
+        """What the gripper world does not have (yet): one line naming the option."""
+        refused = (
+            ("rules", self.rules not in (None, "physical"), "has physical rules only"),
+            ("mask", self.mask not in (None, "none"), "has no action mask"),
+            ("slip", self.slip > 0, "has no slips"),
+            ("drag", self.drag > 0, "has no drag"),
+            ("reward_mode", self.reward_mode != "per_step", "pays per step only"),
+            ("structures", self.structures is not None, "trains on one structure"),
+        )
+        for name, bad, what in refused:
+            if bad:
+                raise UsageError(f"{option(name)}: the gripper world {what}")
 
     def load(self) -> Structure:
         """The structure (validated under the rules; the reference's when not yet decided)."""
@@ -104,6 +132,8 @@ class World:
         structure's time limit where not given (a distribution's structures keep their own),
         the structure or distribution loaded and validated."""
         self.check()
+        if self.kind == "gripper":  # its rules and mask are the world's, not a preset's
+            rules, mask = "physical", "none"
         world = dataclasses.replace(self, rules=self.rules or rules, mask=self.mask or mask)
         structure = world.load()
         steps = world.max_steps
@@ -112,8 +142,18 @@ class World:
 
             parse(world.structures, rules=world.rules or "reference")
         elif steps is None:
-            steps = default_max_steps(structure.n_bricks)
+            steps = self.default_max_steps(structure.n_bricks)
         return dataclasses.replace(world, max_steps=steps)
+
+    def default_max_steps(self, n_bricks: int) -> int:
+        """The time limit of a structure of ``n_bricks`` bricks in this world: the brick
+        world's (:func:`~reverse_rl.structures.default_max_steps`), or the gripper world's,
+        whose every brick takes tens of moves."""
+        if self.kind == "gripper":
+            from reverse_rl.gripper.types import default_max_steps as gripper_max_steps
+
+            return gripper_max_steps(n_bricks)
+        return default_max_steps(n_bricks)
 
 
 WORLD = "world."
@@ -121,10 +161,21 @@ WORLD = "world."
 carry."""
 
 
+OPTION_NAMES = {"kind": "world"}
+"""The world's fields whose option has another name (``World.kind`` is ``--world``)."""
+
+
 def option(dotted: str) -> str:
     """The option of a field path: ``ppo.learning_rate`` -> ``--ppo.learning-rate``,
-    ``world.slip`` (or ``slip``) -> ``--slip``."""
-    return "--" + dotted.removeprefix(WORLD).replace("_", "-")
+    ``world.slip`` (or ``slip``) -> ``--slip``, ``world.kind`` -> ``--world``."""
+    name = dotted.removeprefix(WORLD)
+    return "--" + OPTION_NAMES.get(name, name).replace("_", "-")
+
+
+def field_of_option(name: str) -> str:
+    """The world's field that an option's name (``_`` for ``-``) names: ``world`` ->
+    ``kind``; other names are their fields'."""
+    return {v: k for k, v in OPTION_NAMES.items()}.get(name, name)
 
 
 def check_chances(slip: float | None, drag: float | None) -> None:

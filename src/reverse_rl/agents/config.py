@@ -13,11 +13,12 @@ from typing import Literal
 
 # The choices of each field, declared once beside it: the command line shows them, a saved
 # config is checked against them (``from_dict``) and ``validate`` reads them from here.
-Head = Literal["factorized", "joint", "autoregressive", "brick", "brick-conditioned"]
-"""Action heads (see :mod:`reverse_rl.agents.heads`)."""
-AssemblyHead = Literal["joint", "autoregressive", "factorized", "brick-conditioned"]
+Head = Literal["factorized", "joint", "autoregressive", "brick", "brick-conditioned", "gaussian"]
+"""Action heads (see :mod:`reverse_rl.agents.heads`; ``gaussian``, for continuous
+actions: :mod:`reverse_rl.agents.gaussian`)."""
+AssemblyHead = Literal["joint", "autoregressive", "factorized", "brick-conditioned", "gaussian"]
 """Heads that give all three branches of an assembly action."""
-DisassemblyHead = Literal["factorized", "brick", "joint", "autoregressive"]
+DisassemblyHead = Literal["factorized", "brick", "joint", "autoregressive", "gaussian"]
 """Heads a disassembly learner may use."""
 AssemblyUpdate = Literal["ppo", "awr", "bc"]
 """How Reverse RL trains assembly on reversed experience."""
@@ -101,7 +102,8 @@ class PPOConfig:
     """Hidden activation: ``tanh`` or ``relu``."""
     head: Head = "factorized"
     """Action head: ``factorized`` (SB3 MultiDiscrete), ``joint``, ``autoregressive``, ``brick``
-    or ``brick-conditioned`` (autoregressive, positions read per brick: for large ``N``)."""
+    or ``brick-conditioned`` (autoregressive, positions read per brick: for large ``N``);
+    ``gaussian`` for a world with continuous actions (the gripper world)."""
     network: Network = "mlp"
     """Actor-critic: ``mlp`` (SB3's layout, over the flat observation) or ``entity`` (a
     graph network over one token per brick with pointer heads, reading the goal in the
@@ -170,7 +172,8 @@ class RRLSettings:
     both learners share (a run's ``--rrl.*`` options; :class:`RRLConfig` adds the PPO one)."""
 
     disassembly_head: DisassemblyHead = "factorized"
-    """Disassembly action head: ``factorized`` (the paper's three branches) or ``brick``."""
+    """Disassembly action head: ``factorized`` (the paper's three branches) or ``brick``;
+    ``gaussian`` in a world with continuous actions."""
     assembly_head: AssemblyHead = "joint"
     """Assembly action head: ``joint`` (the corrected method's: one categorical over every
     ``(brick, target, position)``), ``autoregressive``, ``brick-conditioned`` (the chain with

@@ -86,6 +86,12 @@ class ActionHead(abc.ABC):
         """Entropy of the masked distribution, a float scalar."""
 
     @property
+    def free_logits(self) -> int:
+        """How many of the last logits do not depend on the state: the network holds them
+        as free parameters (a Gaussian's log standard deviations); none here."""
+        return 0
+
+    @property
     def mask_shape(self) -> tuple[int, ...]:
         """Shape of the compact mask this head reads (see :meth:`compress`)."""
         return (self.n_bricks, self.n_bricks, self.n_positions)

@@ -88,6 +88,10 @@ class ActorCritic(nn.Module):
     num_logits: int
     hidden: tuple[int, ...] = (64, 64)
     activation: str = "tanh"
+    free_logits: int = 0
+    """How many of the last logits are free parameters, the same in every state (the
+    Gaussian head's log standard deviations, ``log_std``, starting at 0 as SB3's);
+    0 adds no parameter."""
 
     along_action: ClassVar[bool] = False
     """Whether ``apply(params, features, action)`` gives the logits along the action's
@@ -99,7 +103,14 @@ class ActorCritic(nn.Module):
         """Policy logits and state value for a (possibly batched) feature vector."""
         x = jnp.asarray(features, jnp.float32)
         hidden = tuple(self.hidden)
-        logits = MLP(self.num_logits, hidden, self.activation, POLICY_GAIN, name="actor")(x)
+        free = self.free_logits
+        logits = MLP(self.num_logits - free, hidden, self.activation, POLICY_GAIN,
+                     name="actor")(x)  # fmt: skip
+        if free:
+            log_std = self.param("log_std", nn.initializers.zeros_init(), (free,))
+            logits = jnp.concatenate(
+                [logits, jnp.broadcast_to(log_std, (*logits.shape[:-1], free))], axis=-1
+            )
         value = MLP(1, hidden, self.activation, VALUE_GAIN, name="critic")(x)
         return logits, value[..., 0]
 

@@ -9,14 +9,45 @@ one, and a checkpoint stores it beside the parameters.
 from __future__ import annotations
 
 import dataclasses
+from typing import Any
 
 from reverse_rl.agents.config import PPOConfig
 from reverse_rl.agents.entity import EntityActorCritic
+from reverse_rl.agents.gaussian import GaussianHead
 from reverse_rl.agents.heads import ActionHead, make_head
 from reverse_rl.agents.networks import ActorCritic
+from reverse_rl.env.base import BrickEnv
 from reverse_rl.env.rules import GOAL_FEATURES
 
-__all__ = ["PolicySpec"]
+__all__ = ["PolicySpec", "check_fits", "world_shape"]
+
+
+def world_shape(env: Any) -> tuple[int | None, int]:
+    """``(features, action_size)`` of a policy for ``env``: ``(None, 3)`` in the brick world
+    (its observation follows from the bricks and the network, see
+    :attr:`PolicySpec.feature_size`), the environment's own ``feature_size`` and
+    ``action_size`` in any other world (the gripper world, a user's)."""
+    if isinstance(env, BrickEnv):
+        return None, 3
+    return int(env.feature_size), int(env.action_size)
+
+
+def check_fits(head: str, network: str, env: Any) -> None:
+    """``ValueError`` in one line where a policy of ``head`` and ``network`` cannot act in
+    ``env``: the brick world's actions are triples for the discrete heads, any other
+    world's are points of a box for the ``gaussian`` head (with the mlp network); the
+    entity networks read the brick world's goal-conditioned observation."""
+    if not isinstance(env, BrickEnv):
+        if head != "gaussian" or network != "mlp":
+            raise ValueError(f"a world with continuous actions needs the gaussian head and the "
+                             f"mlp network, not {head} and {network}")  # fmt: skip
+        return
+    if head == "gaussian":
+        raise ValueError("the gaussian head is for continuous actions (--world gripper); the "
+                         "brick world's actions are triples")  # fmt: skip
+    if network != "mlp" and not env.goal_in_obs:
+        raise ValueError(f"the {network} network reads the goal: the environment needs "
+                         "goal_in_obs")  # fmt: skip
 
 
 @dataclasses.dataclass(frozen=True)
@@ -36,12 +67,20 @@ class PolicySpec:
     :mod:`reverse_rl.agents.entity`, reading the goal-conditioned observation) or
     ``entity-studs`` (the same, relating bricks that cover each other's studs in the
     goal) or ``entity-state`` (the entity network blind to the goal columns)."""
+    features: int | None = None
+    """Length of the observation where the world fixes it (the gripper world, a user's
+    world); None in the brick world, where it follows from ``max_bricks`` and the network."""
+    action_size: int = 3
+    """The action's length: the Gaussian head's dimensions (the brick heads' triples: 3)."""
 
     @classmethod
-    def of(cls, config: PPOConfig, max_bricks: int) -> PolicySpec:
-        """The spec of a learner trained with ``config`` on ``max_bricks`` bricks."""
+    def of(
+        cls, config: PPOConfig, max_bricks: int, features: int | None = None, action_size: int = 3
+    ) -> PolicySpec:
+        """The spec of a learner trained with ``config`` on ``max_bricks`` bricks, in a
+        world of ``features`` observations and ``action_size`` actions (:func:`world_shape`)."""
         return cls(config.head, max_bricks, tuple(config.hidden), config.activation,
-                   config.network)  # fmt: skip
+                   config.network, features, action_size)  # fmt: skip
 
     @property
     def any_size(self) -> bool:
@@ -51,7 +90,10 @@ class PolicySpec:
     @property
     def feature_size(self) -> int:
         """Length of the observation the network reads: 3 numbers per brick, 6 with the
-        goal (the entity networks read the goal-conditioned observation)."""
+        goal (the entity networks read the goal-conditioned observation); the world's own
+        where it fixes one (:attr:`features`)."""
+        if self.features is not None:
+            return self.features
         return (GOAL_FEATURES if self.any_size else 3) * self.max_bricks
 
     def resized(self, max_bricks: int) -> PolicySpec:
@@ -62,6 +104,12 @@ class PolicySpec:
 
     def build(self) -> tuple[ActorCritic, ActionHead]:
         """The network and head."""
+        if self.head == "gaussian":
+            if self.network != "mlp":
+                raise ValueError(f"the gaussian head needs the mlp network, not {self.network}")
+            gaussian = GaussianHead(action_size=self.action_size)
+            return ActorCritic(gaussian.num_logits, self.hidden, self.activation,
+                               free_logits=gaussian.free_logits), gaussian  # fmt: skip
         head = make_head(self.head, self.max_bricks)
         if self.network in ("entity", "entity-studs", "entity-state"):
             entity = EntityActorCritic(

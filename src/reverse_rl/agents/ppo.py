@@ -31,7 +31,7 @@ from reverse_rl.agents.config import PPOConfig
 from reverse_rl.agents.heads import ActionHead
 from reverse_rl.agents.losses import Batch, LossFn, compute_gae, explained_variance, ppo_loss
 from reverse_rl.agents.networks import ActorCritic, forward, init_params_batched
-from reverse_rl.agents.policy import PolicySpec
+from reverse_rl.agents.policy import PolicySpec, check_fits, world_shape
 from reverse_rl.agents.rollout import (
     EpisodeWindow,
     Transition,
@@ -161,11 +161,21 @@ class Learner:
     config: PPOConfig
     max_bricks: int
     """``N``: fixes the head's size and the network's input (``3 N`` features)."""
+    features: int | None = None
+    """The observation's length where the world fixes it; None in the brick world
+    (:func:`~reverse_rl.agents.policy.world_shape`)."""
+    action_size: int = 3
+    """The action's length (the Gaussian head's dimensions)."""
+
+    @classmethod
+    def of(cls, config: PPOConfig, env: Any) -> Learner:
+        """The learner of ``config`` for the environment ``env`` (any world)."""
+        return cls(config, env.max_bricks, *world_shape(env))
 
     @property
     def spec(self) -> PolicySpec:
         """How to rebuild the policy."""
-        return PolicySpec.of(self.config, self.max_bricks)
+        return PolicySpec.of(self.config, self.max_bricks, self.features, self.action_size)
 
     @property
     def head(self) -> ActionHead:
@@ -309,7 +319,7 @@ class PPOTrainer(TrainerBase):
     @property
     def learner(self) -> Learner:
         """The network, head and optimizer."""
-        return Learner(self.config, self.env.max_bricks)
+        return Learner.of(self.config, self.env)
 
     def learners_to_init(self) -> tuple[LearnerInit, ...]:
         """The one learner."""
@@ -367,7 +377,5 @@ class PPOTrainer(TrainerBase):
 def make_train(config: PPOConfig, env: BrickEnv, env_params: Tasks) -> PPOTrainer:
     """The training run for ``config`` on ``env``: call the result with a key."""
     config.validate()
-    if config.network != "mlp" and not env.goal_in_obs:
-        raise ValueError(f"the {config.network} network reads the goal: the environment needs "
-                         "goal_in_obs")  # fmt: skip
+    check_fits(config.head, config.network, env)
     return PPOTrainer(config, env, env_params)

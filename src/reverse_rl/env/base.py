@@ -120,6 +120,11 @@ class BrickEnv:
         """bool []: the task's goal holds in ``state`` (built, or taken apart)."""
         raise NotImplementedError
 
+    def deterministic(self, params: EnvParams) -> Array:
+        """bool []: no chance decides an outcome (neither slips nor drag): a step's result
+        follows from the state and the action alone."""
+        return ~effects.effects_on(params)
+
     def ends_episode(self, was_done: Array, is_done: Array) -> Array:
         """bool []: whether a step ends the episode, from :meth:`is_done_state` before
         it (``was_done``) and after it (``is_done``): by default, when it reaches the

@@ -134,3 +134,10 @@ class TimeStep:
     def done(self) -> jax.Array:
         """bool []: the episode ended, by termination or truncation."""
         return self.terminated | self.truncated
+
+    @property
+    def task_reward(self) -> jax.Array:
+        """float32 []: the task's reward alone. A world with shaping terms (the gripper
+        world's) gives it as ``extras["task_reward"]`` beside ``reward``, which the learner
+        sees; every return that is reported counts this one."""
+        return self.extras.get("task_reward", self.reward)

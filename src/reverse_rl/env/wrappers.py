@@ -86,7 +86,7 @@ class AutoReset:
         task = state.params if isinstance(params, StructureBank) else params
         assert task is not None  # a bank's state always holds its episode's task
         env_state, ts = self.env.step(state.env_state, action, task)
-        ep_return = state.episode_return + ts.reward
+        ep_return = state.episode_return + ts.task_reward
         ep_length = state.episode_length + 1
         done = ts.done
         # The new episode starts as ``reset`` with this key would start it (its effects

@@ -371,6 +371,8 @@ def policy_spec(info: Mapping[str, Any]) -> PolicySpec:
             hidden=tuple(int(h) for h in spec["hidden"]),
             activation=str(spec["activation"]),
             network=str(spec.get("network", "mlp")),
+            features=None if spec.get("features") is None else int(spec["features"]),
+            action_size=int(spec.get("action_size", 3)),
         )
     except (KeyError, TypeError, ValueError) as exc:
         raise UsageError(f"bad policy spec {spec!r}: {_reason(exc)}") from None

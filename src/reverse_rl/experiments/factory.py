@@ -8,6 +8,21 @@ from typing import Any
 from reverse_rl.agents.config import RRLConfig
 from reverse_rl.errors import UsageError
 from reverse_rl.experiments.config import TrainConfig
+from reverse_rl.world import World
+
+
+def make_env(
+    direction: str, world: World, max_bricks: int | None = None, goal_in_obs: bool = False
+) -> tuple[Any, Any]:
+    """The environment of ``direction`` in ``world`` and its parameters, in whichever world
+    ``world.kind`` names (the brick world's observation with the goal where asked)."""
+    if world.kind == "gripper":
+        from reverse_rl.gripper import from_world as gripper_world
+
+        return gripper_world(direction, world, max_bricks=max_bricks)
+    from reverse_rl.env import from_world
+
+    return from_world(direction, world, max_bricks=max_bricks, goal_in_obs=goal_in_obs)
 
 
 def build_trainer(cfg: TrainConfig, max_bricks: int | None = None) -> Any:
@@ -22,11 +37,9 @@ def build_trainer(cfg: TrainConfig, max_bricks: int | None = None) -> Any:
     """
     if cfg.ppo is None or cfg.world.rules is None or (cfg.algo == "rrl" and cfg.rrl is None):
         raise ValueError("build_trainer needs a resolved config (resolve.train_config)")
-    from reverse_rl.env import from_world
-
     try:
-        env, env_params = from_world(cfg.trained_on, cfg.world, max_bricks=max_bricks,
-                                     goal_in_obs=cfg.ppo.network != "mlp")  # fmt: skip
+        env, env_params = make_env(cfg.trained_on, cfg.world, max_bricks,
+                                   goal_in_obs=cfg.ppo.network != "mlp")  # fmt: skip
         if cfg.rrl is not None:
             rrl = RRLConfig.of(cfg.rrl, cfg.ppo)
             if rrl.finetune:

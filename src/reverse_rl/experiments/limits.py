@@ -78,6 +78,7 @@ def _logits(head: str, n: int) -> int:
         "autoregressive": n + n * n + n * n * p,
         "brick-conditioned": n + n * n + n * p,
         "brick": n,
+        "gaussian": 6,  # the gripper world's three dimensions: means and log-deviations
     }.get(head, n * n * p)
 
 

@@ -130,6 +130,40 @@ FAST_DISTRIBUTION_BUDGETS = {"ppo": 1_000_000, "rrl": 60_000}
 CPU and build 99-100% of unseen 15- to 40-brick structures under either rule set; at
 100k they built as many (docs/results/zero_shot.md)."""
 
+GRIPPER_FAST_FIELDS: dict[str, Any] = {
+    "num_envs": 64,
+    "num_steps": 64,
+    "minibatch_size": 1024,
+    "update_epochs": 4,
+    "learning_rate": 3e-4,
+    "head": "gaussian",
+}
+"""The ``fast`` preset's :class:`PPOConfig` fields in the gripper world: many environments
+(a step of the gripper world is cheap, an episode long) and the Gaussian head over its
+continuous actions."""
+
+GRIPPER_BUDGETS = {"ppo": 200_000, "rrl": 200_000}
+"""Environment steps per run in the gripper world, under every preset."""
+
+GRIPPER_EVAL_EPISODES = 20
+"""Final evaluation episodes per seed in the gripper world: its episodes start from drawn
+gripper positions, so one episode does not say all about a policy."""
+
+GRIPPER_RRL = RRLSettings(
+    assembly_update="awr", disassembly_head="gaussian", assembly_head="gaussian"
+)
+"""Reverse RL's learners in the gripper world, under every preset: both heads Gaussian."""
+
+
+def _gripper_ppo(base: PPOConfig, algo: str) -> PPOConfig:
+    """A preset's PPO config in the gripper world: its budget, the Gaussian head, the
+    gripper world's evaluation episodes."""
+    episodes = max(base.eval_episodes, GRIPPER_EVAL_EPISODES)
+    return dataclasses.replace(
+        base, head="gaussian", total_timesteps=GRIPPER_BUDGETS[algo], eval_episodes=episodes
+    )
+
+
 PUBLISHED_RRL = RRLSettings(
     reversal="reference", assembly_update="ppo", disassembly_head="factorized",
     assembly_head="factorized",
@@ -172,7 +206,10 @@ class Preset:
 
     def rrl_settings(self, reversal: str, ppo: PPOConfig) -> RRLSettings:
         """Reverse RL's settings for ``reversal``: the preset's corrected learners, or the
-        published ones (:data:`PUBLISHED_RRL`)."""
+        published ones (:data:`PUBLISHED_RRL`); with continuous actions (the Gaussian head:
+        the gripper world) :data:`GRIPPER_RRL`."""
+        if ppo.head == "gaussian":
+            return dataclasses.replace(GRIPPER_RRL, reversal=reversal)  # type: ignore[arg-type]
         return PUBLISHED_RRL if reversal == "reference" else self.rrl(ppo)
 
 
@@ -181,6 +218,8 @@ def _bricks(world: World) -> int:
 
 
 def _paper_ppo(world: World, algo: str) -> PPOConfig:
+    if world.kind == "gripper":  # SB3's defaults; the published protocol was the brick world's
+        return _gripper_ppo(PPOConfig(), algo)
     if world.structures is not None:
         raise ValueError("a structure distribution trains with the fast preset (--preset fast)")
     bricks = _bricks(world)
@@ -189,6 +228,8 @@ def _paper_ppo(world: World, algo: str) -> PPOConfig:
 
 
 def _fast_ppo(world: World, algo: str) -> PPOConfig:
+    if world.kind == "gripper":
+        return _gripper_ppo(PPOConfig(**GRIPPER_FAST_FIELDS), algo)
     if world.structures is not None:
         fields = {**FAST_FIELDS, **FAST_DISTRIBUTION}
         return PPOConfig(**fields, total_timesteps=FAST_DISTRIBUTION_BUDGETS[algo])

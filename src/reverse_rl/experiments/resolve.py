@@ -22,7 +22,7 @@ from reverse_rl.errors import UsageError
 from reverse_rl.experiments import presets
 from reverse_rl.experiments.codec import WORLD, from_dict, option_name, to_dict
 from reverse_rl.experiments.config import Algo, Direction, Preset, TrainConfig
-from reverse_rl.world import World
+from reverse_rl.world import World, field_of_option
 
 __all__ = [
     "ALIASES",
@@ -57,7 +57,7 @@ WORLD_FIELDS = tuple(f.name for f in dataclasses.fields(World))
 def field_path(name: str) -> str:
     """The field path of an option's name (``_`` for ``-``): aliases expanded and the
     world's fields prefixed: ``slip`` -> ``world.slip``, ``head`` -> ``ppo.head``."""
-    name = ALIASES.get(name, name)
+    name = field_of_option(ALIASES.get(name, name))
     return WORLD + name if name in WORLD_FIELDS else name
 
 
@@ -178,6 +178,7 @@ def train_config(values: Mapping[str, Any]) -> TrainConfig:
         raise UsageError(
             f"{option_name('rrl.' + first)}: an option of Reverse RL; needs --algo rrl"
         )
+    _check_heads(world, ppo, rrl)
     if world.structures is not None and ppo.network == "mlp":
         raise UsageError(
             "--structures: the mlp network is built for one size; use --ppo.network entity"
@@ -248,6 +249,25 @@ def _check_rrl(rrl: RRLSettings, world: World) -> None:
         raise UsageError("--rrl.repairs: needs the corrected reversal (--rrl.reversal corrected)")
     if world.structures is not None and rrl.reversal != "corrected":
         raise UsageError("--structures: needs the corrected reversal (--rrl.reversal corrected)")
+
+
+def _check_heads(world: World, ppo: PPOConfig, rrl: RRLSettings | None) -> None:
+    """The action heads against the world's actions: continuous in the gripper world (the
+    gaussian head, with the mlp network), triples in the brick world."""
+    heads = {"ppo.head": ppo.head}
+    if rrl is not None:
+        heads = {"rrl.disassembly_head": rrl.disassembly_head,
+                 "rrl.assembly_head": rrl.assembly_head}  # fmt: skip
+    gripper = world.kind == "gripper"
+    for path, head in heads.items():
+        if (head == "gaussian") != gripper:
+            need = "the gaussian head" if gripper else "a head over brick triples"
+            raise UsageError(
+                f"{option_name(path)}: the {world.kind} world's actions need {need}, not {head}"
+            )
+    if gripper and ppo.network != "mlp":
+        raise UsageError(f"--ppo.network: the gripper world needs the mlp network, not "
+                         f"{ppo.network}")  # fmt: skip
 
 
 def _validate(check: Any) -> None:

@@ -21,11 +21,15 @@ from __future__ import annotations
 
 from reverse_rl.env.render.episode import (
     EPISODE_SUFFIXES,
+    FRAME_SUFFIXES,
     EpisodeStep,
     episode_frames,
+    episode_step,
     placement_order,
+    play_steps,
     replay,
     save_episode,
+    save_frames,
 )
 from reverse_rl.env.render.image import (
     IMAGE_SUFFIXES,
@@ -50,8 +54,9 @@ from reverse_rl.env.render.ldraw import (
 from reverse_rl.env.render.text import render_text
 
 __all__ = [
-    "BASE_COLOR", "EPISODE_SUFFIXES", "IMAGE_SUFFIXES", "LAYER_COLORS", "LDRAW_PART",
-    "LDU_PER_BRICK", "LDU_PER_STUD", "EpisodeStep", "Placement", "episode_frames", "layer_color",
-    "place_bricks", "placement_order", "render_text", "replay", "save_episode", "save_ldraw",
-    "save_structure_image", "structure_figure", "structure_rgb", "to_ldraw",
+    "BASE_COLOR", "EPISODE_SUFFIXES", "FRAME_SUFFIXES", "IMAGE_SUFFIXES", "LAYER_COLORS",
+    "LDRAW_PART", "LDU_PER_BRICK", "LDU_PER_STUD", "EpisodeStep", "Placement", "episode_frames",
+    "episode_step", "layer_color", "place_bricks", "placement_order", "play_steps",
+    "render_text", "replay", "save_episode", "save_frames", "save_ldraw", "save_structure_image",
+    "structure_figure", "structure_rgb", "to_ldraw",
 ]  # fmt: skip

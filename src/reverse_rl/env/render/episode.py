@@ -6,9 +6,9 @@ from __future__ import annotations
 import dataclasses
 import io
 import os
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 
@@ -27,6 +27,8 @@ from reverse_rl.rulesets import RuleSet
 
 EPISODE_SUFFIXES = (".gif", ".png", ".txt", ".ldr")
 """File types of :func:`save_episode`."""
+
+T = TypeVar("T")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -62,6 +64,45 @@ def _normalize_actions(actions: Iterable[Any]) -> list[tuple[int, int, int]]:
     return out
 
 
+def episode_step(k: int, action: tuple[int, int, int] | None, state: Any, ts: Any) -> EpisodeStep:
+    """The :class:`EpisodeStep` of a brick-world ``state`` reached after ``k`` decisions,
+    the last ``action``, with its time step ``ts``."""
+    return EpisodeStep(
+        step=k, action=action,
+        parent=np.asarray(state.parent), position=np.asarray(state.position),
+        reward=float(ts.reward), effective=bool(ts.extras["effective"]),
+        terminated=bool(ts.terminated), truncated=bool(ts.truncated),
+        augmented_action=tuple(int(v) for v in np.asarray(ts.extras["augmented_action"])),  # type: ignore[arg-type]
+    )  # fmt: skip
+
+
+def play_steps(
+    env: Any, params: Any, choose: Callable[[int, Any, Any], Any], record: Callable[..., T],
+    key: Any = None,
+) -> list[T]:  # fmt: skip
+    """Play one episode in a JAX environment of either world and record every state.
+
+    ``choose(k, state, ts)`` gives the action of decision ``k`` (from 1), or None to
+    stop early; ``record(k, action, state, ts)`` makes the entry of each state, the
+    initial one (``k = 0``, ``action = None``) first. The episode ends at termination
+    or truncation. ``key`` (default ``key(0)``) is the reset's.
+    """
+    import jax
+
+    step = jax.jit(env.step)
+    state, ts = env.reset(jax.random.key(0) if key is None else key, params)
+    out = [record(0, None, state, ts)]
+    k = 0
+    while not (bool(ts.terminated) or bool(ts.truncated)):
+        action = choose(k + 1, state, ts)
+        if action is None:
+            break
+        k += 1
+        state, ts = step(state, action, params)
+        out.append(record(k, action, state, ts))
+    return out
+
+
 def replay(
     structure: Any, actions: Iterable[Any], direction: str = "assembly",
     rules: str | RuleSet = "reference", max_steps: int | None = None,
@@ -72,31 +113,18 @@ def replay(
     accepted for disassembly). Replay stops at the end of the episode
     (termination or truncation); later actions are ignored.
     """
-    import jax
-
     from reverse_rl.env import make
 
     acts = _normalize_actions(actions)
     env, params = make(direction, structure, rules=rules, max_steps=max_steps)
-    step = jax.jit(env.step)
-    state, ts = env.reset(jax.random.key(0), params)
 
-    def record(k: int, action: tuple[int, int, int] | None) -> EpisodeStep:
-        return EpisodeStep(
-            step=k, action=action,
-            parent=np.asarray(state.parent), position=np.asarray(state.position),
-            reward=float(ts.reward), effective=bool(ts.extras["effective"]),
-            terminated=bool(ts.terminated), truncated=bool(ts.truncated),
-            augmented_action=tuple(int(v) for v in np.asarray(ts.extras["augmented_action"])),  # type: ignore[arg-type]
-        )  # fmt: skip
+    def choose(k: int, state: Any, ts: Any) -> np.ndarray | None:
+        return np.asarray(acts[k - 1], dtype=np.int32) if k <= len(acts) else None
 
-    steps = [record(0, None)]
-    for k, action in enumerate(acts, start=1):
-        state, ts = step(state, np.asarray(action, dtype=np.int32), params)
-        steps.append(record(k, action))
-        if steps[-1].terminated or steps[-1].truncated:
-            break
-    return steps
+    def record(k: int, action: Any, state: Any, ts: Any) -> EpisodeStep:
+        return episode_step(k, None if action is None else acts[k - 1], state, ts)
+
+    return play_steps(env, params, choose, record)
 
 
 def _step_title(s: EpisodeStep, direction: str) -> str:
@@ -157,19 +185,59 @@ def placement_order(steps: Sequence[EpisodeStep], direction: str) -> list[int]:
     return moved if direction == "assembly" else moved[::-1]
 
 
+FRAME_SUFFIXES = (".gif", ".png")
+"""File types of :func:`save_frames`."""
+
+
+def save_frames(
+    frames: Sequence[np.ndarray], path: str | os.PathLike[str], frame_ms: int = 800,
+    last_ms: int | None = None,
+) -> None:  # fmt: skip
+    """Write RGB frames (uint8 ``H x W x 3``, one size), by suffix: ``.gif`` (animated,
+    ``frame_ms`` per frame, ``last_ms`` on the last, three frames' time by default, so the
+    result lingers) or ``.png`` (the frames side by side, 6 white pixels apart); atomically.
+
+    Every picture of an episode, of either world, is written here."""
+    from PIL import Image
+
+    path = Path(path)
+    suffix = _check_suffix(path, FRAME_SUFFIXES, "frames")
+    if not frames:
+        raise ValueError("no frames to write")
+    buf = io.BytesIO()
+    if suffix == ".png":
+        gap = np.full((frames[0].shape[0], 6, 3), 255, dtype=np.uint8)
+        strip = np.concatenate([part for f in frames for part in (f, gap)][:-1], axis=1)
+        Image.fromarray(strip).save(buf, format="PNG", optimize=True)
+    else:
+        images = [
+            Image.fromarray(f).quantize(colors=255, method=Image.Quantize.MEDIANCUT,
+                                        dither=Image.Dither.NONE)
+            for f in frames
+        ]  # fmt: skip
+        last = frame_ms * 3 if last_ms is None else last_ms
+        durations = [frame_ms] * (len(images) - 1) + [last]
+        images[0].save(buf, format="GIF", save_all=True, append_images=images[1:],
+                       duration=durations, loop=0, disposal=1)  # fmt: skip
+    atomic_write_bytes(path, buf.getvalue())
+
+
 def save_episode(
     structure: Any, actions: Iterable[Any], direction: str, path: str | os.PathLike[str], *,
     rules: str | RuleSet = "reference", width: int | None = None, frame_ms: int = 800,
-    names: bool = True,
+    names: bool = True, steps: Sequence[EpisodeStep] | None = None,
 ) -> list[EpisodeStep]:  # fmt: skip
     """Replay ``actions`` and write the episode, by suffix: ``.gif`` (animated),
     ``.png`` (the frames side by side), ``.txt`` (text frames) or ``.ldr``
     (an LDraw model with one step per brick put in place). Returns the steps.
+    ``steps`` (from :func:`replay` or :func:`play_steps`) skips the replay.
     """
     path = Path(path)
     suffix = _check_suffix(path, EPISODE_SUFFIXES, "an episode")
     target = _as_structure(structure, rules)
-    steps = replay(target, actions, direction, rules=rules)
+    if steps is None:
+        steps = replay(target, actions, direction, rules=rules)
+    steps = list(steps)
     if suffix == ".ldr":
         atomic_write_text(path, to_ldraw(target, placement_order(steps, direction), name=path.name))
         return steps
@@ -179,25 +247,9 @@ def save_episode(
         )
         atomic_write_text(path, "\n\n".join(frames) + "\n")
         return steps
-    from PIL import Image
-
     frame_width = width or (480 if suffix == ".gif" else 320)
     rgb = episode_frames(
         target, (), direction, rules=rules, width=frame_width, names=names, steps=steps
     )
-    buf = io.BytesIO()
-    if suffix == ".png":
-        gap = np.full((rgb[0].shape[0], 6, 3), 255, dtype=np.uint8)
-        strip = np.concatenate([part for f in rgb for part in (f, gap)][:-1], axis=1)
-        Image.fromarray(strip).save(buf, format="PNG", optimize=True)
-    else:
-        images = [
-            Image.fromarray(f).quantize(colors=255, method=Image.Quantize.MEDIANCUT,
-                                        dither=Image.Dither.NONE)
-            for f in rgb
-        ]  # fmt: skip
-        durations = [frame_ms] * (len(images) - 1) + [frame_ms * 3]  # linger on the result
-        images[0].save(buf, format="GIF", save_all=True, append_images=images[1:],
-                       duration=durations, loop=0, disposal=1)  # fmt: skip
-    atomic_write_bytes(path, buf.getvalue())
+    save_frames(rgb, path, frame_ms)
     return steps

@@ -69,6 +69,13 @@ class World:
     (each structure of a distribution keeps its own)."""
     reward_mode: RewardMode = "per_step"
     """per_step: 0.1 per successful step (the reference's); completion: all on the last step."""
+    reach_shaping: float = 0.0
+    """Gripper world: weight of the shaping term for the empty gripper's distance to what it
+    should grasp next (a removable brick; the tray in assembly); 0: none (docs/gripper.md)."""
+    carry_shaping: float = 0.0
+    """Gripper world: weight of the shaping term for a held brick (disassembly: how far it is
+    lifted clear of the structure; assembly: its distance to the nearest open goal slot);
+    0: none."""
 
     @property
     def random(self) -> bool:
@@ -108,6 +115,10 @@ class World:
             )
         if self.kind == "gripper":
             self._check_gripper()
+        elif self.reach_shaping or self.carry_shaping:
+            name = "reach_shaping" if self.reach_shaping else "carry_shaping"
+            raise UsageError(f"{option(name)}: a shaping term of the gripper world (--world "
+                             "gripper)")  # fmt: skip
 
     def _check_gripper(self) -> None:
         """What the gripper world does not have (yet): one line naming the option."""
@@ -119,6 +130,10 @@ class World:
             ("reward_mode", self.reward_mode != "per_step", "pays per step only"),
             ("structures", self.structures is not None, "trains on one structure"),
         )
+        for name in ("reach_shaping", "carry_shaping"):
+            value = getattr(self, name)
+            if not 0.0 <= value < float("inf"):  # also refuses nan
+                raise UsageError(f"{option(name)}: must be a weight of at least 0, got {value}")
         for name, bad, what in refused:
             if bad:
                 raise UsageError(f"{option(name)}: the gripper world {what}")

@@ -19,7 +19,7 @@ from reverse_rl.experiments.integrity import check_described, read_sealed
 from reverse_rl.experiments.resolve import saved_config
 from reverse_rl.io import check_writable
 from reverse_rl.structures import Structure, load
-from reverse_rl.world import check_chances
+from reverse_rl.world import World, check_chances
 
 
 @dataclasses.dataclass(frozen=True)
@@ -134,10 +134,11 @@ def evaluate_command(cfg: EvaluateConfig, argv: Sequence[str] = ()) -> int:
     # Policies saved before the effects existed were trained without them.
     slip = cfg.slip if cfg.slip is not None else float(info.get("slip", 0.0))
     drag = cfg.drag if cfg.drag is not None else float(info.get("drag", 0.0))
-    stats = evaluate.evaluate_policies(
-        spec, params, seeds, direction, structure, rules, mask, max_steps, cfg.episodes,
-        slip=slip, drag=drag,
-    )  # fmt: skip
+    world = World(_world_kind(cfg.world, info), rules=rules, mask=mask, slip=slip,  # type: ignore[arg-type]
+                  drag=drag, max_steps=max_steps)  # fmt: skip
+    world.check()
+    stats = evaluate.evaluate_policies(spec, params, seeds, direction, world, structure,
+                                       cfg.episodes)  # fmt: skip
     rows = evaluate.evaluation_rows(seeds, {direction: stats})
     print(
         f"{source.path} ({trained_on} policy) on {direction} of "
@@ -152,6 +153,15 @@ def evaluate_command(cfg: EvaluateConfig, argv: Sequence[str] = ()) -> int:
             raise UsageError(f"cannot write {out}: {exc.strerror or exc}") from None
         print(f"wrote {out}")
     return 0
+
+
+def _world_kind(given: str | None, info: Any) -> str:
+    """The world a saved policy acts in (policies saved before the gripper world existed
+    are the brick world's); ``--world``, where given, must name it."""
+    kind = str(info.get("kind", "bricks"))
+    if given is not None and given != kind:
+        raise UsageError(f"--world {given}: the policy was trained in the {kind} world")
+    return kind
 
 
 def _output(text: str | None, force: bool) -> Path | None:

@@ -75,17 +75,20 @@ def make(
 
 
 def from_world(
-    direction: str, world: Any, max_bricks: int | None = None, goal_in_obs: bool = False
-) -> tuple[BrickEnv, Any]:
+    direction: str, world: Any, max_bricks: int | None = None, goal_in_obs: bool = False,
+    structure: Any = None,
+) -> tuple[BrickEnv, Any]:  # fmt: skip
     """The environment of ``direction`` in a :class:`~reverse_rl.world.World` and its
     parameters: the structure's :class:`EnvParams`, or for a distribution
     (``world.structures``) the bank of its structures, one drawn at every reset (the
-    observation then carries the goal). ``max_bricks`` pads to that many bricks."""
+    observation then carries the goal). ``max_bricks`` pads to that many bricks;
+    ``structure`` (a Structure), where given, replaces the one the world names."""
     rules = world.rules or "reference"
     mask = world.mask or "none"
-    if world.structures is None:
+    if world.structures is None or structure is not None:
         return make(
-            direction, world.structure, rules=rules, mask=mask, max_bricks=max_bricks,
+            direction, world.structure if structure is None else structure, rules=rules,
+            mask=mask, max_bricks=max_bricks,
             max_steps=world.max_steps, reward_mode=world.reward_mode, slip=world.slip,
             drag=world.drag, goal_in_obs=goal_in_obs,
         )  # fmt: skip

@@ -20,7 +20,7 @@ from typing import Annotated, Literal
 from tyro.conf import OmitArgPrefixes, Positional, arg
 
 from reverse_rl.agents.config import PPOConfig, RRLSettings
-from reverse_rl.world import Mask, Rules, World
+from reverse_rl.world import Mask, Rules, World, WorldKind
 
 __all__ = [
     "RUN_CONTROL",
@@ -37,6 +37,7 @@ __all__ = [
     "SweepConfig",
     "Target",
     "TrainConfig",
+    "WorldKind",
 ]
 
 Algo = Literal["ppo", "rrl"]
@@ -153,6 +154,9 @@ class EvaluateConfig:
     """Run folder (uses models/last), model .msgpack or checkpoints/latest.msgpack."""
     structure: Annotated[str | None, arg(metavar="STRUCTURE")] = None
     """Preset name (5, 10, 25) or .json/.toml file; the trained one when not given."""
+    world: WorldKind | None = None
+    """The world to evaluate in (bricks or gripper): the policy's own, which is the one
+    where its actions mean anything; when not given, the trained one."""
     direction: Direction | None = None
     """Task to evaluate on; the trained one when not given."""
     rules: Rules | None = None
@@ -256,9 +260,14 @@ class RenderConfig:
     structure: Positional[StructureSpec]
     """Preset name (5, 10, 25) or a .json/.toml file."""
     output: OutputFile = None
-    """Output file: .png, .pdf, .svg, .ldr or .txt."""
-    rules: Rules = "reference"
-    """Rules to validate the structure under."""
+    """Output file: .png, .pdf, .svg, .ldr or .txt; in the gripper world .png (the built
+    structure with the gripper above it) or .xml (the scene as a MuJoCo MJCF model)."""
+    world: WorldKind = "bricks"
+    """Which world to draw the structure in: bricks (connections only) or gripper (the
+    world with motion: a table, a tray and a gripper)."""
+    rules: Rules | None = None
+    """Rules to validate the structure under; reference when not given (the gripper
+    world's are physical)."""
     width: int = 640
     """Image width in pixels."""
     names: bool = True
@@ -267,19 +276,29 @@ class RenderConfig:
 
 @dataclasses.dataclass(frozen=True)
 class PlayConfig:
-    """Play the optimal assembly or disassembly of a structure in the core environment
-    and draw every step. Without -o, print the steps as text."""
+    """Play the optimal assembly or disassembly of a structure in the core environment,
+    or with --checkpoint one greedy episode of a trained policy (brick or gripper world),
+    and draw every step. Without -o, print the steps as text (brick world)."""
 
-    structure: Positional[StructureSpec]
-    """Preset name (5, 10, 25) or a .json/.toml file."""
+    structure: Positional[Annotated[str | None, arg(metavar="STRUCTURE")]] = None
+    """Preset name (5, 10, 25) or a .json/.toml file; with --checkpoint, the trained one
+    when not given."""
     output: OutputFile = None
-    """Output file: .gif, .png (a strip of frames), .txt or .ldr."""
-    direction: Direction = "assembly"
-    """Which task to play."""
-    rules: Rules = "reference"
-    """Rules to validate and play under."""
+    """Output file: .gif, .png (a strip of frames), .txt or .ldr; .gif or .png for a
+    gripper policy."""
+    checkpoint: Annotated[str | None, arg(metavar="PATH")] = None
+    """Play the greedy policy saved here: a run folder (uses models/last), a model .msgpack
+    or checkpoints/latest.msgpack."""
+    seed: int | None = None
+    """With --checkpoint: play the policy of this training seed; the first when not given."""
+    direction: Direction | None = None
+    """Which task to play; assembly, or with --checkpoint the trained one, when not given."""
+    rules: Rules | None = None
+    """Rules to validate and play under; reference, or with --checkpoint the trained ones,
+    when not given."""
     width: int | None = None
-    """Width of one frame in pixels; 480 for .gif, 320 for .png when not given."""
+    """Width of one frame in pixels; 480 for .gif, 320 for .png when not given (brick
+    world; a gripper frame's width follows from its workspace)."""
     names: bool = True
     """Label the bricks with their numbers."""
 

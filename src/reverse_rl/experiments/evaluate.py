@@ -21,6 +21,7 @@ from reverse_rl.structures import Structure
 if TYPE_CHECKING:
     from reverse_rl.agents.policy import PolicySpec
     from reverse_rl.evaluation import EpisodeStats
+    from reverse_rl.world import World
 
 EVALUATION_COLUMNS = (
     "seed",
@@ -38,23 +39,20 @@ def evaluate_policies(
     params: Any,
     seeds: Sequence[int],
     direction: str,
+    world: World,
     structure: Structure,
-    rules: str,
-    mask: str,
-    max_steps: int | None,
     episodes: int,
-    slip: float = 0.0,
-    drag: float = 0.0,
 ) -> EpisodeStats:
-    """Greedy evaluation of each seed's policy (``params`` [S]) on a task; fields
+    """Greedy evaluation of each seed's policy (``params`` [S]) on ``direction`` of
+    ``structure`` in ``world`` (its kind, rules, mask, time limit and effects); fields
     ``[S, episodes]``. The structure may have fewer bricks than the policy was built for,
     or any number where its network fits every size (the entity network's)."""
     import jax
 
     from reverse_rl.agents.ppo import greedy_policy
-    from reverse_rl.env import make
     from reverse_rl.evaluation import evaluate
     from reverse_rl.experiments.driver import seed_keys
+    from reverse_rl.experiments.factory import make_env
 
     if spec.any_size:
         spec = spec.resized(structure.n_bricks)
@@ -64,17 +62,8 @@ def evaluate_policies(
             f"{structure.n_bricks}"
         )
     try:
-        env, env_params = make(
-            direction,
-            structure,
-            rules=rules,
-            mask=mask,
-            max_bricks=spec.max_bricks,
-            max_steps=max_steps,
-            slip=slip,
-            drag=drag,
-            goal_in_obs=spec.any_size,
-        )
+        env, env_params = make_env(direction, world, spec.max_bricks, goal_in_obs=spec.any_size,
+                                   structure=structure)  # fmt: skip
     except ValueError as exc:  # an unknown mask or rule set
         raise UsageError(str(exc)) from None
     network, head = spec.build()

@@ -8,21 +8,25 @@ from typing import Any
 from reverse_rl.agents.config import RRLConfig
 from reverse_rl.errors import UsageError
 from reverse_rl.experiments.config import TrainConfig
+from reverse_rl.structures import Structure
 from reverse_rl.world import World
 
 
 def make_env(
-    direction: str, world: World, max_bricks: int | None = None, goal_in_obs: bool = False
-) -> tuple[Any, Any]:
+    direction: str, world: World, max_bricks: int | None = None, goal_in_obs: bool = False,
+    structure: Structure | None = None,
+) -> tuple[Any, Any]:  # fmt: skip
     """The environment of ``direction`` in ``world`` and its parameters, in whichever world
-    ``world.kind`` names (the brick world's observation with the goal where asked)."""
+    ``world.kind`` names (the brick world's observation with the goal where asked);
+    ``structure``, where given, instead of the one the world names (a saved run's goal)."""
     if world.kind == "gripper":
         from reverse_rl.gripper import from_world as gripper_world
 
-        return gripper_world(direction, world, max_bricks=max_bricks)
+        return gripper_world(direction, world, max_bricks=max_bricks, structure=structure)
     from reverse_rl.env import from_world
 
-    return from_world(direction, world, max_bricks=max_bricks, goal_in_obs=goal_in_obs)
+    return from_world(direction, world, max_bricks=max_bricks, goal_in_obs=goal_in_obs,
+                      structure=structure)  # fmt: skip
 
 
 def build_trainer(cfg: TrainConfig, max_bricks: int | None = None) -> Any:

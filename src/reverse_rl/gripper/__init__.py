@@ -185,10 +185,11 @@ def make(
 
 
 def from_world(
-    direction: str, world: Any, max_bricks: int | None = None
+    direction: str, world: Any, max_bricks: int | None = None, structure: Any = None
 ) -> tuple[GripperEnv, GripperParams]:
     """The gripper environment of ``direction`` in a :class:`~reverse_rl.world.World`
-    (one structure, physical rules, no effects, no mask) and its parameters."""
+    (one structure, physical rules, no effects, no mask) and its parameters; ``structure``
+    (a Structure), where given, replaces the one the world names (a saved run's goal)."""
     if world.structures is not None:
         raise ValueError("the gripper world: structure distributions are not supported yet")
     check_rules(world.rules or RULES)
@@ -200,4 +201,6 @@ def from_world(
         raise ValueError(
             f"the gripper world pays per step only, got reward_mode={world.reward_mode!r}"
         )
-    return make(direction, world.structure, max_bricks=max_bricks, max_steps=world.max_steps)
+    chosen = world.structure if structure is None else structure
+    shaping = {k: getattr(world, k, 0.0) for k in ("reach_shaping", "carry_shaping")}
+    return make(direction, chosen, max_bricks=max_bricks, max_steps=world.max_steps, **shaping)

@@ -18,7 +18,7 @@ from reverse_rl.experiments.config import RUN_CONTROL, TrainConfig
 
 __all__ = ["Job", "fingerprint", "program_key", "settings", "smoke"]
 
-TRACED_WORLD = ("structure", "max_steps", "slip", "drag")
+TRACED_WORLD = ("structure", "max_steps", "slip", "drag", "reach_shaping", "carry_shaping")
 """World fields that are numbers of the environment's parameters, traced in the program:
 jobs that differ only in these (and their seeds' structure files) share one program."""
 

@@ -4,7 +4,12 @@ The options are :class:`~reverse_rl.experiments.config.RenderConfig`,
 ``PlayConfig`` and ``StructureConfig``. Every argument, the structure and the
 output file name are checked before the pictures module (and with it JAX,
 which ``reverse_rl.env`` imports) is loaded, so bad input is refused in a
-fraction of a second.
+fraction of a second; ``rrl play --checkpoint`` also reads the saved policy's
+description first, before anything compiles.
+
+Both worlds are drawn here: the brick world (:mod:`reverse_rl.env.render`) and the
+gripper world (:mod:`reverse_rl.gripper.render`, and its MuJoCo scene,
+:mod:`reverse_rl.gripper.mjcf`).
 """
 
 from __future__ import annotations
@@ -20,11 +25,16 @@ from reverse_rl.experiments.config import PlayConfig, RenderConfig, StructureCon
 from reverse_rl.geometry import BRICK_WIDTH
 from reverse_rl.rulesets import RuleSet, rule_set
 from reverse_rl.structures import Structure, load, random_structure, validate
+from reverse_rl.world import World
 
 RENDER_SUFFIXES = (".png", ".pdf", ".svg", ".ldr", ".txt")
 """Files ``rrl render`` writes."""
+GRIPPER_RENDER_SUFFIXES = (".png", ".xml")
+"""Files ``rrl render --world gripper`` writes: a picture, or the MuJoCo scene (MJCF)."""
 PLAY_SUFFIXES = (".gif", ".png", ".txt", ".ldr")
 """Files ``rrl play`` writes."""
+GRIPPER_PLAY_SUFFIXES = (".gif", ".png")
+"""Files ``rrl play`` writes of a gripper-world policy."""
 STRUCTURE_SUFFIXES = (".json", ".toml")
 """Files ``rrl structure`` writes."""
 MIN_WIDTH = 64
@@ -52,7 +62,7 @@ def _check_width(width: int | None) -> None:
         raise UsageError(f"--width must be at least {MIN_WIDTH} pixels, got {width}")
 
 
-def _load(spec: str, rules: str) -> Structure:
+def load_structure(spec: str, rules: str) -> Structure:
     """The structure (one-line StructureError if bad), its overlap warnings on stderr."""
     structure = load(spec, rules=rules)
     for warning in validate(structure.parent, structure.position, rules=rules):
@@ -61,7 +71,7 @@ def _load(spec: str, rules: str) -> Structure:
 
 
 @contextlib.contextmanager
-def _writing(path: Path) -> Iterator[None]:
+def writing(path: Path) -> Iterator[None]:
     """Around a write: a file system error becomes one line (exit 2); success is reported."""
     try:
         yield
@@ -75,9 +85,11 @@ def _writing(path: Path) -> Iterator[None]:
 
 def render_command(args: RenderConfig, argv: Sequence[str] = ()) -> int:
     """``rrl render``: draw a structure to a file, or as text on stdout."""
+    if args.world == "gripper":
+        return _render_gripper(args)
     out = check_output(args.output, RENDER_SUFFIXES, "a picture")
     _check_width(args.width)
-    structure = _load(args.structure, args.rules)
+    structure = load_structure(args.structure, args.rules or "reference")
 
     from reverse_rl.env import render as R
 
@@ -89,14 +101,42 @@ def render_command(args: RenderConfig, argv: Sequence[str] = ()) -> int:
         from reverse_rl.io import atomic_write_text
 
         text = R.render_text(structure, names=args.names) + "\n"
-        with _writing(out):
+        with writing(out):
             atomic_write_text(out, text)
     elif suffix == ".ldr":
-        with _writing(out):
+        with writing(out):
             R.save_ldraw(structure, out)
     else:
-        with _writing(out):
+        with writing(out):
             R.save_structure_image(structure, out, width=args.width, names=args.names)
+    return 0
+
+
+def _render_gripper(args: RenderConfig) -> int:
+    """The built structure in the gripper world (as a disassembly starts): a ``.png``
+    picture, or the MuJoCo scene, to ``.xml`` or, without -o, on stdout."""
+    out = check_output(args.output, GRIPPER_RENDER_SUFFIXES, "a gripper-world scene")
+    _check_width(args.width)
+    World(kind="gripper", structure=args.structure, rules=args.rules).check()
+    structure = load_structure(args.structure, "physical")
+
+    import jax
+
+    from reverse_rl import gripper
+    from reverse_rl.gripper import mjcf
+
+    env, params = gripper.make("disassembly", structure)
+    state = env.initial_state(params, jax.random.key(0))
+    if out is None:
+        sys.stdout.write(mjcf.scene_xml(state, params, name=structure.name or "scene"))
+    elif out.suffix.lower() == ".xml":
+        with writing(out):
+            mjcf.save_scene(state, out, params)
+    else:
+        from reverse_rl.gripper import render as GR
+
+        with writing(out):
+            GR.save_picture(state, params, out, width=args.width, names=args.names)
     return 0
 
 
@@ -123,33 +163,52 @@ def optimal_actions(
 def play_actions(
     structure: Structure, actions: Sequence[Any], direction: str, rules: str | RuleSet,
     output: Path | None, width: int | None = None, names: bool = True,
+    steps: Sequence[Any] | None = None,
 ) -> list[Any]:  # fmt: skip
     """Replay ``actions`` in the core environment and write (or print) the episode.
 
     This is where any source of actions plugs in: the optimal sequence, or the
-    actions of a trained policy. Returns the replayed steps.
+    actions of a trained policy, whose recorded ``steps`` skip the replay. Returns
+    the replayed steps.
     """
     from reverse_rl.env import render as R
 
     if output is None:
-        steps = R.replay(structure, actions, direction, rules=rules)
+        if steps is None:
+            steps = R.replay(structure, actions, direction, rules=rules)
         frames = R.episode_frames(structure, (), direction, rules=rules, kind="text",
                                   names=names, steps=steps)  # fmt: skip
         print("\n\n".join(frames))
-        return steps
-    with _writing(output):
+        return list(steps)
+    with writing(output):
         return R.save_episode(
-            structure, actions, direction, output, rules=rules, width=width, names=names
-        )
+            structure, actions, direction, output, rules=rules, width=width, names=names,
+            steps=steps,
+        )  # fmt: skip
 
 
 def play_command(args: PlayConfig, argv: Sequence[str] = ()) -> int:
-    """``rrl play``: play the optimal sequence and draw the episode."""
-    out = check_output(args.output, PLAY_SUFFIXES, "an episode")
+    """``rrl play``: play the optimal sequence, or a saved policy, and draw the episode."""
     _check_width(args.width)
-    structure = _load(args.structure, args.rules)
-    actions = optimal_actions(structure, args.direction, args.rules)
-    play_actions(structure, actions, args.direction, args.rules, out, args.width, args.names)
+    if args.checkpoint is not None:
+        from reverse_rl.commands.playback import play_policy
+
+        return play_policy(args)
+    out = check_output(args.output, PLAY_SUFFIXES, "an episode")
+    if args.world == "gripper":
+        raise UsageError(
+            "--world gripper: the gripper world has no optimal sequence to play; play a "
+            "trained policy with --checkpoint RUN"
+        )
+    if args.seed is not None:
+        raise UsageError("--seed only applies to --checkpoint")
+    if args.structure is None:
+        raise UsageError("give a STRUCTURE (preset or file) or --checkpoint RUN")
+    rules = args.rules or "reference"
+    direction = args.direction or "assembly"
+    structure = load_structure(args.structure, rules)
+    actions = optimal_actions(structure, direction, rules)
+    play_actions(structure, actions, direction, rules, out, args.width, args.names)
     return 0
 
 
@@ -174,7 +233,7 @@ def structure_command(args: StructureConfig, argv: Sequence[str] = ()) -> int:
             raise UsageError("give a STRUCTURE or --random N, not both")
         if args.seed is not None:
             raise UsageError("--seed only applies to --random")
-        structure = _load(args.structure, args.rules)
+        structure = load_structure(args.structure, args.rules)
         label = args.structure
     elif args.random is None:
         raise UsageError("give a STRUCTURE (preset or file) or --random N")
@@ -190,7 +249,7 @@ def structure_command(args: StructureConfig, argv: Sequence[str] = ()) -> int:
     if out is not None:
         from reverse_rl.structures import save
 
-        with _writing(out):
+        with writing(out):
             save(structure, out)
     elif args.random is not None:
         from reverse_rl.structures import dumps
@@ -200,6 +259,7 @@ def structure_command(args: StructureConfig, argv: Sequence[str] = ()) -> int:
 
 
 __all__ = [
-    "PLAY_SUFFIXES", "RENDER_SUFFIXES", "STRUCTURE_SUFFIXES", "check_output", "optimal_actions",
-    "play_actions", "play_command", "render_command", "structure_command", "summary",
+    "GRIPPER_PLAY_SUFFIXES", "GRIPPER_RENDER_SUFFIXES", "PLAY_SUFFIXES", "RENDER_SUFFIXES",
+    "STRUCTURE_SUFFIXES", "check_output", "load_structure", "optimal_actions", "play_actions",
+    "play_command", "render_command", "structure_command", "summary", "writing",
 ]  # fmt: skip

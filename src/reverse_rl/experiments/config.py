@@ -289,6 +289,9 @@ class PlayConfig:
     checkpoint: Annotated[str | None, arg(metavar="PATH")] = None
     """Play the greedy policy saved here: a run folder (uses models/last), a model .msgpack
     or checkpoints/latest.msgpack."""
+    world: WorldKind | None = None
+    """The world to play in: bricks, or gripper (a trained policy only: it has no optimal
+    sequence); with --checkpoint, the policy's own when not given."""
     seed: int | None = None
     """With --checkpoint: play the policy of this training seed; the first when not given."""
     direction: Direction | None = None

@@ -170,7 +170,7 @@ def _frame(scene: _Scene, width: int, title: bool) -> _Frame:
     x_max = scene.pile_x + BRICK_WIDTH + _MARGIN
     scale = width / (x_max - x_min)
     z_max = scene.z_hi + BODY_HEIGHT + _MARGIN
-    title_px = round(max(11.0, scale * 0.9)) + 6 if title else 0
+    title_px = round(float(np.clip(width / 32, 13, 22))) + 8 if title else 0
     return _Frame(x_min, x_max, z_max, scale, title_px)
 
 

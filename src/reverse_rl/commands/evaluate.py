@@ -23,7 +23,7 @@ from reverse_rl.world import World, check_chances
 
 
 @dataclasses.dataclass(frozen=True)
-class _Source:
+class Source:
     """What ``--checkpoint`` points at."""
 
     kind: str
@@ -32,23 +32,23 @@ class _Source:
     """The ``.msgpack`` file."""
 
 
-def _locate(text: str, direction: str | None) -> _Source:
+def locate(text: str, direction: str | None) -> Source:
     path = Path(text)
     if path.is_dir():
         models = sorted((path / "models" / "last").glob("*.msgpack"))
         if direction is not None and (path / "models" / "last" / f"{direction}.msgpack").is_file():
-            return _Source("policy", path / "models" / "last" / f"{direction}.msgpack")
+            return Source("policy", path / "models" / "last" / f"{direction}.msgpack")
         if len(models) == 1:
-            return _Source("policy", models[0])
+            return Source("policy", models[0])
         built = path / "models" / "last" / "assembly.msgpack"
         if direction is None and built.is_file() and _on_distribution(built):
             # A policy trained on a distribution is handed structures to build.
-            return _Source("policy", built)
+            return Source("policy", built)
         if len(models) > 1:
             names = ", ".join(m.stem for m in models)
             raise UsageError(f"{path} has policies for {names}; choose one with --direction")
         if (path / "checkpoints" / "latest.msgpack").is_file():
-            return _Source("checkpoint", path / "checkpoints" / "latest.msgpack")
+            return Source("checkpoint", path / "checkpoints" / "latest.msgpack")
         raise UsageError(f"--checkpoint: no saved policy or checkpoint in {path}")
     if not path.is_file():
         raise UsageError(f"--checkpoint: no such file or folder: {path}")
@@ -61,9 +61,9 @@ def _locate(text: str, direction: str | None) -> _Source:
             f"--checkpoint: {path} has no readable {path.stem}.json beside it"
         ) from None
     if isinstance(info, dict) and "spec" in info:
-        return _Source("policy", path)
+        return Source("policy", path)
     if isinstance(info, dict) and "config_hash" in info:
-        return _Source("checkpoint", path)
+        return Source("checkpoint", path)
     raise UsageError(f"--checkpoint: {path.with_suffix('.json')} describes no policy")
 
 
@@ -75,7 +75,9 @@ def _on_distribution(path: Path) -> bool:
         return False
 
 
-def _structure(spec: str | None, saved: Any, rules: str, distribution: Any = None) -> Structure:
+def saved_structure(
+    spec: str | None, saved: Any, rules: str, distribution: Any = None
+) -> Structure:
     if spec is not None:
         return load(spec, rules=rules)
     if distribution:
@@ -93,7 +95,7 @@ def evaluate_command(cfg: EvaluateConfig, argv: Sequence[str] = ()) -> int:
         raise UsageError(f"--episodes must be at least 1, got {cfg.episodes}")
     check_chances(cfg.slip, cfg.drag)
     out = _output(cfg.out, cfg.force)
-    source = _locate(cfg.checkpoint, cfg.direction)
+    source = locate(cfg.checkpoint, cfg.direction)
     if source.kind == "policy":
         # A model's description is plain JSON, checked with the model's bytes against their
         # checksums, and then whether the task fits, all before loading JAX.
@@ -101,7 +103,9 @@ def evaluate_command(cfg: EvaluateConfig, argv: Sequence[str] = ()) -> int:
         info = read_sealed(sidecar, "policy description")
         check_described(source.path.read_bytes(), source.path, info, sidecar)
         rules = cfg.rules or str(info.get("rules", "reference"))
-        structure = _structure(cfg.structure, info.get("structure"), rules, info.get("structures"))
+        structure = saved_structure(
+            cfg.structure, info.get("structure"), rules, info.get("structures")
+        )
         max_bricks = int(info.get("spec", {}).get("max_bricks", structure.n_bricks))
         any_size = str(info.get("spec", {}).get("network", "mlp")) != "mlp"
         if structure.n_bricks > max_bricks and not any_size:
@@ -117,9 +121,9 @@ def evaluate_command(cfg: EvaluateConfig, argv: Sequence[str] = ()) -> int:
         spec, params, info = load_policy(source.path)
         trained_on, seeds = str(info["direction"]), [int(s) for s in info["seeds"]]
     else:
-        spec, params, trained_on, seeds, info = _from_checkpoint(source.path, cfg.direction)
+        spec, params, trained_on, seeds, info = from_checkpoint(source.path, cfg.direction)
         rules = cfg.rules or str(info["rules"])
-        structure = _structure(cfg.structure, info["structure"], rules, info.get("structures"))
+        structure = saved_structure(cfg.structure, info["structure"], rules, info.get("structures"))
     if cfg.seed is not None:
         if cfg.seed not in seeds:
             raise UsageError(
@@ -134,7 +138,7 @@ def evaluate_command(cfg: EvaluateConfig, argv: Sequence[str] = ()) -> int:
     # Policies saved before the effects existed were trained without them.
     slip = cfg.slip if cfg.slip is not None else float(info.get("slip", 0.0))
     drag = cfg.drag if cfg.drag is not None else float(info.get("drag", 0.0))
-    world = World(_world_kind(cfg.world, info), rules=rules, mask=mask, slip=slip,  # type: ignore[arg-type]
+    world = World(world_kind(cfg.world, info), rules=rules, mask=mask, slip=slip,  # type: ignore[arg-type]
                   drag=drag, max_steps=max_steps)  # fmt: skip
     world.check()
     stats = evaluate.evaluate_policies(spec, params, seeds, direction, world, structure,
@@ -155,7 +159,7 @@ def evaluate_command(cfg: EvaluateConfig, argv: Sequence[str] = ()) -> int:
     return 0
 
 
-def _world_kind(given: str | None, info: Any) -> str:
+def world_kind(given: str | None, info: Any) -> str:
     """The world a saved policy acts in (policies saved before the gripper world existed
     are the brick world's); ``--world``, where given, must name it."""
     kind = str(info.get("kind", "bricks"))
@@ -189,7 +193,7 @@ def _take(params: Any, index: int) -> Any:
     return jax.tree.map(lambda x: x[index : index + 1], params)
 
 
-def _from_checkpoint(path: Path, direction: str | None) -> tuple[Any, ...]:
+def from_checkpoint(path: Path, direction: str | None) -> tuple[Any, ...]:
     """Spec, parameters [S], trained direction, seeds and task (as a model's description
     has it) of the policy in a run's checkpoint."""
     from reverse_rl.experiments import driver, runs

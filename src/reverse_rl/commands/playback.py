@@ -55,8 +55,8 @@ def _described(source: Any) -> dict[str, Any]:
 def play_policy(args: PlayConfig) -> int:
     """``rrl play --checkpoint``: play the saved policy greedily and draw the episode."""
     assert args.checkpoint is not None
-    source = E._locate(args.checkpoint, args.direction)
-    kind = E._world_kind(args.world, _described(source))
+    source = E.locate(args.checkpoint, args.direction)
+    kind = E.world_kind(args.world, _described(source))
     gripper = kind == "gripper"
     out = check_output(
         args.output, GRIPPER_PLAY_SUFFIXES if gripper else PLAY_SUFFIXES,
@@ -74,9 +74,11 @@ def play_policy(args: PlayConfig) -> int:
         spec, params, info = load_policy(source.path)
         trained_on, seeds = str(info["direction"]), [int(s) for s in info["seeds"]]
     else:
-        spec, params, trained_on, seeds, info = E._from_checkpoint(source.path, args.direction)
+        spec, params, trained_on, seeds, info = E.from_checkpoint(source.path, args.direction)
     rules = asked or str(info.get("rules") or "reference")
-    structure = given or E._structure(None, info.get("structure"), rules, info.get("structures"))
+    structure = given or E.saved_structure(
+        None, info.get("structure"), rules, info.get("structures")
+    )
     if structure.n_bricks > spec.max_bricks and not spec.any_size:
         raise UsageError(
             f"the policy was trained for {spec.max_bricks} bricks; the structure has "

@@ -32,8 +32,8 @@ import numpy as np
 
 from reverse_rl.agents.policy import PolicySpec
 from reverse_rl.errors import UsageError
-from reverse_rl.experiments.codec import option_name, to_dict
-from reverse_rl.experiments.config import RUN_CONTROL, TrainConfig
+from reverse_rl.experiments.codec import option_name
+from reverse_rl.experiments.config import TrainConfig, computed
 from reverse_rl.experiments.driver import Best, initial_best, policies_of
 from reverse_rl.experiments.integrity import (
     DamagedFile,
@@ -53,7 +53,7 @@ FORMAT = 2
 def hashed_json(cfg: TrainConfig, structure: Structure) -> str:
     """What a run computes, as JSON: the resolved config (run-control fields left out) and
     the structure's connections, so an edited structure file counts."""
-    data = {k: v for k, v in to_dict(cfg).items() if k not in RUN_CONTROL}
+    data = computed(cfg)
     data["structure_goal"] = structure.to_dict()["goal"]
     return json.dumps(data, sort_keys=True)
 

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 from tyro.conf import OmitArgPrefixes, Positional, arg
 
@@ -23,6 +23,7 @@ from reverse_rl.agents.config import PPOConfig, RRLSettings
 from reverse_rl.world import Mask, Rules, World, WorldKind
 
 __all__ = [
+    "ADDED_LATER",
     "RUN_CONTROL",
     "Algo",
     "Direction",
@@ -38,6 +39,7 @@ __all__ = [
     "Target",
     "TrainConfig",
     "WorldKind",
+    "computed",
 ]
 
 Algo = Literal["ppo", "rrl"]
@@ -140,6 +142,32 @@ class TrainConfig:
 RUN_CONTROL = ("out", "checkpoint_every", "tensorboard", "force", "resume", "progress", "console",
                "quiet", "wandb", "wandb_project", "wandb_mode")  # fmt: skip
 """Fields of :class:`TrainConfig` that change how a run is carried out, not what it computes."""
+
+ADDED_LATER: dict[str, Any] = {
+    "world.kind": "bricks",
+    "world.reach_shaping": 0.0,
+    "world.carry_shaping": 0.0,
+    "sac": None,
+}
+"""Fields, by path, that runs and studies saved before them lack, with the value that leaves
+a run as it was. :func:`computed` leaves them out at that value, so a run saved before them
+keeps its fingerprint (``rrl evaluate``, ``--resume`` and a study's reuse still know it)."""
+
+
+def computed(cfg: TrainConfig) -> dict[str, Any]:
+    """What a run of ``cfg`` computes, as JSON data (:func:`~reverse_rl.experiments.codec.to_dict`):
+    every field but :data:`RUN_CONTROL`, and none of :data:`ADDED_LATER` at its old value."""
+    from reverse_rl.experiments.codec import to_dict
+
+    data = {k: v for k, v in to_dict(cfg).items() if k not in RUN_CONTROL}
+    for path, old in ADDED_LATER.items():
+        *groups, leaf = path.split(".")
+        table: Any = data
+        for group in groups:
+            table = table.get(group) if isinstance(table, dict) else None
+        if isinstance(table, dict) and leaf in table and table[leaf] == old:
+            del table[leaf]
+    return data
 
 
 @dataclasses.dataclass(frozen=True)

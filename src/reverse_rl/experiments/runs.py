@@ -279,11 +279,9 @@ def _run_log(
     cfg: TrainConfig, run: Path, seeds: Sequence[int], total: int, done: int
 ) -> run_logging.RunLog:
     """``metrics.csv`` and the sinks the options ask for."""
-    from reverse_rl.experiments.config import RUN_CONTROL
+    from reverse_rl.experiments.config import computed
 
-    hparams = run_logging.hyperparameters(
-        {k: v for k, v in to_dict(cfg).items() if k not in RUN_CONTROL}
-    )
+    hparams = run_logging.hyperparameters(computed(cfg))
     sinks: list[run_logging.Sink] = []
     console = cfg.console if cfg.console is not None else not sys.stdout.isatty()
     if console and not cfg.quiet:

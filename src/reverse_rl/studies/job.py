@@ -13,8 +13,7 @@ import hashlib
 import json
 from typing import Any
 
-from reverse_rl.experiments.codec import to_dict
-from reverse_rl.experiments.config import RUN_CONTROL, TrainConfig
+from reverse_rl.experiments.config import TrainConfig, computed
 
 __all__ = ["Job", "fingerprint", "program_key", "settings", "smoke"]
 
@@ -66,7 +65,7 @@ def settings(job: Job) -> dict[str, Any]:
     """Everything that changes a job's results: its config without run control, the
     structure's connections (an edited structure file counts), the padding and what it
     derives."""
-    config = {k: v for k, v in to_dict(job.config).items() if k not in RUN_CONTROL}
+    config = computed(job.config)
     goal = (
         job.config.world.load().to_dict()["goal"] if job.config.world.structures is None else None
     )
@@ -89,7 +88,7 @@ def program_key(job: Job) -> str:
     data.pop("goal")
     world = data["config"]["world"]
     for name in TRACED_WORLD:
-        world.pop(name)
+        world.pop(name, None)
     return json.dumps(data, sort_keys=True)
 
 

@@ -18,15 +18,17 @@ def _register_gymnasium() -> None:
         return
     # Entry points are strings, so registering imports no JAX; ``vector_entry_point`` is
     # what ``gymnasium.make_vec(..., vectorization_mode="vector_entry_point")`` builds.
-    for env_id, kind in (
-        ("reverse_rl/BrickAssembly-v0", "BrickAssembly"),
-        ("reverse_rl/BrickDisassembly-v0", "BrickDisassembly"),
+    for env_id, package, kind in (
+        ("reverse_rl/BrickAssembly-v0", "env", "BrickAssembly"),
+        ("reverse_rl/BrickDisassembly-v0", "env", "BrickDisassembly"),
+        ("reverse_rl/GripperAssembly-v0", "gripper", "GripperAssembly"),
+        ("reverse_rl/GripperDisassembly-v0", "gripper", "GripperDisassembly"),
     ):
         if env_id not in gymnasium.registry:
             gymnasium.register(
                 id=env_id,
-                entry_point=f"reverse_rl.env.gym:{kind}GymEnv",
-                vector_entry_point=f"reverse_rl.env.vector:{kind}VectorEnv",
+                entry_point=f"reverse_rl.{package}.gym:{kind}GymEnv",
+                vector_entry_point=f"reverse_rl.{package}.vector:{kind}VectorEnv",
             )
 
 

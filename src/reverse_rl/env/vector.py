@@ -32,6 +32,7 @@ episodes).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any, ClassVar
 
 import gymnasium
@@ -100,6 +101,32 @@ _reset_where_jit = jax.jit(_reset_where, static_argnums=0)
 _step_jit = jax.jit(_step, static_argnums=0)
 _joint_masks_jit = jax.jit(_joint_masks, static_argnums=0)
 _marginal_masks_jit = jax.jit(_marginal_masks, static_argnums=0)
+
+
+def same_step_returns(
+    out: dict[str, np.ndarray], step_info: Callable[[dict[str, np.ndarray], np.ndarray], dict]
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+    """Gymnasium's ``SAME_STEP`` returns from a vmapped ``AutoReset`` step's arrays on the
+    host (``obs``, ``reward``, ``terminated``, ``truncated``, ``final_obs`` and what
+    ``step_info(out, where)`` reads): a copy whose episode ended reports its reset's
+    (empty) info, and the ending step's observation and info are in ``final_obs`` and
+    ``final_info``, as Gymnasium's own vector envs give them."""
+    done = out["terminated"] | out["truncated"]
+    info = step_info(out, ~done)
+    if done.any():
+        ended = np.flatnonzero(done)
+        final = np.full(done.shape[0], None, dtype=object)
+        final[ended] = list(np.array(out["final_obs"][ended]))
+        info.update(
+            final_obs=final, _final_obs=done, final_info=step_info(out, done), _final_info=done
+        )
+    return (
+        np.array(out["obs"]),
+        out["reward"].astype(np.float64),
+        out["terminated"],
+        out["truncated"],
+        info,
+    )
 
 
 class BrickVectorEnv(VectorEnv):
@@ -205,28 +232,7 @@ class BrickVectorEnv(VectorEnv):
                 f"actions out of range: each must be below {tuple(self._upper.tolist())}"
             )
         self._state, out = _step_jit(self.env, self._state, a.astype(np.int32), self.params)
-        out = jax.device_get(out)
-        done = out["terminated"] | out["truncated"]
-        # As in Gymnasium's SAME_STEP mode, a copy whose episode ended reports the new
-        # episode's (empty) reset info; the ending step's own info is in ``final_info``.
-        info = self._step_info(out, ~done)
-        if done.any():
-            ended = np.flatnonzero(done)
-            final = np.full(self.num_envs, None, dtype=object)
-            final[ended] = list(np.array(out["final_obs"][ended]))
-            info.update(
-                final_obs=final,
-                _final_obs=done,
-                final_info=self._step_info(out, done),
-                _final_info=done,
-            )
-        return (
-            np.array(out["obs"]),
-            out["reward"].astype(np.float64),
-            out["terminated"],
-            out["truncated"],
-            info,
-        )
+        return same_step_returns(jax.device_get(out), self._step_info)
 
     @staticmethod
     def _step_info(out: dict[str, np.ndarray], where: np.ndarray) -> dict[str, Any]:

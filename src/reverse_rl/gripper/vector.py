@@ -22,7 +22,6 @@ Gymnasium's ``SyncVectorEnv`` over the single face seeded the same way
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from typing import Any, ClassVar
 
 import gymnasium
@@ -32,6 +31,7 @@ import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
+from reverse_rl.env.vector import same_step_returns
 from reverse_rl.env.wrappers import AutoReset, AutoResetState
 from reverse_rl.gripper.gym import (
     ACTION_SIZE,
@@ -45,7 +45,6 @@ __all__ = [
     "GripperAssemblyVectorEnv",
     "GripperDisassemblyVectorEnv",
     "GripperVectorEnv",
-    "same_step_returns",
 ]
 
 SEED_LIMIT = 2**32
@@ -100,32 +99,6 @@ def _step(
         "task_reward": ts.extras["task_reward"],
         "final_obs": ts.extras["final_observation"].features,
     }
-
-
-def same_step_returns(
-    out: dict[str, np.ndarray], step_info: Callable[[dict[str, np.ndarray], np.ndarray], dict]
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
-    """Gymnasium's ``SAME_STEP`` returns from a vmapped ``AutoReset`` step's arrays on the
-    host (``obs``, ``reward``, ``terminated``, ``truncated``, ``final_obs`` and what
-    ``step_info(out, where)`` reads): a copy whose episode ended reports its reset's
-    (empty) info, and the ending step's observation and info are in ``final_obs`` and
-    ``final_info``, as Gymnasium's own vector envs give them."""
-    done = out["terminated"] | out["truncated"]
-    info = step_info(out, ~done)
-    if done.any():
-        ended = np.flatnonzero(done)
-        final = np.full(done.shape[0], None, dtype=object)
-        final[ended] = list(np.array(out["final_obs"][ended]))
-        info.update(
-            final_obs=final, _final_obs=done, final_info=step_info(out, done), _final_info=done
-        )
-    return (
-        np.array(out["obs"]),
-        out["reward"].astype(np.float64),
-        out["terminated"],
-        out["truncated"],
-        info,
-    )
 
 
 # The wrapped core is static: vector envs of one configuration share these programs.

@@ -202,5 +202,8 @@ def from_world(
             f"the gripper world pays per step only, got reward_mode={world.reward_mode!r}"
         )
     chosen = world.structure if structure is None else structure
-    shaping = {k: getattr(world, k, 0.0) for k in ("reach_shaping", "carry_shaping")}
-    return make(direction, chosen, max_bricks=max_bricks, max_steps=world.max_steps, **shaping)
+    return make(
+        direction, chosen, max_bricks=max_bricks, max_steps=world.max_steps,
+        reach_shaping=getattr(world, "reach_shaping", 0.0),
+        carry_shaping=getattr(world, "carry_shaping", 0.0),
+    )  # fmt: skip

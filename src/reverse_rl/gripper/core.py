@@ -145,6 +145,18 @@ class GripperEnv:
             action_mask=jnp.ones((1,), dtype=bool),
         )
 
+    def shaping(self, state: GripperState, nxt: GripperState, params: GripperParams) -> Array:
+        """float32 []: the shaping reward of a step from ``state`` to ``nxt``,
+        ``Phi(nxt) - Phi(state)``. With both weights 0 (the default) it is 0 and, where the
+        parameters are not batched, the potentials are not computed at all (they cost as
+        much as a third of a step)."""
+        on = (params.reach_shaping != 0) | (params.carry_shaping != 0)
+        return jax.lax.cond(
+            on,
+            lambda: self.potential(nxt, params) - self.potential(state, params),
+            lambda: jnp.float32(0.0),
+        )
+
     def reset(self, key: Array, params: GripperParams) -> tuple[GripperState, TimeStep]:
         """Start an episode; its start state is drawn with ``key``."""
         state = self.start(params, key)
@@ -167,10 +179,11 @@ class GripperEnv:
         nxt = self.dynamics(state, action, params)
         nxt = dataclasses.replace(nxt, step_count=state.step_count + 1)
         shift = nxt.gripper - state.gripper
-        effective = (jnp.abs(shift) > MOVE_EPS).any() | (nxt.closed != state.closed)
+        moved = (jnp.abs(shift[0]) > MOVE_EPS) | (jnp.abs(shift[1]) > MOVE_EPS)
+        effective = moved | (nxt.closed != state.closed)
         gain = self.progress(nxt, params) - self.progress(state, params)
         task = params.reward * gain.astype(jnp.float32)
-        shaping = self.potential(nxt, params) - self.potential(state, params)
+        shaping = self.shaping(state, nxt, params)
         terminated = self.is_done_state(nxt, params)
         truncated = (nxt.step_count >= params.max_steps) & ~terminated
         per_move = jnp.where(params.max_move > 0, shift / params.max_move, 0.0)
@@ -217,11 +230,15 @@ def uniform(key: Array, lo: Array, hi: Array) -> Array:
 def graspable_distance(state: GripperState, params: GripperParams) -> Array:
     """float32 []: from the tip to the grasp point of the nearest placed non-base brick
     with a free top; 0 when there is none."""
-    ids = jnp.arange(state.x.shape[0])
-    ready = physics.free_tops(state) & (state.status == T.PLACED) & (ids > 0)
-    dist = jnp.hypot(state.x + physics.HALF - state.gripper[0], state.z + 1.0 - state.gripper[1])
-    nearest = jnp.min(jnp.where(ready, dist, jnp.inf))
-    return jnp.where(ready.any(), nearest, 0.0)
+    bricks = physics.bricks_of(state)
+    gx, gz = state.gripper[0], state.gripper[1]
+    ready = [physics.free_top(bricks, i) & (bricks.status[i] == T.PLACED)
+             for i in range(1, state.x.shape[0])]  # fmt: skip
+    dist = [
+        jnp.where(r, jnp.hypot(x + physics.HALF - gx, z + 1.0 - gz), jnp.inf)
+        for r, x, z in zip(ready, bricks.x[1:], bricks.z[1:], strict=True)
+    ]
+    return jnp.where(physics.any_of(ready), physics.min_of(dist), 0.0)
 
 
 def held_position(state: GripperState) -> tuple[Array, Array]:
@@ -251,7 +268,8 @@ class GripperDisassemblyEnv(GripperEnv):
         over 2) the held brick's bottom is above the highest placed top."""
         holding = state.held >= 0
         reach = -params.reach_shaping * graspable_distance(state, params) / T.SCALE
-        tops = jnp.max(jnp.where(state.status == T.PLACED, state.z + 1.0, 0.0))
+        placed = state.status == T.PLACED
+        tops = physics.max_of(physics.unroll(jnp.where(placed, state.z + 1.0, 0.0)))
         lift = jnp.clip(held_position(state)[1] - tops, 0.0, 2.0) / 2.0
         return jnp.where(holding, params.carry_shaping * lift, reach).astype(jnp.float32)
 
@@ -281,7 +299,8 @@ class GripperAssemblyEnv(GripperEnv):
 
     def progress(self, state: GripperState, params: GripperParams) -> Array:
         """Goal slots filled."""
-        return physics.filled_slots(state, params).sum().astype(jnp.int32)
+        filled = physics.filled_slots(state, params).astype(jnp.int32)
+        return physics.fold(jnp.add, physics.unroll(filled))
 
     def potential(self, state: GripperState, params: GripperParams) -> Array:
         """Empty: ``-reach_shaping`` times the distance from the tip to the tray zone;
@@ -291,8 +310,7 @@ class GripperAssemblyEnv(GripperEnv):
         reach = -params.reach_shaping * jnp.maximum(params.tray_x0 - state.gripper[0], 0.0)
         bx, bz = held_position(state)
         open_slot = params.goal_valid & ~physics.filled_slots(state, params)
-        dist = jnp.min(
-            jnp.where(open_slot, jnp.hypot(params.goal_x - bx, params.goal_z - bz), jnp.inf)
-        )
-        carry = -params.carry_shaping * jnp.where(open_slot.any(), dist, 0.0)
+        dist = jnp.where(open_slot, jnp.hypot(params.goal_x - bx, params.goal_z - bz), jnp.inf)
+        nearest = physics.min_of(physics.unroll(dist))
+        carry = -params.carry_shaping * jnp.where(jnp.isfinite(nearest), nearest, 0.0)
         return (jnp.where(holding, carry, reach) / T.SCALE).astype(jnp.float32)

@@ -7,16 +7,25 @@ bricks are *solid* (obstacles, supports); a held brick moves with the gripper an
 tray brick is no box at all.
 
 Two boxes overlap when their open intervals overlap on both axes, so touching boxes
-do not; :data:`EPS` absorbs the float error of a move cut at a contact. Every
-function is branch-free (both outcomes computed, one selected with ``where``) and
-works on ``[N]`` vectors, so a batch of environments vectorises into a few fused
-loops.
+do not; :data:`EPS` absorbs the float error of a move cut at a contact.
+
+Every function is branch-free (both outcomes computed, one selected with ``where``)
+and works brick by brick on :class:`Bricks`, the state's arrays unrolled into one
+scalar per brick: vmapped, each becomes one ``[B]`` vector, and every rule a chain of
+elementwise operations on them. Written over ``[N]`` arrays instead, each rule
+reduces over bricks and broadcasts the result back to bricks; XLA on CPU fuses such
+chains by recomputing the reduced values for every brick, which made one step about
+ten times slower.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
+from collections.abc import Callable, Sequence
+from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 
 from reverse_rl.env.types import Array
@@ -39,12 +48,87 @@ BODY_HEIGHT = 1.0
 HALF = BRICK_WIDTH / 2
 """A brick's grasp point is its top centre: ``HALF`` studs right of its left edge."""
 
+Box = tuple[Array, Array, Array, Array]
+"""``(x0, x1, z0, z1)``: an axis-aligned box."""
+
+
+# -- one scalar per brick --------------------------------------------------------------------
+
+
+def fold(op: Callable[[Array, Array], Array], values: Sequence[Array]) -> Array:
+    """``values`` (one per brick) combined with ``op``."""
+    return functools.reduce(op, values)
+
+
+def any_of(values: Sequence[Array]) -> Array:
+    """Whether any of ``values`` holds."""
+    return fold(jnp.logical_or, values)
+
+
+def min_of(values: Sequence[Array]) -> Array:
+    """The least of ``values``."""
+    return fold(jnp.minimum, values)
+
+
+def max_of(values: Sequence[Array]) -> Array:
+    """The greatest of ``values``."""
+    return fold(jnp.maximum, values)
+
+
+def once(state: GripperState, *values: Array) -> tuple[Array, ...]:
+    """``values`` unchanged, each computed once per environment.
+
+    XLA on CPU fuses a chain of cheap operations into every consumer, so a per-environment
+    value (where the tip goes, which brick is caught) that feeds all ``N`` bricks of the
+    next state is computed ``N`` times per output array, which made a step about ten
+    times slower. A division is not cheap to XLA, so it is not fused into several
+    consumers; dividing exactly by one (a runtime one, from the state, which XLA cannot
+    fold away) makes each value a buffer computed once."""
+    one = (state.step_count >= 0).astype(jnp.int32)
+    out = []
+    for value in values:
+        value = jnp.asarray(value)
+        if jnp.issubdtype(value.dtype, jnp.floating):
+            out.append(value / one.astype(value.dtype))
+        else:
+            out.append(jax.lax.div(value.astype(jnp.int32), one).astype(value.dtype))
+    return tuple(out)
+
+
+class Bricks(NamedTuple):
+    """The bricks of a state, one scalar per brick in each field (see the module's
+    docstring for why)."""
+
+    x: tuple[Array, ...]
+    """Left edges."""
+    z: tuple[Array, ...]
+    """Bottoms."""
+    status: tuple[Array, ...]
+    """Statuses."""
+    rank: tuple[Array, ...]
+    """Tray ranks."""
+
+    @property
+    def solid(self) -> tuple[Array, ...]:
+        """Whether each brick is a box others collide with and rest on."""
+        return tuple(solid(s) for s in self.status)
+
+
+def unroll(array: Array) -> tuple[Array, ...]:
+    """The entries of a ``[N]`` array, one scalar each."""
+    return tuple(array[i] for i in range(array.shape[0]))
+
+
+def bricks_of(state: GripperState) -> Bricks:
+    """The state's bricks, unrolled."""
+    return Bricks(unroll(state.x), unroll(state.z), unroll(state.status), unroll(state.tray_rank))
+
 
 # -- boxes -----------------------------------------------------------------------------------
 
 
 def solid(status: Array) -> Array:
-    """bool: bricks that are boxes others collide with and rest on."""
+    """bool: bricks that are boxes others collide with and rest on. Elementwise."""
     return (status == PLACED) | (status == LOOSE)
 
 
@@ -55,149 +139,167 @@ def spans_overlap(lo: Array, hi: Array, other_lo: Array, other_hi: Array) -> Arr
 
 
 def x_overlap(x: Array, other_x: Array) -> Array:
-    """Whether two bricks with left edges ``x`` and ``other_x`` share studs (more than 0)."""
+    """Whether two bricks with left edges ``x`` and ``other_x`` share studs (more than 0).
+    Elementwise."""
     return jnp.abs(x - other_x) < BRICK_WIDTH - EPS
 
 
-def box_hits(x0: Array, x1: Array, z0: Array, z1: Array, state: GripperState) -> Array:
-    """bool [N]: the solid bricks that the box ``[x0, x1] x [z0, z1]`` overlaps."""
-    x, z = state.x, state.z
-    return (
-        solid(state.status)
-        & spans_overlap(x0, x1, x, x + BRICK_WIDTH)
-        & spans_overlap(z0, z1, z, z + 1.0)
+def same_level(z: Array, other_z: Array) -> Array:
+    """Whether two heights are equal (up to :data:`EPS`). Elementwise."""
+    return jnp.abs(z - other_z) < EPS
+
+
+def body_box(gx: Array, gz: Array) -> Box:
+    """The gripper's body with its tip at ``(gx, gz)``."""
+    return gx - BODY_HALF_WIDTH, gx + BODY_HALF_WIDTH, gz, gz + BODY_HEIGHT
+
+
+def held_box(gx: Array, gz: Array) -> Box:
+    """A brick held with the tip at ``(gx, gz)``."""
+    return gx - HALF, gx + HALF, gz - 1.0, gz
+
+
+def brick_box(x: Array, z: Array) -> Box:
+    """A brick with its left edge at ``x`` and its bottom at ``z``."""
+    return x, x + BRICK_WIDTH, z, z + 1.0
+
+
+def boxes_overlap(box: Box, other: Box) -> Array:
+    """Whether two boxes share more than a boundary."""
+    return spans_overlap(box[0], box[1], other[0], other[1]) & spans_overlap(
+        box[2], box[3], other[2], other[3]
     )
 
 
-def body_box(tip: Array) -> tuple[Array, Array, Array, Array]:
-    """``(x0, x1, z0, z1)`` of the gripper's body with its tip at ``tip``."""
-    return (tip[0] - BODY_HALF_WIDTH, tip[0] + BODY_HALF_WIDTH, tip[1], tip[1] + BODY_HEIGHT)
-
-
-def held_box(tip: Array) -> tuple[Array, Array, Array, Array]:
-    """``(x0, x1, z0, z1)`` of a brick held with the tip at ``tip``."""
-    return (tip[0] - HALF, tip[0] + HALF, tip[1] - 1.0, tip[1])
-
-
-def first(candidates: Array) -> Array:
-    """bool [N]: one-hot of the lowest index where ``candidates`` holds (all False when
-    it holds nowhere), without a gather."""
-    ids = jnp.arange(candidates.shape[-1])
-    return ids == jnp.min(jnp.where(candidates, ids, candidates.shape[-1]))
-
-
-def index_of(one_hot: Array) -> Array:
-    """int32 []: the index where ``one_hot`` holds, -1 where it holds nowhere."""
-    return jnp.max(jnp.where(one_hot, jnp.arange(one_hot.shape[-1]), -1)).astype(jnp.int32)
+def box_hits(box: Box, bricks: Bricks) -> Array:
+    """bool []: whether ``box`` overlaps a solid brick."""
+    return any_of([
+        s & boxes_overlap(box, brick_box(x, z))
+        for x, z, s in zip(bricks.x, bricks.z, bricks.solid, strict=True)
+    ])  # fmt: skip
 
 
 # -- the move --------------------------------------------------------------------------------
 
 
-def sweep(
-    lo: Array, hi: Array, d: Array, obstacle_lo: Array, obstacle_hi: Array, blocks: Array
-) -> Array:
-    """How far along one axis an interval ``[lo, hi]`` (moving boxes ``[M, 1]``) gets
-    when it wants to move by ``d`` and the obstacles ``[obstacle_lo, obstacle_hi]``
-    (``[1, N]``, those with ``blocks``: solid and overlapping it on the other axis) are
-    in the way: ``d`` cut at the first contact, never past 0."""
-    ahead = blocks & (obstacle_lo >= hi - EPS)
-    behind = blocks & (obstacle_hi <= lo + EPS)
-    forward = jnp.min(jnp.where(ahead, obstacle_lo - hi, jnp.inf))
-    backward = jnp.max(jnp.where(behind, obstacle_hi - lo, -jnp.inf))
-    return jnp.clip(d, jnp.minimum(backward, 0.0), jnp.maximum(forward, 0.0))
+def gaps(box: Box, brick: Box, axis: int, blocks: Array) -> tuple[Array, Array]:
+    """``(ahead, behind)``: how far ``box`` may move along ``axis`` (0: x, 1: z), forward
+    and backward, before it touches ``brick``, if the brick ``blocks`` and overlaps it on
+    the other axis (``inf`` and ``-inf`` when it is not in the way)."""
+    lo, hi, other = box[2 * axis], box[2 * axis + 1], 2 * (1 - axis)
+    blocks &= spans_overlap(box[other], box[other + 1], brick[other], brick[other + 1])
+    brick_lo, brick_hi = brick[2 * axis], brick[2 * axis + 1]
+    ahead = jnp.where(blocks & (brick_lo >= hi - EPS), brick_lo - hi, jnp.inf)
+    behind = jnp.where(blocks & (brick_hi <= lo + EPS), brick_hi - lo, -jnp.inf)
+    return ahead, behind
 
 
-def moving_boxes(tip: Array, holding: Array) -> tuple[Array, Array, Array, Array, Array]:
-    """``(x0, x1, z0, z1, active)`` of the boxes a move carries, each ``[2, 1]``: the body,
-    and the held brick (``active`` only while holding)."""
-    body, brick = body_box(tip), held_box(tip)
-    x0, x1, z0, z1 = (jnp.stack([b, h])[:, None] for b, h in zip(body, brick, strict=True))
-    active = jnp.stack([jnp.bool_(True), holding])[:, None]
-    return x0, x1, z0, z1, active
+def along(bricks: Bricks, gx: Array, gz: Array, holding: Array, axis: int, wanted: Array) -> Array:
+    """How far of ``wanted`` the tip at ``(gx, gz)`` moves along ``axis`` before the body
+    or the held brick touches a solid brick."""
+    ahead, behind = [], []
+    for x, z, s in zip(bricks.x, bricks.z, bricks.solid, strict=True):
+        body_ahead, body_behind = gaps(body_box(gx, gz), brick_box(x, z), axis, s)
+        held_ahead, held_behind = gaps(held_box(gx, gz), brick_box(x, z), axis, s & holding)
+        ahead.append(jnp.minimum(body_ahead, held_ahead))
+        behind.append(jnp.maximum(body_behind, held_behind))
+    return jnp.clip(wanted, jnp.minimum(max_of(behind), 0.0), jnp.maximum(min_of(ahead), 0.0))
 
 
-def move(state: GripperState, velocity: Array, params: GripperParams) -> Array:
-    """float32 [2]: the tip after moving by ``max_move * velocity`` (clipped to the
+def move(
+    bricks: Bricks, state: GripperState, vx: Array, vz: Array, params: GripperParams
+) -> tuple[Array, Array]:
+    """``(gx, gz)``: the tip after moving by ``max_move * (vx, vz)`` (clipped to the
     workspace), along x first, then z, each cut at the first contact of the body or the
     held brick with a solid brick."""
-    tip = state.gripper
-    lo = jnp.stack([params.x_lo, jnp.float32(1.0)])
-    hi = jnp.stack([params.x_hi, params.z_hi])
-    wanted = jnp.clip(tip + params.max_move * velocity, lo, hi) - tip
+    gx, gz = state.gripper[0], state.gripper[1]
     holding = state.held >= 0
-    obstacles = solid(state.status)[None, :]
-    bx0, bx1 = state.x[None, :], state.x[None, :] + BRICK_WIDTH
-    bz0, bz1 = state.z[None, :], state.z[None, :] + 1.0
-
-    x0, x1, z0, z1, active = moving_boxes(tip, holding)
-    blocks = obstacles & active & spans_overlap(z0, z1, bz0, bz1)
-    dx = sweep(x0, x1, wanted[0], bx0, bx1, blocks)
-    tip = tip.at[0].add(dx)
-
-    x0, x1, z0, z1, active = moving_boxes(tip, holding)
-    blocks = obstacles & active & spans_overlap(x0, x1, bx0, bx1)
-    dz = sweep(z0, z1, wanted[1], bz0, bz1, blocks)
-    return tip.at[1].add(dz)
+    want_x = jnp.clip(gx + params.max_move * vx, params.x_lo, params.x_hi) - gx
+    want_z = jnp.clip(gz + params.max_move * vz, 1.0, params.z_hi) - gz
+    (gx,) = once(state, gx + along(bricks, gx, gz, holding, 0, want_x))
+    return gx, gz + along(bricks, gx, gz, holding, 1, want_z)
 
 
 # -- grasp -----------------------------------------------------------------------------------
 
 
+def free_top(bricks: Bricks, i: int) -> Array:
+    """bool []: brick ``i`` is solid and no solid brick rests on it (none whose bottom is
+    its top and which shares studs with it)."""
+    top = bricks.z[i] + 1.0
+    rests = [
+        s & same_level(z, top) & x_overlap(x, bricks.x[i])
+        for j, (x, z, s) in enumerate(zip(bricks.x, bricks.z, bricks.solid, strict=True))
+        if j != i
+    ]
+    return bricks.solid[i] & ~any_of(rests) if rests else bricks.solid[i]
+
+
 def free_tops(state: GripperState) -> Array:
-    """bool [N]: solid bricks on which no solid brick rests (none whose bottom is their
-    top and which shares studs with them)."""
-    rests = (
-        solid(state.status)[None, :]
-        & (jnp.abs(state.z[None, :] - (state.z[:, None] + 1.0)) < EPS)
-        & x_overlap(state.x[None, :], state.x[:, None])
+    """bool [N]: solid bricks on which no solid brick rests."""
+    bricks = bricks_of(state)
+    return jnp.stack([free_top(bricks, i) for i in range(len(bricks.x))])
+
+
+def grasp_point(bricks: Bricks, index: Array) -> tuple[Array, Array]:
+    """``(x, z)``: the grasp point, the top centre, of brick ``index`` (0 for none)."""
+    px, pz = jnp.float32(0.0), jnp.float32(0.0)
+    for i, (x, z) in enumerate(zip(bricks.x, bricks.z, strict=True)):
+        px = jnp.where(index == i, x + HALF, px)
+        pz = jnp.where(index == i, z + 1.0, pz)
+    return px, pz
+
+
+def grasp_target(bricks: Bricks, state: GripperState, params: GripperParams) -> Array:
+    """int32 []: the brick that closing fingers catch, -1 for none: the nearest (the
+    lowest index among equals) loose or placed non-base brick with a free top whose grasp
+    point (:func:`grasp_point`) is within ``grasp_tolerance`` of the tip; none if the
+    body, centred on that point, would overlap a brick."""
+    gx, gz = state.gripper[0], state.gripper[1]
+    best, index = jnp.float32(params.grasp_tolerance**2), jnp.int32(-1)
+    for i in range(1, len(bricks.x)):
+        dist2 = (bricks.x[i] + HALF - gx) ** 2 + (bricks.z[i] + 1.0 - gz) ** 2
+        nearer = free_top(bricks, i) & ((dist2 < best) | ((index < 0) & (dist2 <= best)))
+        best = jnp.where(nearer, dist2, best)
+        index = jnp.where(nearer, i, index)
+    return jnp.where(box_hits(body_box(*grasp_point(bricks, index)), bricks), -1, index)
+
+
+def tray_top(bricks: Bricks) -> Array:
+    """int32 []: the highest tray rank, -1 for an empty tray."""
+    return max_of(
+        [jnp.where(s == TRAY, r, -1) for s, r in zip(bricks.status, bricks.rank, strict=True)]
     )
-    return solid(state.status) & ~rests.any(axis=1)
 
 
-def grasp_target(state: GripperState, params: GripperParams) -> tuple[Array, Array]:
-    """``(pick, tip)``: one-hot [N] of the brick that closing fingers catch (the nearest
-    loose or placed non-base brick with a free top whose grasp point is within
-    ``grasp_tolerance`` of the tip; none if the body, centred on that point, would
-    overlap a brick) and the tip after centring on it."""
-    px, pz = state.x + HALF, state.z + 1.0
-    dist2 = (px - state.gripper[0]) ** 2 + (pz - state.gripper[1]) ** 2
-    not_base = jnp.arange(state.x.shape[0]) > 0
-    near = free_tops(state) & not_base & (dist2 <= params.grasp_tolerance**2)
-    nearest = near & (dist2 <= jnp.min(jnp.where(near, dist2, jnp.inf)))
-    pick = first(nearest)
-    tip = jnp.stack([jnp.sum(jnp.where(pick, px, 0.0)), jnp.sum(jnp.where(pick, pz, 0.0))])
-    clear = ~box_hits(*body_box(tip), state).any()
-    return pick & clear, tip
-
-
-def tray_target(state: GripperState, params: GripperParams) -> Array:
-    """bool [N]: one-hot of the brick a closing gripper takes from the tray (the last one
+def tray_target(bricks: Bricks, state: GripperState, params: GripperParams) -> Array:
+    """int32 []: the brick a closing gripper takes from the tray, -1 for none: the last one
     in, when the tip is in the tray zone and the brick, hung below the tip, overlaps no
-    brick); all False otherwise."""
-    in_tray = state.status == TRAY
-    top = jnp.max(jnp.where(in_tray, state.tray_rank, -1))
-    zone = state.gripper[0] >= params.tray_x0
-    clear = ~box_hits(*held_box(state.gripper), state).any()
-    return in_tray & (state.tray_rank == top) & zone & clear
+    brick."""
+    gx, gz = state.gripper[0], state.gripper[1]
+    top = tray_top(bricks)
+    index = jnp.int32(-1)
+    for i, (s, r) in enumerate(zip(bricks.status, bricks.rank, strict=True)):
+        index = jnp.where((s == TRAY) & (r == top), i, index)
+    reachable = (gx >= params.tray_x0) & ~box_hits(held_box(gx, gz), bricks)
+    return jnp.where(reachable, index, -1)
 
 
 # -- release ---------------------------------------------------------------------------------
 
 
-def tray_top(state: GripperState) -> Array:
-    """int32 []: the highest tray rank, -1 for an empty tray."""
-    return jnp.max(jnp.where(state.status == TRAY, state.tray_rank, -1))
-
-
-def supported(state: GripperState, x: Array, z: Array) -> Array:
+def supported(bricks: Bricks, x: Array, z: Array) -> Array:
     """bool []: a brick at whole studs ``(x, z)`` covers studs of a placed brick in layer
     ``z - 1`` (the table, layer 0, holds nothing but the base)."""
-    below = (state.status == PLACED) & (jnp.abs(state.z - (z - 1.0)) < EPS)
-    return (below & x_overlap(state.x, x)).any()
+    return any_of([
+        (s == PLACED) & same_level(bz, z - 1.0) & x_overlap(bx, x)
+        for bx, bz, s in zip(bricks.x, bricks.z, bricks.status, strict=True)
+    ])  # fmt: skip
 
 
-def snap_slot(state: GripperState, x: Array, z: Array, params: GripperParams) -> tuple:
+def snap_slot(
+    bricks: Bricks, x: Array, z: Array, params: GripperParams
+) -> tuple[Array, Array, Array]:
     """``(snaps, xs, zs)``: whether a brick released at ``(x, z)`` snaps onto whole studs,
     and where: the nearest whole stud and layer, at most ``snap_tolerance`` away in x and
     at most that far below (a brick drops onto studs, never rises), in layer 1 or above,
@@ -205,47 +307,51 @@ def snap_slot(state: GripperState, x: Array, z: Array, params: GripperParams) ->
     xs, zs = jnp.round(x), jnp.round(z)
     near = (jnp.abs(x - xs) <= params.snap_tolerance + EPS) & (z - zs >= -EPS)
     near &= z - zs <= params.snap_tolerance + EPS
-    free = ~box_hits(xs, xs + BRICK_WIDTH, zs, zs + 1.0, state).any()
-    return near & (zs >= 1.0) & free & supported(state, xs, zs), xs, zs
+    free = ~box_hits(brick_box(xs, zs), bricks)
+    return near & (zs >= 1.0) & free & supported(bricks, xs, zs), xs, zs
 
 
-def landing(state: GripperState, x: Array, z: Array) -> Array:
+def landing(bricks: Bricks, x: Array, z: Array) -> Array:
     """float32 []: where a brick dropped at ``(x, z)`` comes to rest, falling straight
     down: the highest top of a solid brick sharing studs with it and not above it, or the
     table (0)."""
-    tops = state.z + 1.0
-    under = solid(state.status) & x_overlap(state.x, x) & (tops <= z + EPS)
-    return jnp.maximum(jnp.max(jnp.where(under, tops, 0.0)), 0.0)
+    tops = [bz + 1.0 for bz in bricks.z]
+    return max_of([
+        jnp.where(s & x_overlap(bx, x) & (top <= z + EPS), top, 0.0)
+        for bx, top, s in zip(bricks.x, tops, bricks.solid, strict=True)
+    ])  # fmt: skip
 
 
-def release(state: GripperState, params: GripperParams) -> tuple[Array, Array, Array, Array]:
+def release(
+    bricks: Bricks, state: GripperState, params: GripperParams
+) -> tuple[Array, Array, Array, Array]:
     """``(x, z, status, rank)`` of the held brick once the fingers open: into the tray
     (rank last + 1) when the tip is in the tray zone, else snapped onto studs
     (:func:`snap_slot`), else fallen (:func:`landing`) and loose. Meaningless when
     nothing is held."""
-    tip = state.gripper
-    x, z = tip[0] - HALF, tip[1] - 1.0
-    to_tray = tip[0] >= params.tray_x0
-    snaps, xs, zs = snap_slot(state, x, z, params)
-    fall_z = landing(state, x, z)
+    gx, gz = state.gripper[0], state.gripper[1]
+    x, z = gx - HALF, gz - 1.0
+    to_tray = gx >= params.tray_x0
+    snaps, xs, zs = snap_slot(bricks, x, z, params)
+    snaps, fall_z = once(state, snaps, landing(bricks, x, z))
     new_x = jnp.where(to_tray, params.tray_x0, jnp.where(snaps, xs, x))
     new_z = jnp.where(to_tray, 0.0, jnp.where(snaps, zs, fall_z))
     status = jnp.where(to_tray, TRAY, jnp.where(snaps, PLACED, LOOSE))
-    rank = jnp.where(to_tray, tray_top(state) + 1, -1)
+    rank = jnp.where(to_tray, tray_top(bricks) + 1, -1)
     return new_x, new_z, status, rank
 
 
 # -- the whole rule --------------------------------------------------------------------------
 
 
-def sanitize(action: Array, closed: Array) -> tuple[Array, Array]:
-    """``(velocity [2], command [])``: the action clipped to ``[-1, 1]``; a non-finite
-    action is no motion and keeps the fingers as they are."""
+def sanitize(action: Array, closed: Array) -> tuple[Array, Array, Array]:
+    """``(vx, vz, command)``: the action clipped to ``[-1, 1]``; a non-finite action is no
+    motion and keeps the fingers as they are."""
     action = jnp.asarray(action, dtype=jnp.float32)
-    finite = jnp.isfinite(action).all()
-    velocity = jnp.where(finite, jnp.clip(action[:2], -1.0, 1.0), 0.0)
-    command = jnp.where(finite, action[2] > 0, closed)
-    return velocity, command
+    finite = fold(jnp.logical_and, [jnp.isfinite(a) for a in unroll(action)])
+    vx = jnp.where(finite, jnp.clip(action[0], -1.0, 1.0), 0.0)
+    vz = jnp.where(finite, jnp.clip(action[1], -1.0, 1.0), 0.0)
+    return vx, vz, jnp.where(finite, action[2] > 0, closed)
 
 
 def dynamics(state: GripperState, action: Array, params: GripperParams) -> GripperState:
@@ -253,36 +359,41 @@ def dynamics(state: GripperState, action: Array, params: GripperParams) -> Gripp
     (``grip > 0``: closed) differs from the fingers (grasp, tray grasp, release), else a
     move (:func:`move`). Both are computed and one is selected, without branches; the
     step count is left as it is."""
-    velocity, command = sanitize(action, state.closed)
+    bricks = bricks_of(state)
+    vx, vz, command = sanitize(action, state.closed)
     event = command != state.closed
     closing, opening = event & command, event & ~command
-    holding = state.held >= 0
-    ids = jnp.arange(state.x.shape[0])
-    held = ids == state.held
 
-    pick, centred = grasp_target(state, params)
-    caught = pick.any()
-    from_tray = tray_target(state, params) & ~caught
-    grabbed = closing & (pick | from_tray)
-    released = opening & held & holding
-    rel_x, rel_z, rel_status, rel_rank = release(state, params)
+    # Each of these feeds every brick of the next state: computed once, not per brick.
+    caught, from_tray = once(
+        state, grasp_target(bricks, state, params), tray_target(bricks, state, params)
+    )
+    grasp_x, grasp_z = grasp_point(bricks, caught)
+    grabbed = jnp.where(closing, jnp.where(caught >= 0, caught, from_tray), -1)
+    released = jnp.where(opening, state.held, -1)
+    rel_x, rel_z, rel_status, rel_rank = release(bricks, state, params)
+    move_x, move_z = once(state, *move(bricks, state, vx, vz, params))
+    centre = closing & (caught >= 0)
+    gx = jnp.where(centre, grasp_x, jnp.where(event, state.gripper[0], move_x))
+    gz = jnp.where(centre, grasp_z, jnp.where(event, state.gripper[1], move_z))
+    held = jnp.where(grabbed >= 0, grabbed, jnp.where(opening, -1, state.held))
 
-    moved = move(state, velocity, params)
-    tip = jnp.where(event, jnp.where(closing & caught, centred, state.gripper), moved)
-    status = jnp.where(grabbed, HELD, jnp.where(released, rel_status, state.status))
-    now_held = status == HELD
-    x = jnp.where(now_held, tip[0] - HALF, jnp.where(released, rel_x, state.x))
-    z = jnp.where(now_held, tip[1] - 1.0, jnp.where(released, rel_z, state.z))
-    rank = jnp.where(grabbed, -1, jnp.where(released, rel_rank, state.tray_rank))
+    xs, zs, statuses, ranks = [], [], [], []
+    for i, (x, z, s, r) in enumerate(zip(*bricks, strict=True)):
+        now_held, let_go = held == i, released == i
+        xs.append(jnp.where(now_held, gx - HALF, jnp.where(let_go, rel_x, x)))
+        zs.append(jnp.where(now_held, gz - 1.0, jnp.where(let_go, rel_z, z)))
+        statuses.append(jnp.where(now_held, HELD, jnp.where(let_go, rel_status, s)))
+        ranks.append(jnp.where(now_held, -1, jnp.where(let_go, rel_rank, r)))
     return dataclasses.replace(
         state,
-        x=x,
-        z=z,
-        status=status.astype(jnp.int32),
-        tray_rank=rank.astype(jnp.int32),
-        gripper=tip,
+        x=jnp.stack(xs),
+        z=jnp.stack(zs),
+        status=jnp.stack(statuses).astype(jnp.int32),
+        tray_rank=jnp.stack(ranks).astype(jnp.int32),
+        gripper=jnp.stack([gx, gz]),
         closed=command,
-        held=index_of(now_held),
+        held=held.astype(jnp.int32),
     )
 
 
@@ -292,14 +403,20 @@ def dynamics(state: GripperState, action: Array, params: GripperParams) -> Gripp
 def filled_slots(state: GripperState, params: GripperParams) -> Array:
     """bool [N]: valid goal slots that a placed brick (any: bricks are identical) fills,
     at exactly the slot's studs and layer."""
-    at = (
-        (state.status[None, :] == PLACED)
-        & (jnp.abs(state.x[None, :] - params.goal_x[:, None]) < EPS)
-        & (jnp.abs(state.z[None, :] - params.goal_z[:, None]) < EPS)
-    )
-    return params.goal_valid & at.any(axis=1)
+    bricks = bricks_of(state)
+    filled = [
+        valid
+        & any_of([
+            (s == PLACED) & same_level(x, goal_x) & same_level(z, goal_z)
+            for x, z, s in zip(bricks.x, bricks.z, bricks.status, strict=True)
+        ])
+        for goal_x, goal_z, valid in zip(
+            unroll(params.goal_x), unroll(params.goal_z), unroll(params.goal_valid), strict=True
+        )
+    ]  # fmt: skip
+    return jnp.stack(filled)
 
 
 def in_tray(state: GripperState) -> Array:
     """int32 []: bricks in the tray."""
-    return (state.status == TRAY).sum().astype(jnp.int32)
+    return fold(jnp.add, [(s == TRAY).astype(jnp.int32) for s in unroll(state.status)])

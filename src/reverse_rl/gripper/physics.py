@@ -182,28 +182,47 @@ def box_hits(box: Box, bricks: Bricks) -> Array:
 # -- the move --------------------------------------------------------------------------------
 
 
-def gaps(box: Box, brick: Box, axis: int, blocks: Array) -> tuple[Array, Array]:
-    """``(ahead, behind)``: how far ``box`` may move along ``axis`` (0: x, 1: z), forward
-    and backward, before it touches ``brick``, if the brick ``blocks`` and overlaps it on
-    the other axis (``inf`` and ``-inf`` when it is not in the way)."""
-    lo, hi, other = box[2 * axis], box[2 * axis + 1], 2 * (1 - axis)
-    blocks &= spans_overlap(box[other], box[other + 1], brick[other], brick[other + 1])
-    brick_lo, brick_hi = brick[2 * axis], brick[2 * axis + 1]
-    ahead = jnp.where(blocks & (brick_lo >= hi - EPS), brick_lo - hi, jnp.inf)
-    behind = jnp.where(blocks & (brick_hi <= lo + EPS), brick_hi - lo, -jnp.inf)
-    return ahead, behind
+def cut(wanted: Array, ahead: list[Array], behind: list[Array]) -> Array:
+    """``wanted`` (a move along one axis) cut at the nearest contact: ``ahead`` and
+    ``behind`` are the free distances forward (``inf``: nothing in the way) and backward
+    (``-inf``) to each brick."""
+    return jnp.clip(wanted, jnp.minimum(max_of(behind), 0.0), jnp.maximum(min_of(ahead), 0.0))
 
 
-def along(bricks: Bricks, gx: Array, gz: Array, holding: Array, axis: int, wanted: Array) -> Array:
-    """How far of ``wanted`` the tip at ``(gx, gz)`` moves along ``axis`` before the body
-    or the held brick touches a solid brick."""
+def along_x(bricks: Bricks, gx: Array, gz: Array, holding: Array, wanted: Array) -> Array:
+    """How far of ``wanted`` the tip at ``(gx, gz)`` moves along x before the body or the
+    held brick touches a solid brick. Over a brick beside the held brick's layer the
+    moving stack is as wide as that brick (it is the wider box), beside the body's as wide
+    as the body."""
     ahead, behind = [], []
     for x, z, s in zip(bricks.x, bricks.z, bricks.solid, strict=True):
-        body_ahead, body_behind = gaps(body_box(gx, gz), brick_box(x, z), axis, s)
-        held_ahead, held_behind = gaps(held_box(gx, gz), brick_box(x, z), axis, s & holding)
-        ahead.append(jnp.minimum(body_ahead, held_ahead))
-        behind.append(jnp.maximum(body_behind, held_behind))
-    return jnp.clip(wanted, jnp.minimum(max_of(behind), 0.0), jnp.maximum(min_of(ahead), 0.0))
+        body = s & spans_overlap(gz, gz + BODY_HEIGHT, z, z + 1.0)
+        held = s & holding & spans_overlap(gz - 1.0, gz, z, z + 1.0)
+        half = jnp.where(held, HALF, BODY_HALF_WIDTH)
+        right, left = gx + half, gx - half
+        ahead.append(jnp.where((body | held) & (x >= right - EPS), x - right, jnp.inf))
+        end = x + BRICK_WIDTH
+        behind.append(jnp.where((body | held) & (end <= left + EPS), end - left, -jnp.inf))
+    return cut(wanted, ahead, behind)
+
+
+def along_z(bricks: Bricks, gx: Array, gz: Array, holding: Array, wanted: Array) -> Array:
+    """How far of ``wanted`` the tip at ``(gx, gz)`` moves along z before the body or the
+    held brick touches a solid brick. Over a brick under the body the moving stack's top
+    is the body's, else the held brick's (the tip); its bottom is the held brick's under
+    that brick's studs, else the body's."""
+    ahead, behind = [], []
+    for x, z, s in zip(bricks.x, bricks.z, bricks.solid, strict=True):
+        end = x + BRICK_WIDTH
+        body = s & spans_overlap(gx - BODY_HALF_WIDTH, gx + BODY_HALF_WIDTH, x, end)
+        held = s & holding & spans_overlap(gx - HALF, gx + HALF, x, end)
+        top = jnp.where(body, gz + BODY_HEIGHT, gz)
+        bottom = jnp.where(held, gz - 1.0, gz)
+        ahead.append(jnp.where((body | held) & (z >= top - EPS), z - top, jnp.inf))
+        behind.append(
+            jnp.where((body | held) & (z + 1.0 <= bottom + EPS), z + 1.0 - bottom, -jnp.inf)
+        )
+    return cut(wanted, ahead, behind)
 
 
 def move(
@@ -216,8 +235,9 @@ def move(
     holding = state.held >= 0
     want_x = jnp.clip(gx + params.max_move * vx, params.x_lo, params.x_hi) - gx
     want_z = jnp.clip(gz + params.max_move * vz, 1.0, params.z_hi) - gz
-    (gx,) = once(state, gx + along(bricks, gx, gz, holding, 0, want_x))
-    return gx, gz + along(bricks, gx, gz, holding, 1, want_z)
+    (gx,) = once(state, gx + along_x(bricks, gx, gz, holding, want_x))
+    (gz,) = once(state, gz + along_z(bricks, gx, gz, holding, want_z))
+    return gx, gz
 
 
 # -- grasp -----------------------------------------------------------------------------------
@@ -372,7 +392,7 @@ def dynamics(state: GripperState, action: Array, params: GripperParams) -> Gripp
     grabbed = jnp.where(closing, jnp.where(caught >= 0, caught, from_tray), -1)
     released = jnp.where(opening, state.held, -1)
     rel_x, rel_z, rel_status, rel_rank = release(bricks, state, params)
-    move_x, move_z = once(state, *move(bricks, state, vx, vz, params))
+    move_x, move_z = move(bricks, state, vx, vz, params)
     centre = closing & (caught >= 0)
     gx = jnp.where(centre, grasp_x, jnp.where(event, state.gripper[0], move_x))
     gz = jnp.where(centre, grasp_z, jnp.where(event, state.gripper[1], move_z))
@@ -385,13 +405,19 @@ def dynamics(state: GripperState, action: Array, params: GripperParams) -> Gripp
         zs.append(jnp.where(now_held, gz - 1.0, jnp.where(let_go, rel_z, z)))
         statuses.append(jnp.where(now_held, HELD, jnp.where(let_go, rel_status, s)))
         ranks.append(jnp.where(now_held, -1, jnp.where(let_go, rel_rank, r)))
+    # The next state is read brick by brick by the reward and the observation: once more,
+    # computed once rather than inside each of those reads.
+    x, z, status, rank, tip = once(
+        state, jnp.stack(xs), jnp.stack(zs), jnp.stack(statuses), jnp.stack(ranks),
+        jnp.stack([gx, gz]),
+    )  # fmt: skip
     return dataclasses.replace(
         state,
-        x=jnp.stack(xs),
-        z=jnp.stack(zs),
-        status=jnp.stack(statuses).astype(jnp.int32),
-        tray_rank=jnp.stack(ranks).astype(jnp.int32),
-        gripper=jnp.stack([gx, gz]),
+        x=x,
+        z=z,
+        status=status.astype(jnp.int32),
+        tray_rank=rank.astype(jnp.int32),
+        gripper=tip,
         closed=command,
         held=held.astype(jnp.int32),
     )
@@ -414,9 +440,12 @@ def filled_slots(state: GripperState, params: GripperParams) -> Array:
             unroll(params.goal_x), unroll(params.goal_z), unroll(params.goal_valid), strict=True
         )
     ]  # fmt: skip
-    return jnp.stack(filled)
+    return jnp.stack(once(state, *filled))
 
 
 def in_tray(state: GripperState) -> Array:
     """int32 []: bricks in the tray."""
-    return fold(jnp.add, [(s == TRAY).astype(jnp.int32) for s in unroll(state.status)])
+    (count,) = once(
+        state, fold(jnp.add, [(s == TRAY).astype(jnp.int32) for s in unroll(state.status)])
+    )
+    return count

@@ -34,8 +34,7 @@ from flax import struct
 from reverse_rl.agents.rollout import EpisodeWindow, Transition, collect_rollout, reset_envs
 from reverse_rl.agents.rrl.trainer import RRLRunner, RRLTrainer, assembly_loss, make_rrl_train
 from reverse_rl.agents.trainer import RunnerBase
-from reverse_rl.env.base import BrickEnv
-from reverse_rl.env.types import EnvParams
+from reverse_rl.env.bank import StructureBank
 from reverse_rl.env.wrappers import AutoReset
 from reverse_rl.evaluation import eval_metrics, run_episode
 
@@ -80,13 +79,13 @@ class FinetuneTrainer(RRLTrainer):
         )[2]  # fmt: skip
 
     @property
-    def training_params(self) -> EnvParams:
+    def training_params(self) -> Any:
         """The assembly world of the fine-tuning rollouts: the same, with episodes cut at
         ``finetune_episode_steps`` where that is shorter than the world's own limit."""
         params = self.env_params
-        if not isinstance(params, EnvParams):
+        if isinstance(params, StructureBank):
             # Fine-tuning acts in one structure's world; a bank is refused by the config.
-            raise TypeError("fine-tuning needs one structure's EnvParams, not a structure bank")
+            raise TypeError("fine-tuning needs one structure's params, not a structure bank")
         limit = self.config.finetune_episode_steps
         if not limit:
             return params
@@ -185,9 +184,10 @@ class FinetuneTrainer(RRLTrainer):
         return runner, jax.tree.map(lambda *m: jnp.concatenate(m), *parts)
 
 
-def make_finetune_train(config: Any, env: BrickEnv, env_params: EnvParams) -> FinetuneTrainer:
+def make_finetune_train(config: Any, env: Any, env_params: Any) -> FinetuneTrainer:
     """Reverse RL with forward fine-tuning (``config.finetune > 0``) on the disassembly task
-    ``env``; built as :func:`~reverse_rl.agents.rrl.trainer.make_rrl_train` builds RRL's."""
+    ``env`` (an environment or a world's :class:`~reverse_rl.reversal.Reversal`); built as
+    :func:`~reverse_rl.agents.rrl.trainer.make_rrl_train` builds RRL's."""
     rrl = make_rrl_train(config, env, env_params)
     fields = {f.name: getattr(rrl, f.name) for f in dataclasses.fields(rrl)}
     return FinetuneTrainer(**fields)

@@ -23,10 +23,11 @@ from reverse_rl.agents.losses import Batch, compute_gae
 from reverse_rl.agents.networks import forward
 from reverse_rl.agents.ppo import Learner
 from reverse_rl.agents.rollout import Transition
-from reverse_rl.agents.rrl.corrected import ReversedSteps, reversed_batch
+from reverse_rl.agents.rrl.corrected import reversed_batch
 from reverse_rl.env.assembly import AssemblyEnv
 from reverse_rl.env.disassembly import DisassemblyEnv
 from reverse_rl.env.types import EnvParams, State
+from reverse_rl.reversal import ReversedSteps
 
 
 def stale_augmentation(
@@ -125,6 +126,7 @@ def reverse_rollout_reference(
         cut=jnp.zeros_like(done),
         weight=jnp.ones_like(traj.reward),
         source=jnp.arange(done.shape[0], dtype=jnp.int32),
+        effective=traj.effective,
     )
     flipped = jax.tree.map(lambda x: x[::-1], steps)
     return flipped.replace(terminated=next_start)

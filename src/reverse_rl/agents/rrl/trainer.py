@@ -9,6 +9,11 @@ ablation, its rollout and update with the actions relabelled between them, as
 the same :func:`~reverse_rl.agents.ppo.update_learner` on the reversed batch
 (:mod:`~reverse_rl.agents.rrl.corrected`, or the published ablation of
 :mod:`~reverse_rl.agents.rrl.published`), with the loss ``assembly_update`` names.
+
+The trainer reads the world only through its :class:`~reverse_rl.reversal.Reversal`
+(both directions, the reversal and its check), so any world that provides one is
+trained by the same program; the repairs and the published ablation are the brick
+world's.
 """
 
 from __future__ import annotations
@@ -24,19 +29,18 @@ from flax import struct
 from reverse_rl.agents.config import RRLConfig
 from reverse_rl.agents.losses import Batch, LossFn, ppo_loss, regression_loss
 from reverse_rl.agents.networks import forward
-from reverse_rl.agents.policy import PolicySpec
+from reverse_rl.agents.policy import PolicySpec, check_fits
 from reverse_rl.agents.ppo import Learner, LearnerState
 from reverse_rl.agents.rollout import EpisodeWindow, Transition, reset_envs
-from reverse_rl.agents.rrl.corrected import corrected_batch, kept_fraction
+from reverse_rl.agents.rrl.corrected import corrected_batch
 from reverse_rl.agents.rrl.published import reference_batch, relabel, stored_actions
 from reverse_rl.agents.trainer import LearnerInit, RunnerBase, TrainerBase
-from reverse_rl.env.assembly import AssemblyEnv
-from reverse_rl.env.bank import StructureBank, Tasks
-from reverse_rl.env.base import BrickEnv
-from reverse_rl.env.disassembly import DisassemblyEnv
+from reverse_rl.env.bank import StructureBank
 from reverse_rl.env.types import EnvParams
 from reverse_rl.env.wrappers import AutoReset
 from reverse_rl.evaluation import EpisodeStats, bucket_metrics, eval_metrics, run_episode
+from reverse_rl.reversal import Reversal, reversal_for
+from reverse_rl.reversal.bricks import BrickReversal
 
 
 def assembly_loss(config: RRLConfig) -> LossFn:
@@ -74,17 +78,27 @@ class RRLTrainer(TrainerBase):
     its own rollouts and one learning assembly from them, reversed."""
 
     config: RRLConfig = struct.field(pytree_node=False)
-    disassembly_env: DisassemblyEnv = struct.field(pytree_node=False)
-    assembly_env: AssemblyEnv = struct.field(pytree_node=False)
-    env_params: Tasks
+    reversal: Reversal = struct.field(pytree_node=False)
+    """The world's two directions and how its disassembly experience is reversed."""
+    env_params: Any
     """Shared by both directions: the same structure and limits, or the same bank of
     structures (each episode's drawn at its reset, the reversal reading it back)."""
 
+    @property
+    def disassembly_env(self) -> Any:
+        """The environment the disassembly learner acts in."""
+        return self.reversal.disassembly
+
+    @property
+    def assembly_env(self) -> Any:
+        """The assembly task the reversed experience trains (and evaluations play)."""
+        return self.reversal.assembly
+
     def learner(self, direction: str) -> Learner:
         """The learner of ``direction``: the shared PPO config with its head."""
-        return Learner(self.config.learner_config(direction), self.env(direction).max_bricks)
+        return Learner.of(self.config.learner_config(direction), self.env(direction))
 
-    def env(self, direction: str) -> BrickEnv:
+    def env(self, direction: str) -> Any:
         """The task of ``direction``."""
         return self.disassembly_env if direction == "disassembly" else self.assembly_env
 
@@ -129,14 +143,14 @@ class RRLTrainer(TrainerBase):
         params = runner.assembly.params
         if self.config.reversal == "corrected":
             repair_key = key if self.config.repairs else None
-            batch, weight, fixed = corrected_batch(traj, learner, params, self.assembly_env,
-                                                   self.env_params, repair_key)  # fmt: skip
-            used = jnp.mean(weight)
-            stats = {"reversal/kept_fraction": kept_fraction(traj, used)}
+            batch, steps, fixed = corrected_batch(traj, learner, params, self.reversal,
+                                                  self.env_params, repair_key)  # fmt: skip
+            used = jnp.mean(steps.weight)
+            stats = {"reversal/kept_fraction": steps.kept_fraction}
             if self.config.repairs:
                 # Of the kept placements, those whose slip lands on a slot and is repaired.
                 stats["reversal/repair_fraction"] = jnp.sum(fixed) / jnp.maximum(
-                    jnp.sum(weight), 1.0
+                    jnp.sum(steps.weight), 1.0
                 )
             return batch.flatten(), used, stats
         else:
@@ -144,7 +158,9 @@ class RRLTrainer(TrainerBase):
             dis = self.learner("disassembly")
             _, last_value = forward(dis.network, runner.disassembly.params,
                                     traj.next_features[-1])  # fmt: skip
-            assert isinstance(self.env_params, EnvParams)  # make_rrl_train refuses a bank
+            # make_rrl_train refuses a bank and another world here
+            assert isinstance(self.env_params, EnvParams)
+            assert isinstance(self.reversal, BrickReversal)
             batch, weight = reference_batch(traj, actions, learner, params, self.assembly_env,
                                             self.env_params, key, last_value)  # fmt: skip
         return batch.flatten(), jnp.mean(weight), {}
@@ -223,21 +239,32 @@ class RRLTrainer(TrainerBase):
         }  # fmt: skip
 
 
-def make_rrl_train(config: RRLConfig, env: BrickEnv, env_params: Tasks) -> RRLTrainer:
+def make_rrl_train(config: RRLConfig, env: Any, env_params: Any) -> RRLTrainer:
     """Reverse RL on the disassembly task ``env`` with ``env_params`` (one task or a bank):
-    call the result with a key. The assembly learner's environment has the same size,
-    rules, mask and observation."""
+    call the result with a key.
+
+    ``env`` is a disassembly environment of one of this package's worlds (its reversal is
+    :func:`~reverse_rl.reversal.reversal_for`'s: the brick world's assembly learner acts in
+    an environment of the same size, rules, mask and observation) or any world's
+    :class:`~reverse_rl.reversal.Reversal`. The repairs and the published ablation
+    (``reversal="reference"``) are the brick world's; a structure distribution needs the
+    corrected reversal."""
     config.validate()
-    if not isinstance(env, DisassemblyEnv):
-        raise ValueError(f"Reverse RL learns from disassembly; got a {env.direction} environment")
-    if config.ppo.network != "mlp" and not env.goal_in_obs:
-        raise ValueError(f"the {config.ppo.network} network reads the goal: the environment "
-                         "needs goal_in_obs")  # fmt: skip
+    reversal = env if isinstance(env, Reversal) else reversal_for(env)
+    bricks = isinstance(reversal, BrickReversal)
+    world = type(reversal.disassembly).__name__
+    if not bricks and config.reversal != "corrected":
+        raise ValueError(f"reversal {config.reversal!r} is the brick world's published "
+                         f"ablation; a {world} needs the corrected reversal")  # fmt: skip
+    if not bricks and config.repairs:
+        raise ValueError(f"repairs are the brick world's (its slips and repair action); "
+                         f"a {world} has none")  # fmt: skip
+    for direction in DIRECTIONS:
+        head = config.learner_config(direction).head
+        check_fits(head, config.ppo.network, getattr(reversal, direction))
     if isinstance(env_params, StructureBank) and config.reversal != "corrected":
         raise ValueError(
             "a structure distribution needs the corrected reversal (the published one flips "
             "whole buffers across episodes of different structures)"
         )
-    asm_env = AssemblyEnv(max_bricks=env.max_bricks, rules=env.rules, mask=env.mask,
-                          goal_in_obs=env.goal_in_obs)  # fmt: skip
-    return RRLTrainer(config, env, asm_env, env_params)
+    return RRLTrainer(config, reversal, env_params)

@@ -1,0 +1,143 @@
+"""The gripper world's reversal: the mirrored motion, with grasp and release exchanged.
+
+A disassembly step of the gripper world went from ``s_t`` to ``s_{t+1}`` and moved the
+tip by what its augmented action says, ``(dx, dz) * max_move``; its assembly transition
+goes from ``s_{t+1}`` back to ``s_t`` by the action ``(-dx, -dz, grip)``, where ``grip``
+commands the fingers as they were in ``s_t`` (+1 closed, -1 open): a move keeps them, a
+grasp is reversed by a release and a release by a grasp.
+
+Not every step reverses. A brick released in the air falls, and a falling brick does not
+fall upward: the grasp that would undo the release finds the brick too far below the tip.
+So every reversed step is replayed by the assembly world's own rule
+(:meth:`~reverse_rl.gripper.core.GripperEnv.dynamics`) from its start state and kept only
+if it lands where the disassembly came from (:func:`replays`): the fingers, the held
+brick, every brick's status and tray rank exactly; the tip and every brick's position
+within a tolerance, since a grasp centres the tip on the brick (so the release that
+undoes it leaves the tip up to ``grasp_tolerance`` from where the grasp began), a
+snapped release moves the brick by up to ``snap_tolerance``, and a move and its mirror
+are sums of floats. :class:`GripperReversal` is the world's
+:class:`~reverse_rl.reversal.Reversal`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+
+from reverse_rl.gripper.core import GripperAssemblyEnv, GripperDisassemblyEnv, GripperEnv
+from reverse_rl.gripper.types import GripperParams, GripperState
+from reverse_rl.reversal.protocol import ReversedSteps, Trajectory, reverse_episodes, step_tasks
+
+__all__ = ["GripperReversal", "close_to", "replays", "reversed_actions"]
+
+
+def reversed_actions(traj: Trajectory) -> jax.Array:
+    """float32 [T, 3]: the assembly action of every disassembly step of the column
+    ``traj``: its realised motion mirrored, ``(-dx, -dz)`` (``augmented_action``, per
+    ``max_move``), and the fingers commanded as they were before it (+1 closed, -1 open)."""
+    grip = jnp.where(traj.state.closed, 1.0, -1.0)
+    return jnp.concatenate([-traj.augmented_action[:, :2], grip[:, None]], axis=1)
+
+
+def close_to(state: GripperState, target: GripperState, tolerance: jax.Array) -> jax.Array:
+    """bool []: ``state`` is ``target`` up to ``tolerance`` (studs and layers, along each
+    axis) in the tip's and every brick's position, and exactly in the fingers, the held
+    brick, every brick's status and every tray rank."""
+
+    def near(a: jax.Array, b: jax.Array) -> jax.Array:
+        return (jnp.abs(a - b) <= tolerance).all()
+
+    exact = (state.closed == target.closed) & (state.held == target.held)
+    exact &= (state.status == target.status).all() & (state.tray_rank == target.tray_rank).all()
+    where = near(state.gripper, target.gripper) & near(state.x, target.x)
+    return exact & where & near(state.z, target.z)
+
+
+def replays(
+    before: GripperState,
+    action: jax.Array,
+    after: GripperState,
+    assembly_env: GripperEnv,
+    params: GripperParams,
+    tolerance: jax.Array,
+) -> jax.Array:
+    """bool []: ``action`` taken in ``before`` by the assembly world's rule lands within
+    ``tolerance`` of ``after`` (:func:`close_to`)."""
+    return close_to(assembly_env.dynamics(before, action, params), after, tolerance)
+
+
+@dataclasses.dataclass(frozen=True)
+class GripperReversal:
+    """The gripper world's :class:`~reverse_rl.reversal.Reversal` (hashable config)."""
+
+    assembly: GripperAssemblyEnv
+    """The assembly environment the reversed experience trains."""
+    disassembly: GripperDisassemblyEnv
+    """The disassembly environment whose rollouts are reversed."""
+    tolerance: float | None = None
+    """How far (studs or layers, along each axis) a replayed step may land from the
+    reversed next state in the tip's and the bricks' positions and still be kept. None:
+    the world's ``grasp_tolerance``; a smaller value is raised to it, since the release
+    that reverses a grasp leaves the tip where the grasp centred it, up to that far from
+    where the grasp began (and it exceeds ``snap_tolerance``, how far a snap moves a
+    brick)."""
+
+    def __post_init__(self) -> None:
+        if self.tolerance is not None and not self.tolerance >= 0:
+            raise ValueError(f"tolerance must be a number >= 0, got {self.tolerance!r}")
+
+    @classmethod
+    def of(cls, env: GripperEnv, tolerance: float | None = None) -> GripperReversal:
+        """The reversal of the disassembly environment ``env``: its assembly environment
+        has the same size."""
+        if not isinstance(env, GripperDisassemblyEnv):
+            raise ValueError(f"Reverse RL learns from disassembly; got a {env.direction} "
+                             "environment")  # fmt: skip
+        return cls(GripperAssemblyEnv(max_bricks=env.max_bricks), env, tolerance)
+
+    def tolerance_in(self, params: GripperParams) -> jax.Array:
+        """float32 []: the tolerance under ``params`` (never below its grasp tolerance)."""
+        given = params.grasp_tolerance if self.tolerance is None else self.tolerance
+        return jnp.maximum(jnp.float32(given), params.grasp_tolerance)
+
+    def replays(self, before: Any, action: jax.Array, after: Any, params: Any) -> jax.Array:
+        """:func:`replays` in this world's assembly environment, with this tolerance."""
+        return replays(before, action, after, self.assembly, params, self.tolerance_in(params))
+
+    def reverse(self, traj: Trajectory, params: Any) -> ReversedSteps:
+        """Assembly experience from one column ``[T]`` of a gripper disassembly rollout.
+
+        Every step that took effect is reversed (:func:`reversed_actions`) and replayed
+        (:meth:`replays`). The assembly's task pays ``reward`` per goal slot filled (and
+        takes as much per slot emptied), so a reversed segment pays what the assembly
+        pays; its shaping is not added. A step whose start state is already assembled is
+        left out before the check (weight 0, not counted by
+        :attr:`~reverse_rl.reversal.ReversedSteps.kept_fraction`): the assembly episode
+        ended there, and the steps of a disassembly before its first grasp all start
+        from the built structure. Dropped steps and no-ops carry weight 0, reward 0 and
+        the action 0; the step that completes the assembly terminates its segment."""
+        before, after = traj.next_state, traj.state
+        task, axis = step_tasks(traj, params)
+        env = self.assembly
+        obs = jax.vmap(env.observe, in_axes=(0, axis))(before, task)
+        done = jax.vmap(env.is_done_state, in_axes=(0, axis))
+        candidate = traj.effective & ~done(before, task)
+        action = reversed_actions(traj)
+        check = jax.vmap(self.replays, in_axes=(0, 0, 0, axis))
+        kept = candidate & check(before, action, after, task)
+        progress = jax.vmap(env.progress, in_axes=(0, axis))
+        gain = (progress(after, task) - progress(before, task)).astype(jnp.float32)
+        reward = jnp.where(kept, task.reward * gain, 0.0)
+        return reverse_episodes(
+            traj,
+            obs=obs,
+            action=jnp.where(kept[:, None], action, 0.0),
+            reward=reward,
+            next_features=traj.features,
+            terminated=candidate & done(after, task),
+            weight=kept.astype(jnp.float32),
+            effective=candidate,
+        )

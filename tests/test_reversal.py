@@ -1,0 +1,337 @@
+"""The Reversal protocol: the brick and gripper worlds' reversals, and a world of one's own
+(``examples/drawer_world.py``) trained by Reverse RL through it."""
+
+from __future__ import annotations
+
+import functools
+import importlib.util
+import sys
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from reverse_rl import gripper
+from reverse_rl.agents.config import PPOConfig, RRLConfig
+from reverse_rl.agents.ppo import Learner
+from reverse_rl.agents.rollout import make_transition
+from reverse_rl.agents.rrl import corrected, make_rrl_train
+from reverse_rl.env import make
+from reverse_rl.env.wrappers import AutoReset
+from reverse_rl.gripper import HELD, LOOSE, TRAY
+from reverse_rl.reversal import (
+    BrickReversal,
+    GripperReversal,
+    Reversal,
+    bricks,
+    reversal_for,
+)
+from reverse_rl.reversal.gripper import close_to
+
+EXAMPLE = Path(__file__).parents[1] / "examples" / "drawer_world.py"
+
+
+@functools.cache
+def drawer_world():
+    """The example module (examples/ is not a package)."""
+    spec = importlib.util.spec_from_file_location("drawer_world", EXAMPLE)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # dataclasses look their module up by name
+    spec.loader.exec_module(module)
+    return module
+
+
+def stacked(rows):
+    return jax.tree.map(lambda *x: jnp.stack(x), *rows)
+
+
+def record(env, params, actions_of):
+    """A disassembly rollout column ``[T]`` as ``collect_rollout`` stores it, of the actions
+    ``actions_of(state)`` yields for the current state (a generator, stepped one by one)."""
+    wrapped = AutoReset(env)
+    step = jax.jit(wrapped.step)
+    state, ts = wrapped.reset(jax.random.key(0), params)
+    rows = []
+    chosen = actions_of(lambda: state.env_state)
+    for action in chosen:
+        obs, before = ts.observation, state.env_state
+        state, ts = step(state, action, params)
+        zero = jnp.float32(0.0)
+        rows.append(make_transition(before, obs, obs.action_mask, action, zero, zero, ts, params,
+                                    jnp.bool_(False)))  # fmt: skip
+    return stacked(rows)
+
+
+# -- the protocol ------------------------------------------------------------------------------
+
+
+def test_every_world_s_reversal_satisfies_the_protocol():
+    brick_env, _ = make("disassembly", "5", mask="feasible", goal_in_obs=True)
+    grip_env, _ = gripper.make("disassembly", "5")
+    drawer = drawer_world().DrawerReversal()
+    for env, kind in ((brick_env, BrickReversal), (grip_env, GripperReversal)):
+        reversal = reversal_for(env)
+        assert type(reversal) is kind and isinstance(reversal, Reversal)
+        assert reversal.disassembly == env and reversal.assembly.direction == "assembly"
+        assert reversal.assembly.max_bricks == env.max_bricks
+        assert hash(reversal) == hash(reversal_for(env))  # trainers close over it
+    assert reversal_for(brick_env).assembly.goal_in_obs and isinstance(drawer, Reversal)
+
+
+def test_reversal_for_refuses_what_it_cannot_reverse_in_one_line():
+    with pytest.raises(ValueError, match="learns from disassembly; got a assembly environment"):
+        reversal_for(gripper.make("assembly", "5")[0])
+    with pytest.raises(ValueError, match="no reversal for a OpenDrawer: pass the world's own"):
+        reversal_for(drawer_world().OpenDrawer())
+    with pytest.raises(ValueError, match="tolerance must be a number >= 0"):
+        GripperReversal.of(gripper.make("disassembly", "5")[0], tolerance=-1.0)
+
+
+def test_the_brick_world_keeps_its_old_names():
+    # The brick world's reversal is reverse_rollout and replays, under their old paths too.
+    assert corrected.reverse_rollout is bricks.reverse_rollout
+    assert corrected.replays is bricks.replays
+    env, params = make("disassembly", "5", rules="physical", mask="feasible")
+    reversal = reversal_for(env)
+    traj = record(env, params, lambda _: (jnp.array([b, 0, 0], jnp.int32) for b in (3, 1, 4, 0)))
+    rev = reversal.reverse(traj, params)
+    same = bricks.reverse_rollout(traj, reversal.assembly, params)
+    for got, want in zip(jax.tree.leaves(rev), jax.tree.leaves(same), strict=True):
+        np.testing.assert_array_equal(got, want)
+    np.testing.assert_array_equal(rev.weight, [0, 1, 1, 1])  # the base's removal did nothing
+    assert float(rev.kept_fraction) == 1.0
+    first = jax.tree.map(lambda x: x[0], traj)
+    assert bool(reversal.replays(first.next_state, first.augmented_action, first.state, params))
+
+
+# -- the gripper world's reversal --------------------------------------------------------------
+
+ORDER = (3, 4, 1, 2)
+"""The 5-brick structure taken apart tops first (3 rests on 1, 4 on 2)."""
+AIR_X = -3.7
+"""A tip position left of the structure where a released brick falls to the table,
+off whole studs (so it stays loose)."""
+
+
+def scripted(params, drop=None, pause=False):
+    """The legs of a scripted disassembly of ``ORDER``: up, across, down to the grasp point,
+    grasp, up, across to the tray, release. Brick ``drop`` is released in the air on the
+    way (it falls to the table) and grasped again; ``pause`` waits one step (a no-op)
+    after the first grasp."""
+    p = jax.tree.map(np.asarray, params)
+    top, tray = float(p.z_hi), float(p.tray_x0) + 2.0
+    legs = []
+    for b in ORDER:
+        x, z = float(p.goal_x[b]), float(p.goal_z[b])
+        legs += [("z", top), ("x", x + 2.0), ("z", z + 1.0), ("grip", 1.0)]
+        if pause and b == ORDER[0]:
+            legs += [("wait", 0.0)]
+        legs += [("z", top)]
+        if b == drop:
+            legs += [("x", AIR_X), ("grip", -1.0), ("z", 1.0), ("grip", 1.0), ("z", top)]
+        legs += [("x", tray), ("grip", -1.0)]
+    return legs
+
+
+def controller(legs, max_move):
+    """A generator of actions following ``legs`` from the current state (``now()``): moves
+    along one axis at a time, at full speed until the last part-step."""
+
+    def actions(now):
+        for kind, target in legs:
+            grip = 1.0 if bool(now().closed) else -1.0
+            if kind in ("grip", "wait"):
+                yield jnp.array([0.0, 0.0, target if kind == "grip" else grip], jnp.float32)
+                continue
+            axis = 0 if kind == "x" else 1
+            while abs(float(now().gripper[axis]) - target) > 1e-5:
+                action = [0.0, 0.0, grip]
+                left = target - float(now().gripper[axis])
+                action[axis] = float(np.clip(left / max_move, -1.0, 1.0))
+                yield jnp.array(action, jnp.float32)
+
+    return actions
+
+
+@functools.cache
+def gripper_rollout(drop=None, pause=False):
+    """``(reversal, params, traj)``: a scripted disassembly of the 5-brick structure in the
+    gripper world, stepped by its core."""
+    env, params = gripper.make("disassembly", "5")
+    traj = record(env, params, controller(scripted(params, drop, pause), float(params.max_move)))
+    return reversal_for(env), params, traj
+
+
+def test_a_clean_scripted_gripper_disassembly_is_kept_whole():
+    reversal, params, traj = gripper_rollout(pause=True)
+    assert traj.terminated.tolist().count(True) == 1 and bool(traj.terminated[-1])
+    rev = jax.jit(reversal.reverse)(traj, params)
+    # The candidates: every effective step once the structure is no longer whole (the moves
+    # before the first grasp start from the built structure, where an assembly has ended).
+    first_grasp = int(np.flatnonzero(np.asarray(traj.next_state.held) >= 0)[0])
+    effective = np.asarray(traj.effective)
+    want = effective & (np.arange(effective.size) >= first_grasp)
+    np.testing.assert_array_equal(np.asarray(rev.effective)[np.argsort(rev.source)], want)
+    assert not effective[first_grasp + 1]  # the pause did nothing: no candidate
+    np.testing.assert_array_equal(rev.weight, np.asarray(rev.effective, np.float32))
+    assert float(rev.kept_fraction) == 1.0
+    # One segment, run backwards: it pays what assembly pays, a click per slot filled...
+    np.testing.assert_array_equal(rev.source, np.arange(effective.size)[::-1])
+    assert float(rev.reward.sum()) == pytest.approx(0.1 * (len(ORDER)))
+    filled = np.flatnonzero(np.asarray(rev.reward) > 0)
+    assert len(filled) == len(ORDER)
+    # ...and terminates where the last slot fills: the reverse of the first grasp.
+    np.testing.assert_array_equal(np.flatnonzero(np.asarray(rev.terminated)), [filled[-1]])
+    assert int(rev.source[filled[-1]]) == first_grasp
+    # Every grasp became a release and every release a grasp; every move is mirrored.
+    src = np.asarray(rev.source)[np.asarray(rev.weight) > 0]
+    action = np.asarray(rev.action)[np.asarray(rev.weight) > 0]
+    augmented = np.asarray(traj.augmented_action)[src]
+    before = np.where(np.asarray(traj.state.closed)[src], 1.0, -1.0)
+    events = augmented[:, 2] != before
+    assert events.sum() == 2 * len(ORDER)  # a grasp and a release per brick
+    np.testing.assert_array_equal(action[events, 2], -augmented[events, 2])
+    np.testing.assert_array_equal(action[~events, 2], augmented[~events, 2])
+    np.testing.assert_array_equal(action[:, :2], -augmented[:, :2])
+
+
+def test_every_kept_gripper_step_replays_in_the_assembly_world():
+    reversal, params, traj = gripper_rollout(pause=True)
+    rev = jax.jit(reversal.reverse)(traj, params)
+    kept = np.flatnonzero(np.asarray(rev.weight))
+    env = reversal.assembly
+    nxt, ts = jax.vmap(env.step, in_axes=(0, 0, None))(rev.state, rev.action, params)
+    close = jax.vmap(close_to, in_axes=(0, 0, None))(nxt, rev.next_state,
+                                                     params.grasp_tolerance)  # fmt: skip
+    assert np.asarray(close)[kept].all()
+    # The reversed rewards and ends are the assembly world's own...
+    np.testing.assert_allclose(np.asarray(ts.extras["task_reward"])[kept],
+                               np.asarray(rev.reward)[kept], atol=1e-7)  # fmt: skip
+    np.testing.assert_array_equal(np.asarray(ts.terminated)[kept],
+                                  np.asarray(rev.terminated)[kept])  # fmt: skip
+    # ...and its observations: a disassembly observation is the assembly one of its state
+    # (up to the float rounding of another compiled program).
+    observed = jax.vmap(env.observe, in_axes=(0, None))(rev.next_state, params).features
+    np.testing.assert_allclose(observed, rev.next_features, atol=1e-6)
+    # Within the segment each step starts where the one before ended.
+    for field in ("x", "z", "status", "gripper", "closed", "held"):
+        np.testing.assert_array_equal(getattr(rev.next_state, field)[:-1],
+                                      getattr(rev.state, field)[1:])  # fmt: skip
+
+
+def test_the_reversed_disassembly_played_open_loop_builds_the_structure():
+    """The kept actions, played in order from the disassembly's last state (every brick in
+    the tray), assemble the structure in the assembly world."""
+    reversal, params, traj = gripper_rollout()
+    rev = jax.jit(reversal.reverse)(traj, params)
+    kept = np.flatnonzero(np.asarray(rev.weight))
+    start = jax.tree.map(lambda x: x[0], rev.state)
+    assert (np.asarray(start.status)[1:] == TRAY).all()
+
+    def play(state, action):
+        state, ts = reversal.assembly.step(state, action, params)
+        return state, (ts.extras["task_reward"], ts.terminated)
+
+    end, (reward, terminated) = jax.lax.scan(play, start, rev.action[kept])
+    assert bool(terminated[-1]) and not np.asarray(terminated)[:-1].any()
+    assert float(reward.sum()) == pytest.approx(0.1 * len(ORDER))
+    assert bool(reversal.assembly.is_done_state(end, params))
+
+
+def test_a_release_that_made_a_brick_fall_is_dropped():
+    reversal, params, traj = gripper_rollout(drop=ORDER[0])
+    rev = jax.jit(reversal.reverse)(traj, params)
+    dropped = np.flatnonzero(np.asarray(rev.effective) & (np.asarray(rev.weight) == 0))
+    assert len(dropped) == 1
+    t = int(rev.source[dropped[0]])
+    brick = ORDER[0]
+    # The step dropped is the release in the air: the brick fell to the table, loose...
+    assert int(traj.state.status[t, brick]) == HELD
+    assert int(traj.next_state.status[t, brick]) == LOOSE
+    assert float(traj.state.z[t, brick]) - float(traj.next_state.z[t, brick]) > 3.0
+    # ...so the grasp that would undo it closes on nothing: it does not fall upward.
+    before = jax.tree.map(lambda x: x[t], traj.next_state)
+    after = jax.tree.map(lambda x: x[t], traj.state)
+    action = rev.action[dropped[0]]
+    np.testing.assert_array_equal(action, [0.0, 0.0, 0.0])  # a placeholder, not the grasp
+    grasp = jnp.array([0.0, 0.0, 1.0])
+    assert not bool(reversal.replays(before, grasp, after, params))
+    assert int(reversal.assembly.dynamics(before, grasp, params).held) == -1
+    assert float(rev.reward[dropped[0]]) == 0.0
+    # Every other step, the grasp of the loose brick from the table included, is kept.
+    candidates = int(np.asarray(rev.effective).sum())
+    assert float(rev.kept_fraction) == pytest.approx((candidates - 1) / candidates)
+
+
+def test_the_tolerance_is_never_below_the_grasp_tolerance():
+    env, params = gripper.make("disassembly", "5", grasp_tolerance=0.4)
+    assert float(GripperReversal.of(env).tolerance_in(params)) == pytest.approx(0.4)
+    assert float(GripperReversal.of(env, 0.1).tolerance_in(params)) == pytest.approx(0.4)
+    assert float(GripperReversal.of(env, 0.75).tolerance_in(params)) == 0.75
+
+
+# -- Reverse RL through the protocol -----------------------------------------------------------
+
+GAUSSIAN = PPOConfig(total_timesteps=128, num_envs=4, num_steps=16, minibatch_size=32,
+                     update_epochs=1, hidden=(16,), head="gaussian", eval_episodes=2)  # fmt: skip
+"""A tiny Gaussian learner for both directions."""
+
+
+def gaussian_rrl(**settings):
+    return RRLConfig(ppo=GAUSSIAN, disassembly_head="gaussian", assembly_head="gaussian",
+                     **settings)  # fmt: skip
+
+
+def test_the_assembly_batch_of_a_gripper_rollout():
+    reversal, params, traj = gripper_rollout(drop=ORDER[0])
+    env = reversal.assembly
+    learner = Learner.of(GAUSSIAN, env)
+    state = learner.init(jax.random.key(0)[None])
+    weights = jax.tree.map(lambda x: x[0], state.params)
+    column = jax.tree.map(lambda x: x[:, None], traj)  # [T, E = 1]
+    batch, steps, fixed = jax.jit(corrected.corrected_batch, static_argnums=(1, 3))(
+        column, learner, weights, reversal, params
+    )
+    assert batch.action.shape == (traj.reward.shape[0], 1, 3) and fixed.shape == (0, 1)
+    np.testing.assert_array_equal(batch.weight, steps.weight)
+    assert np.isfinite(np.asarray(batch.log_prob)).all()
+    assert np.isfinite(np.asarray(batch.advantage)).all()
+    candidates = int(np.asarray(steps.effective).sum())
+    assert float(steps.kept_fraction) == pytest.approx((candidates - 1) / candidates)
+
+
+def test_make_rrl_train_takes_a_gripper_disassembly_env_and_refuses_the_brick_world_s_parts():
+    env, params = gripper.make("disassembly", "5")
+    trainer = make_rrl_train(gaussian_rrl(), env, params)
+    assert isinstance(trainer.reversal, GripperReversal)
+    assert trainer.assembly_env == trainer.reversal.assembly
+    assert trainer.learner("assembly").spec.feature_size == env.feature_size
+    with pytest.raises(ValueError, match="reversal 'reference' is the brick world's"):
+        make_rrl_train(gaussian_rrl(reversal="reference"), env, params)
+    with pytest.raises(ValueError, match="repairs are the brick world's"):
+        make_rrl_train(gaussian_rrl(repairs=True), env, params)
+    with pytest.raises(ValueError, match="needs the gaussian head"):
+        make_rrl_train(RRLConfig(ppo=GAUSSIAN), env, params)
+
+
+@pytest.mark.slow  # about 2 minutes of CPU: the gripper world's two learners compile
+def test_reverse_rl_runs_in_the_gripper_world_and_reports_its_kept_fraction():
+    env, params = gripper.make("disassembly", "5", max_steps=20)
+    trainer = make_rrl_train(gaussian_rrl(), env, params)
+    _, metrics, finals = trainer(jax.random.key(0))
+    kept = np.asarray(metrics["reversal/kept_fraction"])
+    assert kept.shape == (1, 2) and ((kept >= 0) & (kept <= 1)).all()
+    assert set(finals) == {"assembly", "disassembly"}
+
+
+def test_reverse_rl_learns_to_shut_the_drawer_from_opening_it():
+    """The example world, written against the protocol alone: Reverse RL's shutting
+    policy, which never acted in the shutting world, shuts the drawer in every seed."""
+    out = drawer_world().train(seeds=2)
+    finals = out["finals"]
+    np.testing.assert_array_equal(finals["assembly"].success, True)
+    np.testing.assert_allclose(finals["assembly"].return_normalized, 1.0, rtol=1e-5)
+    np.testing.assert_array_equal(out["metrics"]["reversal/kept_fraction"], 1.0)

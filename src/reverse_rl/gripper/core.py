@@ -230,15 +230,12 @@ def uniform(key: Array, lo: Array, hi: Array) -> Array:
 def graspable_distance(state: GripperState, params: GripperParams) -> Array:
     """float32 []: from the tip to the grasp point of the nearest placed non-base brick
     with a free top; 0 when there is none."""
-    bricks = physics.bricks_of(state)
+    ids = jnp.arange(state.x.shape[0])
+    ready = physics.free_tops(state) & (state.status == T.PLACED) & (ids > 0)
     gx, gz = state.gripper[0], state.gripper[1]
-    ready = [physics.free_top(bricks, i) & (bricks.status[i] == T.PLACED)
-             for i in range(1, state.x.shape[0])]  # fmt: skip
-    dist = [
-        jnp.where(r, jnp.hypot(x + physics.HALF - gx, z + 1.0 - gz), jnp.inf)
-        for r, x, z in zip(ready, bricks.x[1:], bricks.z[1:], strict=True)
-    ]
-    return jnp.where(physics.any_of(ready), physics.min_of(dist), 0.0)
+    dist = jnp.where(ready, jnp.hypot(state.x + physics.HALF - gx, state.z + 1.0 - gz), jnp.inf)
+    nearest = physics.min_of(physics.unroll(dist))
+    return jnp.where(jnp.isfinite(nearest), nearest, 0.0)
 
 
 def held_position(state: GripperState) -> tuple[Array, Array]:

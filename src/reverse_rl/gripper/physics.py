@@ -243,22 +243,17 @@ def move(
 # -- grasp -----------------------------------------------------------------------------------
 
 
-def free_top(bricks: Bricks, i: int) -> Array:
-    """bool []: brick ``i`` is solid and no solid brick rests on it (none whose bottom is
-    its top and which shares studs with it)."""
-    top = bricks.z[i] + 1.0
-    rests = [
-        s & same_level(z, top) & x_overlap(x, bricks.x[i])
-        for j, (x, z, s) in enumerate(zip(bricks.x, bricks.z, bricks.solid, strict=True))
-        if j != i
-    ]
-    return bricks.solid[i] & ~any_of(rests) if rests else bricks.solid[i]
-
-
 def free_tops(state: GripperState) -> Array:
-    """bool [N]: solid bricks on which no solid brick rests."""
-    bricks = bricks_of(state)
-    return jnp.stack([free_top(bricks, i) for i in range(len(bricks.x))])
+    """bool [N]: solid bricks on which no solid brick rests (none whose bottom is their top
+    and which shares studs with them). One brick at a time against all: ``N`` vector
+    operations, where pairs of scalars would make a program ``N`` times longer."""
+    solid_ = solid(state.status)
+    top = state.z + 1.0
+    rests = jnp.zeros_like(solid_)
+    for j in range(state.x.shape[0]):
+        rests |= solid_[j] & same_level(state.z[j], top) & x_overlap(state.x[j], state.x)
+    (free,) = once(state, solid_ & ~rests)
+    return free
 
 
 def grasp_point(bricks: Bricks, index: Array) -> tuple[Array, Array]:
@@ -276,10 +271,11 @@ def grasp_target(bricks: Bricks, state: GripperState, params: GripperParams) -> 
     point (:func:`grasp_point`) is within ``grasp_tolerance`` of the tip; none if the
     body, centred on that point, would overlap a brick."""
     gx, gz = state.gripper[0], state.gripper[1]
+    free = unroll(free_tops(state))
     best, index = jnp.float32(params.grasp_tolerance**2), jnp.int32(-1)
     for i in range(1, len(bricks.x)):
         dist2 = (bricks.x[i] + HALF - gx) ** 2 + (bricks.z[i] + 1.0 - gz) ** 2
-        nearer = free_top(bricks, i) & ((dist2 < best) | ((index < 0) & (dist2 <= best)))
+        nearer = free[i] & ((dist2 < best) | ((index < 0) & (dist2 <= best)))
         best = jnp.where(nearer, dist2, best)
         index = jnp.where(nearer, i, index)
     return jnp.where(box_hits(body_box(*grasp_point(bricks, index)), bricks), -1, index)
@@ -428,19 +424,14 @@ def dynamics(state: GripperState, action: Array, params: GripperParams) -> Gripp
 
 def filled_slots(state: GripperState, params: GripperParams) -> Array:
     """bool [N]: valid goal slots that a placed brick (any: bricks are identical) fills,
-    at exactly the slot's studs and layer."""
-    bricks = bricks_of(state)
-    filled = [
-        valid
-        & any_of([
-            (s == PLACED) & same_level(x, goal_x) & same_level(z, goal_z)
-            for x, z, s in zip(bricks.x, bricks.z, bricks.status, strict=True)
-        ])
-        for goal_x, goal_z, valid in zip(
-            unroll(params.goal_x), unroll(params.goal_z), unroll(params.goal_valid), strict=True
-        )
-    ]  # fmt: skip
-    return jnp.stack(once(state, *filled))
+    at exactly the slot's studs and layer (one brick at a time against all slots)."""
+    placed = state.status == PLACED
+    filled = jnp.zeros_like(params.goal_valid)
+    for i in range(state.x.shape[0]):
+        at = same_level(state.x[i], params.goal_x) & same_level(state.z[i], params.goal_z)
+        filled |= placed[i] & at
+    (filled,) = once(state, params.goal_valid & filled)
+    return filled
 
 
 def in_tray(state: GripperState) -> Array:

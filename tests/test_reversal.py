@@ -50,18 +50,24 @@ def stacked(rows):
 
 def record(env, params, actions_of):
     """A disassembly rollout column ``[T]`` as ``collect_rollout`` stores it, of the actions
-    ``actions_of(state)`` yields for the current state (a generator, stepped one by one)."""
+    ``actions_of(now)`` yields, one by one, given the current state ``now()``."""
     wrapped = AutoReset(env)
-    step = jax.jit(wrapped.step)
+
+    @jax.jit
+    def advance(state, ts, action):
+        # One compiled call per step: the step and the stored transition.
+        after, ts_after = wrapped.step(state, action, params)
+        obs, zero = ts.observation, jnp.float32(0.0)
+        row = make_transition(state.env_state, obs, obs.action_mask, action, zero, zero,
+                              ts_after, params, jnp.bool_(False))  # fmt: skip
+        return after, ts_after, row
+
     state, ts = wrapped.reset(jax.random.key(0), params)
     rows = []
-    chosen = actions_of(lambda: state.env_state)
+    chosen = actions_of(lambda: state.env_state)  # reads the state as the loop moves it on
     for action in chosen:
-        obs, before = ts.observation, state.env_state
-        state, ts = step(state, action, params)
-        zero = jnp.float32(0.0)
-        rows.append(make_transition(before, obs, obs.action_mask, action, zero, zero, ts, params,
-                                    jnp.bool_(False)))  # fmt: skip
+        state, ts, row = advance(state, ts, action)
+        rows.append(row)
     return stacked(rows)
 
 
@@ -97,8 +103,8 @@ def test_the_brick_world_keeps_its_old_names():
     env, params = make("disassembly", "5", rules="physical", mask="feasible")
     reversal = reversal_for(env)
     traj = record(env, params, lambda _: (jnp.array([b, 0, 0], jnp.int32) for b in (3, 1, 4, 0)))
-    rev = reversal.reverse(traj, params)
-    same = bricks.reverse_rollout(traj, reversal.assembly, params)
+    rev = jax.jit(reversal.reverse)(traj, params)
+    same = jax.jit(bricks.reverse_rollout, static_argnums=1)(traj, reversal.assembly, params)
     for got, want in zip(jax.tree.leaves(rev), jax.tree.leaves(same), strict=True):
         np.testing.assert_array_equal(got, want)
     np.testing.assert_array_equal(rev.weight, [0, 1, 1, 1])  # the base's removal did nothing
@@ -157,18 +163,20 @@ def controller(legs, max_move):
 
 
 @functools.cache
-def gripper_rollout(drop=None, pause=False):
-    """``(reversal, params, traj)``: a scripted disassembly of the 5-brick structure in the
-    gripper world, stepped by its core."""
+def gripper_rollout(drop=None):
+    """``(reversal, params, traj, rev)``: a scripted disassembly of the 5-brick structure in
+    the gripper world, stepped by its core (pausing a step after the first grasp), and its
+    reversal."""
     env, params = gripper.make("disassembly", "5")
-    traj = record(env, params, controller(scripted(params, drop, pause), float(params.max_move)))
-    return reversal_for(env), params, traj
+    legs = scripted(params, drop, pause=True)
+    traj = record(env, params, controller(legs, float(params.max_move)))
+    reversal = reversal_for(env)
+    return reversal, params, traj, jax.jit(reversal.reverse)(traj, params)
 
 
 def test_a_clean_scripted_gripper_disassembly_is_kept_whole():
-    reversal, params, traj = gripper_rollout(pause=True)
+    _, _, traj, rev = gripper_rollout()
     assert traj.terminated.tolist().count(True) == 1 and bool(traj.terminated[-1])
-    rev = jax.jit(reversal.reverse)(traj, params)
     # The candidates: every effective step once the structure is no longer whole (the moves
     # before the first grasp start from the built structure, where an assembly has ended).
     first_grasp = int(np.flatnonzero(np.asarray(traj.next_state.held) >= 0)[0])
@@ -199,8 +207,7 @@ def test_a_clean_scripted_gripper_disassembly_is_kept_whole():
 
 
 def test_every_kept_gripper_step_replays_in_the_assembly_world():
-    reversal, params, traj = gripper_rollout(pause=True)
-    rev = jax.jit(reversal.reverse)(traj, params)
+    reversal, params, _, rev = gripper_rollout()
     kept = np.flatnonzero(np.asarray(rev.weight))
     env = reversal.assembly
     nxt, ts = jax.vmap(env.step, in_axes=(0, 0, None))(rev.state, rev.action, params)
@@ -225,8 +232,7 @@ def test_every_kept_gripper_step_replays_in_the_assembly_world():
 def test_the_reversed_disassembly_played_open_loop_builds_the_structure():
     """The kept actions, played in order from the disassembly's last state (every brick in
     the tray), assemble the structure in the assembly world."""
-    reversal, params, traj = gripper_rollout()
-    rev = jax.jit(reversal.reverse)(traj, params)
+    reversal, params, _, rev = gripper_rollout()
     kept = np.flatnonzero(np.asarray(rev.weight))
     start = jax.tree.map(lambda x: x[0], rev.state)
     assert (np.asarray(start.status)[1:] == TRAY).all()
@@ -242,8 +248,7 @@ def test_the_reversed_disassembly_played_open_loop_builds_the_structure():
 
 
 def test_a_release_that_made_a_brick_fall_is_dropped():
-    reversal, params, traj = gripper_rollout(drop=ORDER[0])
-    rev = jax.jit(reversal.reverse)(traj, params)
+    reversal, params, traj, rev = gripper_rollout(drop=ORDER[0])
     dropped = np.flatnonzero(np.asarray(rev.effective) & (np.asarray(rev.weight) == 0))
     assert len(dropped) == 1
     t = int(rev.source[dropped[0]])
@@ -286,7 +291,7 @@ def gaussian_rrl(**settings):
 
 
 def test_the_assembly_batch_of_a_gripper_rollout():
-    reversal, params, traj = gripper_rollout(drop=ORDER[0])
+    reversal, params, traj, _ = gripper_rollout(drop=ORDER[0])
     env = reversal.assembly
     learner = Learner.of(GAUSSIAN, env)
     state = learner.init(jax.random.key(0)[None])

@@ -181,6 +181,22 @@ def machine(load_at_start: float) -> dict:
     }
 
 
+def write_result(
+    out: Path, benchmark: str, rows: list, load_at_start: float, **extra: object
+) -> None:
+    """Write a benchmark's JSON atomically: its name, the command, the machine, ``extra``
+    and its rows."""
+    result = {
+        "benchmark": benchmark,
+        "command": " ".join(["python", *sys.argv]),
+        "machine": machine(load_at_start),
+        **extra,
+        "results": rows,
+    }
+    atomic_write_text(out, json.dumps(result, indent=1) + "\n")
+    print(f"wrote {out}")
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help="JSON file to write")
@@ -220,14 +236,7 @@ def main(argv: list[str] | None = None) -> int:
             )
             report(time_core_per_call(direction, args.structure, 5000))
 
-    result = {
-        "benchmark": "env_throughput",
-        "command": " ".join(["python", *sys.argv]),
-        "machine": machine(load_at_start),
-        "results": rows,
-    }
-    atomic_write_text(args.out, json.dumps(result, indent=1) + "\n")
-    print(f"wrote {args.out}")
+    write_result(args.out, "env_throughput", rows, load_at_start)
     return 0
 
 

@@ -22,10 +22,8 @@ reference rules without a mask; its rows come from its own benchmarks' functions
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import subprocess
-import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -44,7 +42,6 @@ import vector_env
 from env_throughput import hashed_actions
 from reverse_rl import gripper
 from reverse_rl.env import AutoReset
-from reverse_rl.io import atomic_write_text
 
 DEFAULT_OUT = Path(__file__).parent / "results" / "gripper_throughput.json"
 WORLDS = ("gripper", "brick")
@@ -203,16 +200,8 @@ def main(argv: list[str] | None = None) -> int:
                     flush=True,
                 )
     print(table(rows))
-    result = {
-        "benchmark": "gripper_throughput",
-        "command": " ".join(["python", *sys.argv]),
-        "machine": env_throughput.machine(load_at_start),
-        "source": source(),
-        "targets_steps_per_s": TARGETS,
-        "results": rows,
-    }
-    atomic_write_text(args.out, json.dumps(result, indent=1) + "\n")
-    print(f"wrote {args.out}")
+    env_throughput.write_result(args.out, "gripper_throughput", rows, load_at_start,
+                                source=source(), targets_steps_per_s=TARGETS)  # fmt: skip
     return 0
 
 

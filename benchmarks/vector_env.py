@@ -15,23 +15,19 @@ timed loops is reported, after a warm-up step that compiles.
 from __future__ import annotations
 
 import argparse
-import json
 import os
-import platform
-import sys
 import time
 from pathlib import Path
 
 # isort: off
 import reverse_rl  # noqa: F401  (sets XLA_FLAGS, which JAX reads once, on import)
-import jax
 
 # isort: on
 import gymnasium
 import numpy as np
 from gymnasium.vector import AutoresetMode
 
-from reverse_rl.io import atomic_write_text
+from env_throughput import write_result
 
 DEFAULT_OUT = Path(__file__).parent / "results" / "vector_env.json"
 IDS = {"assembly": "reverse_rl/BrickAssembly-v0", "disassembly": "reverse_rl/BrickDisassembly-v0"}
@@ -80,25 +76,6 @@ def time_vector(
     }  # fmt: skip
 
 
-def machine(load_at_start: float) -> dict:
-    import jaxlib
-
-    return {
-        "platform": platform.platform(),
-        "processor": platform.processor() or platform.machine(),
-        "cpu_count": os.cpu_count(),
-        # The machine may be shared: other processes' load lowers every number here.
-        "load_average_1m_start": round(load_at_start, 2),
-        "load_average_1m_end": round(os.getloadavg()[0], 2),
-        "python": platform.python_version(),
-        "jax": jax.__version__,
-        "jaxlib": jaxlib.__version__,
-        "numpy": np.__version__,
-        "gymnasium": gymnasium.__version__,
-        "device": str(jax.devices()[0]),
-    }
-
-
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help="JSON file to write")
@@ -126,14 +103,7 @@ def main(argv: list[str] | None = None) -> int:
                 f"envs={k:>5} {row['steps_per_s']:>12,} steps/s",
                 flush=True,
             )
-    result = {
-        "benchmark": "vector_env",
-        "command": " ".join(["python", *sys.argv]),
-        "machine": machine(load_at_start),
-        "results": rows,
-    }
-    atomic_write_text(args.out, json.dumps(result, indent=1) + "\n")
-    print(f"wrote {args.out}")
+    write_result(args.out, "vector_env", rows, load_at_start)
     return 0
 
 

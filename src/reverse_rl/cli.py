@@ -21,7 +21,7 @@ from typing import Annotated, Any, Union
 
 import tyro
 
-from reverse_rl.agents.config import PPOConfig, RRLSettings
+from reverse_rl.agents.config import PPOConfig, RRLSettings, SACConfig
 from reverse_rl.commands import evaluate, pictures, reproduce, sweep, train
 from reverse_rl.errors import StructureError, UsageError
 from reverse_rl.experiments import config as C
@@ -55,10 +55,12 @@ class Command:
 
 COMMANDS = {
     "train": Command(
-        C.TrainConfig, train.train_command, "train PPO or Reverse RL into a run folder",
-        # With learner configs to start from, the --ppo.* and --rrl.* options exist and show
-        # their classes' defaults; the preset's values are laid under them after parsing.
-        start=C.TrainConfig(ppo=PPOConfig(), rrl=RRLSettings()), rewrite=expand_aliases,
+        C.TrainConfig, train.train_command, "train PPO, Reverse RL or SAC into a run folder",
+        # With learner configs to start from, the --ppo.*, --rrl.* and --sac.* options exist
+        # and show their classes' defaults; the preset's values are laid under them after
+        # parsing.
+        start=C.TrainConfig(ppo=PPOConfig(), rrl=RRLSettings(), sac=SACConfig()),
+        rewrite=expand_aliases,
     ),
     "evaluate": Command(
         C.EvaluateConfig, evaluate.evaluate_command,

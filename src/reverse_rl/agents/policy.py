@@ -16,6 +16,7 @@ from reverse_rl.agents.entity import EntityActorCritic
 from reverse_rl.agents.gaussian import GaussianHead
 from reverse_rl.agents.heads import ActionHead, make_head
 from reverse_rl.agents.networks import ActorCritic
+from reverse_rl.agents.squashed import SquashedActor, TanhGaussianHead
 from reverse_rl.env.base import BrickEnv
 from reverse_rl.env.rules import GOAL_FEATURES
 
@@ -55,7 +56,8 @@ class PolicySpec:
     """What it takes to rebuild a saved policy: its head and network shape."""
 
     head: str
-    """Action head kind."""
+    """Action head kind: one of PPO's (:data:`~reverse_rl.agents.config.HEADS`), or
+    ``tanh-gaussian``, SAC's actor (:mod:`reverse_rl.agents.squashed`)."""
     max_bricks: int
     """``N`` the policy was built for (fixes its input and output sizes)."""
     hidden: tuple[int, ...]
@@ -104,12 +106,15 @@ class PolicySpec:
 
     def build(self) -> tuple[ActorCritic, ActionHead]:
         """The network and head."""
+        if self.head in ("gaussian", "tanh-gaussian") and self.network != "mlp":
+            raise ValueError(f"the {self.head} head needs the mlp network, not {self.network}")
         if self.head == "gaussian":
-            if self.network != "mlp":
-                raise ValueError(f"the gaussian head needs the mlp network, not {self.network}")
             gaussian = GaussianHead(action_size=self.action_size)
             return ActorCritic(gaussian.num_logits, self.hidden, self.activation,
                                free_logits=gaussian.free_logits), gaussian  # fmt: skip
+        if self.head == "tanh-gaussian":  # SAC's actor (reverse_rl.agents.sac)
+            squashed = TanhGaussianHead(action_size=self.action_size)
+            return SquashedActor(squashed.num_logits, self.hidden, self.activation), squashed
         head = make_head(self.head, self.max_bricks)
         if self.network in ("entity", "entity-studs", "entity-state"):
             entity = EntityActorCritic(

@@ -269,13 +269,21 @@ class EpisodeWindow:
 def rollout_metrics(traj: Transition, window: EpisodeWindow) -> dict[str, jax.Array]:
     """Rollout statistics: the SB3-style window means (``window`` already holds this
     rollout's episodes) and this rollout's own episodes."""
-    done = traj.terminated | traj.truncated
+    return episode_metrics(traj.terminated, traj.truncated, window)
+
+
+def episode_metrics(
+    terminated: jax.Array, truncated: jax.Array, window: EpisodeWindow
+) -> dict[str, jax.Array]:
+    """:func:`rollout_metrics` of steps ``[T, E]`` known by their ends alone (a learner that
+    keeps no :class:`Transition`, SAC's)."""
+    done = terminated | truncated
     ret, length = window.means()
     return {
         "rollout/ep_return_mean": ret,
         "rollout/ep_length_mean": length,
         "rollout/episodes": jnp.sum(done).astype(jnp.float32),
         "rollout/success_rate": weighted_mean(
-            traj.terminated.astype(jnp.float32), done.astype(jnp.float32)
+            terminated.astype(jnp.float32), done.astype(jnp.float32)
         ),
     }

@@ -5,7 +5,7 @@ their types and the docstring under each field into the command's options (see
 :mod:`reverse_rl.cli`), and ``rrl train`` saves its resolved :class:`TrainConfig`
 beside the run. A run's config nests its values: the :class:`~reverse_rl.world.World`
 (whose options carry no prefix: ``--structure``, ``--slip``), the PPO config
-(``--ppo.*``) and Reverse RL's settings (``--rrl.*``).
+(``--ppo.*``), Reverse RL's settings (``--rrl.*``) and the SAC config (``--sac.*``).
 :func:`~reverse_rl.experiments.resolve.train_config` makes the one resolved value of a
 run from the options given. Nothing here imports JAX,
 so a command line is checked before anything compiles.
@@ -19,7 +19,7 @@ from typing import Annotated, Any, Literal
 
 from tyro.conf import OmitArgPrefixes, Positional, arg
 
-from reverse_rl.agents.config import PPOConfig, RRLSettings
+from reverse_rl.agents.config import PPOConfig, RRLSettings, SACConfig
 from reverse_rl.world import Mask, Rules, World, WorldKind
 
 __all__ = [
@@ -42,7 +42,7 @@ __all__ = [
     "computed",
 ]
 
-Algo = Literal["ppo", "rrl"]
+Algo = Literal["ppo", "rrl", "sac"]
 Direction = Literal["assembly", "disassembly"]
 Preset = Literal["paper", "fast"]
 """The names of :data:`reverse_rl.experiments.presets.PRESETS`."""
@@ -57,21 +57,24 @@ OutputFile = Annotated[str | None, arg(aliases=("-o",), metavar="OUT")]
 
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
-    """Train PPO (on one direction) or Reverse RL on a structure, every seed side by side,
-    into a run folder: config.json, metrics.csv, checkpoints, models and evaluation.csv.
-    Options not given take the preset's values (the --ppo.* and --rrl.* defaults shown are
-    PPOConfig's and RRLSettings' own; the preset decides the budget, heads, assembly update
+    """Train PPO (on one direction) or Reverse RL on a structure, or SAC (on one direction,
+    in the gripper world), every seed side by side, into a run folder: config.json,
+    metrics.csv, checkpoints, models and evaluation.csv. Options not given take the
+    preset's values (the --ppo.*, --rrl.* and --sac.* defaults shown are PPOConfig's,
+    RRLSettings' and SACConfig's own; the preset decides the budget, heads, assembly update
     and the rest for the world). Shortcuts: --head and --total-timesteps for --ppo.head and
-    --ppo.total-timesteps; --reversal, --assembly-update, --assembly-head, --side-channel,
-    --finetune, --[no-]finetune-reversed and --[no-]repairs for the --rrl.* options.
+    --ppo.total-timesteps (with --algo sac, --total-timesteps is --sac.total-timesteps);
+    --reversal, --assembly-update, --assembly-head, --side-channel, --finetune,
+    --[no-]finetune-reversed and --[no-]repairs for the --rrl.* options.
     Interrupt with Ctrl-C (a checkpoint is written; exit 130) and continue with --resume."""
 
     world: Annotated[World, OmitArgPrefixes] = dataclasses.field(default_factory=World)
     """The world the learners act in (structure, rules, effects, mask, time limit)."""
     direction: Direction = "assembly"
-    """Task PPO learns (algo ppo; Reverse RL always learns both)."""
+    """Task PPO or SAC learns (algo ppo or sac; Reverse RL always learns both)."""
     algo: Algo = "ppo"
-    """ppo: PPO on the direction; rrl: Reverse RL (disassembly, reversed into assembly)."""
+    """ppo: PPO on the direction; rrl: Reverse RL (disassembly, reversed into assembly);
+    sac: SAC on the direction (off-policy; the gripper world's continuous actions)."""
     preset: Preset = "paper"
     """Hyper-parameters and environment settings: paper (SB3 PPO defaults, no mask, the
     paper's budgets and protocol) or fast (16 envs, feasible mask, joint head, small
@@ -111,11 +114,23 @@ class TrainConfig:
     rrl: RRLSettings | None = None
     """Reverse RL's settings (algo rrl only); the preset's for the reversal, with every
     --rrl.* option given laid over them."""
+    sac: SACConfig | None = None
+    """SAC hyper-parameters (algo sac only, which has no PPO config); the preset's, with
+    every --sac.* option given laid over them."""
 
     @property
     def seed_values(self) -> tuple[int, ...]:
         """The seeds: ``seed0 * (1, 2, ..., seeds)``."""
         return tuple(self.seed0 * (i + 1) for i in range(self.seeds))
+
+    @property
+    def steps_per_update(self) -> int:
+        """Environment steps of one seed in one update: a PPO rollout of every environment,
+        or a SAC evaluation period (resolved)."""
+        if self.sac is not None:
+            return self.sac.steps_per_update
+        assert self.ppo is not None  # resolved
+        return self.ppo.batch_size
 
     @property
     def trained_on(self) -> Direction:

@@ -35,13 +35,19 @@ def build_trainer(cfg: TrainConfig, max_bricks: int | None = None) -> Any:
 
     ``max_bricks`` pads the environment to that many bricks (the structure's own
     size when None), so structures of different sizes can share one program.
-    Direct PPO learns ``cfg.direction``; Reverse RL learns disassembly and, from
+    Direct PPO and SAC learn ``cfg.direction``; Reverse RL learns disassembly and, from
     its reversed experience, assembly. Raises :class:`UsageError` in one line
     for a config the learners refuse.
     """
-    if cfg.ppo is None or cfg.world.rules is None or (cfg.algo == "rrl" and cfg.rrl is None):
+    learner = cfg.sac if cfg.algo == "sac" else cfg.ppo
+    if learner is None or cfg.world.rules is None or (cfg.algo == "rrl" and cfg.rrl is None):
         raise ValueError("build_trainer needs a resolved config (resolve.train_config)")
     try:
+        if cfg.sac is not None:
+            from reverse_rl.agents.sac import make_sac_train
+
+            return make_sac_train(cfg.sac, *make_env(cfg.trained_on, cfg.world, max_bricks))
+        assert cfg.ppo is not None
         env, env_params = make_env(cfg.trained_on, cfg.world, max_bricks,
                                    goal_in_obs=cfg.ppo.network != "mlp")  # fmt: skip
         if cfg.rrl is not None:

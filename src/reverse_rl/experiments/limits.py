@@ -13,8 +13,11 @@ when it would
   observation, the acting head's action mask, one bool per logit, and
   :data:`STEP_SCALARS` float32 numbers: action, log-probability, value, reward,
   flags) and :data:`STATE_COPIES` float32 copies of its actor's and critic's
-  parameters (parameters, gradient, Adam's two moments); XLA's working memory comes
-  on top. Times the seeds, it must stay below the machine's physical memory;
+  parameters (parameters, gradient, Adam's two moments); for SAC, its replay buffer
+  (``buffer_size`` transitions: two observations, the action, the reward and two flags)
+  and the same copies of its actor's and its four critics' parameters (twin critics and
+  their targets); XLA's working memory comes on top. Times the seeds, it must stay below
+  the machine's physical memory;
 - not finish: its environment steps over all seeds, at
   :data:`FASTEST_STEPS_PER_SECOND` (a floor on the time: faster than any machine
   trains this package), must take at most :data:`LONGEST_SECONDS`.
@@ -30,7 +33,7 @@ import itertools
 import math
 import os
 
-from reverse_rl.agents.config import PPOConfig
+from reverse_rl.agents.config import PPOConfig, SACConfig
 from reverse_rl.errors import UsageError
 from reverse_rl.experiments.config import TrainConfig
 from reverse_rl.world import World
@@ -97,6 +100,17 @@ def _learner_bytes(ppo: PPOConfig, head: str, n: int, observation: int) -> int:
     return ppo.batch_size * step + 4 * STATE_COPIES * params
 
 
+GRIPPER_FEATURES = (6, 10)
+"""The gripper world's observation: 6 numbers, then 10 per brick
+(:func:`reverse_rl.gripper.types.feature_size`, which imports JAX)."""
+
+
+def _sac_bytes(sac: SACConfig, features: int, actions: int) -> int:
+    transition = 4 * (2 * features + actions + 1) + 2
+    params = _mlp(features, sac.hidden, 2 * actions) + 4 * _mlp(features + actions, sac.hidden, 1)
+    return sac.buffer_size * transition + 4 * STATE_COPIES * params
+
+
 def _bricks(world: World) -> int:
     if world.structures is not None:
         from reverse_rl.distributions import parse
@@ -108,8 +122,10 @@ def _bricks(world: World) -> int:
 def bytes_per_seed(cfg: TrainConfig) -> int:
     """A lower bound of the memory one seed of the resolved ``cfg`` trains in (see the
     module docstring)."""
-    assert cfg.ppo is not None  # resolved
     n = _bricks(cfg.world)
+    if cfg.sac is not None:  # the gripper world's: (vx, vz, grip)
+        return _sac_bytes(cfg.sac, GRIPPER_FEATURES[0] + GRIPPER_FEATURES[1] * n, 3)
+    assert cfg.ppo is not None  # resolved
     goal = cfg.world.structures is not None or cfg.ppo.network != "mlp"
     observation = (6 if goal else 3) * n
     heads: tuple[str, ...] = (cfg.ppo.head,)
@@ -119,7 +135,10 @@ def bytes_per_seed(cfg: TrainConfig) -> int:
 
 
 def _steps_per_seed(cfg: TrainConfig) -> int:
-    """Environment steps of one seed: whole rollouts, fine-tuning's included."""
+    """Environment steps of one seed: whole rollouts (SAC's: whole evaluation periods),
+    fine-tuning's included."""
+    if cfg.sac is not None:
+        return cfg.sac.num_updates * cfg.sac.steps_per_update
     assert cfg.ppo is not None
     batch = cfg.ppo.batch_size
     finetune = cfg.rrl.finetune if cfg.algo == "rrl" and cfg.rrl is not None else 0
@@ -147,10 +166,32 @@ def check_fits(cfg: TrainConfig) -> None:
     """:class:`UsageError` in one line, naming the option and what would fit, when the
     resolved ``cfg`` would overflow a counter, not fit in memory or not finish (see
     the module docstring)."""
+    if cfg.sac is not None:
+        _check_sac(cfg, cfg.sac)
+        return
     assert cfg.ppo is not None  # resolved
     _check_counters(cfg, cfg.ppo)
-    _check_time(cfg, cfg.ppo)
+    _check_time(cfg, cfg.ppo.total_timesteps)
     _check_memory(cfg, cfg.ppo)
+
+
+def _check_sac(cfg: TrainConfig, sac: SACConfig) -> None:
+    """SAC's counters (steps, the buffer's slots), time and memory (its replay buffer)."""
+    counts = [("--checkpoint-every", cfg.checkpoint_every), ("--sac.buffer-size", sac.buffer_size)]
+    size = sac.steps_per_update
+    _check_counts(cfg, counts, ("--sac.total-timesteps", sac.total_timesteps),
+                  f"whole evaluation periods of {size}", size)  # fmt: skip
+    _check_time(cfg, sac.total_timesteps, "--sac.total-timesteps")
+    memory = memory_bytes()
+    one = bytes_per_seed(cfg)
+    if memory is not None and cfg.seeds * one > memory:
+        why = (f"{cfg.seeds} seeds need at least {_size(cfg.seeds * one)} ({_size(one)} each, "
+               f"most of it the replay buffer), more than this machine's {_size(memory)} "
+               "of memory")  # fmt: skip
+        if one > memory:
+            raise _refuse("--sac.buffer-size", sac.buffer_size, why,
+                          sac.buffer_size * memory // one)  # fmt: skip
+        raise _refuse("--seeds", cfg.seeds, why, memory // one)
 
 
 def _check_counters(cfg: TrainConfig, ppo: PPOConfig) -> None:
@@ -158,18 +199,27 @@ def _check_counters(cfg: TrainConfig, ppo: PPOConfig) -> None:
               ("--ppo.eval-on-train-env", ppo.eval_on_train_env)]  # fmt: skip
     if cfg.rrl is not None:
         counts.append(("--rrl.finetune", cfg.rrl.finetune))
+    _check_counts(cfg, counts, ("--total-timesteps", ppo.total_timesteps),
+                  f"whole rollouts of {ppo.batch_size}", ppo.batch_size)  # fmt: skip
+
+
+def _check_counts(
+    cfg: TrainConfig, counts: list[tuple[str, int]], total: tuple[str, int], unit: str, size: int
+) -> None:
+    """Each of ``counts`` (option, value), and the steps of one seed (``total``: the option
+    of the budget and its value; ``unit``: what its steps come in, ``size`` steps each),
+    within an int32 counter."""
     for option, value in counts:
         if value > INT32_MAX:
             raise _refuse(option, value, "more than an int32 counter holds", INT32_MAX)
     steps = _steps_per_seed(cfg)
     if steps > INT32_MAX:
-        most = (INT32_MAX // ppo.batch_size) * ppo.batch_size
-        raise _refuse("--total-timesteps", ppo.total_timesteps,
-                      f"{steps} env steps per seed (whole rollouts of {ppo.batch_size}) "
-                      "overflow the int32 step counters", most)  # fmt: skip
+        most = (INT32_MAX // size) * size
+        raise _refuse(*total, f"{steps} env steps per seed ({unit}) overflow the int32 step "
+                      "counters", most)  # fmt: skip
 
 
-def _check_time(cfg: TrainConfig, ppo: PPOConfig) -> None:
+def _check_time(cfg: TrainConfig, total: int, option: str = "--total-timesteps") -> None:
     steps = _steps_per_seed(cfg)
     floor = cfg.seeds * steps / FASTEST_STEPS_PER_SECOND
     if floor <= LONGEST_SECONDS:
@@ -180,7 +230,7 @@ def _check_time(cfg: TrainConfig, ppo: PPOConfig) -> None:
            f"the limit is {_duration(LONGEST_SECONDS)})")  # fmt: skip
     if steps <= budget:  # fewer seeds would do
         raise _refuse("--seeds", cfg.seeds, why, budget // steps)
-    raise _refuse("--total-timesteps", ppo.total_timesteps, why, budget // cfg.seeds)
+    raise _refuse(option, total, why, budget // cfg.seeds)
 
 
 def _check_memory(cfg: TrainConfig, ppo: PPOConfig) -> None:

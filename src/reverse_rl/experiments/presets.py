@@ -20,7 +20,7 @@ import dataclasses
 from collections.abc import Callable, Mapping
 from typing import Any
 
-from reverse_rl.agents.config import PPOConfig, RRLSettings
+from reverse_rl.agents.config import PPOConfig, RRLSettings, SACConfig
 from reverse_rl.world import World
 
 PAPER_BUDGETS = {("ppo", 5): 100_000, ("ppo", None): 250_000, ("rrl", None): 50_000}
@@ -142,7 +142,7 @@ GRIPPER_FAST_FIELDS: dict[str, Any] = {
 (a step of the gripper world is cheap, an episode long) and the Gaussian head over its
 continuous actions."""
 
-GRIPPER_BUDGETS = {"ppo": 200_000, "rrl": 200_000}
+GRIPPER_BUDGETS = {"ppo": 200_000, "rrl": 200_000, "sac": 100_000}
 """Environment steps per run in the gripper world, under every preset."""
 
 GRIPPER_EVAL_EPISODES = 20
@@ -153,6 +153,14 @@ GRIPPER_RRL = RRLSettings(
     assembly_update="awr", disassembly_head="gaussian", assembly_head="gaussian"
 )
 """Reverse RL's learners in the gripper world, under every preset: both heads Gaussian."""
+
+
+def gripper_sac(world: World) -> SACConfig:
+    """SAC's config in the gripper world, under every preset: SB3's SAC defaults with the
+    world's budget (a replay buffer that holds all of it) and evaluation episodes."""
+    budget = GRIPPER_BUDGETS["sac"]
+    return SACConfig(total_timesteps=budget, buffer_size=budget,
+                     eval_episodes=GRIPPER_EVAL_EPISODES)  # fmt: skip
 
 
 def _gripper_ppo(base: PPOConfig, algo: str) -> PPOConfig:
@@ -192,6 +200,9 @@ class Preset:
     pad: Callable[[int], int] = lambda bricks: bricks
     """``pad(bricks)``: the size a structure's programs are padded to, so that runs on
     structures of several sizes can share one compiled program."""
+    sac: Callable[[World], SACConfig] = gripper_sac
+    """``sac(world)``: the SAC config in ``world`` (resolved; one with continuous actions),
+    budget included."""
 
     def ppo_config(self, world: World, algo: str = "ppo") -> PPOConfig:
         """The PPO config of ``algo`` in ``world``; a random world (slips, drag) is evaluated

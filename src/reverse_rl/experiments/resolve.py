@@ -17,7 +17,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from reverse_rl.agents.config import REVERSALS, PPOConfig, RRLConfig, RRLSettings
+from reverse_rl.agents.config import REVERSALS, PPOConfig, RRLConfig, RRLSettings, SACConfig
 from reverse_rl.errors import UsageError
 from reverse_rl.experiments import presets
 from reverse_rl.experiments.codec import WORLD, from_dict, option_name, to_dict
@@ -144,12 +144,13 @@ def train_config(values: Mapping[str, Any]) -> TrainConfig:
 
     Fields not given take the preset's values for the world (the saved run's with
     ``resume``, where it has a config): rule set and mask, the PPO config (budget and
-    head by the world) and, for Reverse RL, its settings for the reversal. Raises
-    :class:`UsageError` (or ``StructureError``) in one line naming the option.
+    head by the world) and, for Reverse RL, its settings for the reversal; for SAC, the SAC
+    config instead of the PPO one. Raises :class:`UsageError` (or ``StructureError``) in one
+    line naming the option.
     """
     paths = {field_path(k): v for k, v in values.items()}
     given = _nested(paths)
-    learners = {k: given.pop(k, {}) for k in ("ppo", "rrl")}
+    learners = {k: given.pop(k, {}) for k in ("ppo", "rrl", "sac")}
     cfg = from_dict(TrainConfig, given)
     _check_run(cfg, paths)
     saved = _resumed(cfg)
@@ -160,6 +161,9 @@ def train_config(values: Mapping[str, Any]) -> TrainConfig:
             saved, force=False, resume=False, progress=None))  # fmt: skip
     preset = presets.preset(cfg.preset)
     world = cfg.world.resolved(preset.rules, preset.mask)  # type: ignore[arg-type]
+    sac = _sac(cfg, preset, world, saved, learners)
+    if sac is not None:
+        return _finished(dataclasses.replace(cfg, world=world, sac=sac))
     try:
         ppo = saved.ppo if saved is not None and saved.ppo else preset.ppo_config(world, cfg.algo)
     except ValueError as exc:
@@ -183,11 +187,46 @@ def train_config(values: Mapping[str, Any]) -> TrainConfig:
         raise UsageError(
             "--structures: the mlp network is built for one size; use --ppo.network entity"
         )
-    cfg = dataclasses.replace(cfg, world=world, ppo=ppo, rrl=rrl)
+    return _finished(dataclasses.replace(cfg, world=world, ppo=ppo, rrl=rrl))
+
+
+def _finished(cfg: TrainConfig) -> TrainConfig:
+    """A run's config with its learners decided: refused where it cannot finish
+    (:func:`~reverse_rl.experiments.limits.check_fits`), its folder named."""
     from reverse_rl.experiments.limits import check_fits
 
     check_fits(cfg)
     return dataclasses.replace(cfg, out=str(cfg.run_dir))
+
+
+def _sac(
+    cfg: TrainConfig, preset: presets.Preset, world: World, saved: TrainConfig | None,
+    learners: dict[str, Any],
+) -> SACConfig | None:  # fmt: skip
+    """The SAC config of a run of ``--algo sac`` (the preset's for the world, or the saved
+    run's, with every ``--sac.*`` option laid over it); None for another algo, which
+    refuses ``--sac.*`` options. ``--total-timesteps`` (``ppo.total_timesteps`` by its
+    alias) is SAC's budget; any other ``--ppo.*`` or ``--rrl.*`` option is refused."""
+    if cfg.algo != "sac":
+        if learners["sac"]:
+            first = next(iter(learners["sac"]))
+            raise UsageError(f"{option_name('sac.' + first)}: an option of SAC; needs --algo sac")
+        return None
+    if world.kind != "gripper":
+        raise UsageError(f"--algo sac: SAC acts on continuous actions (--world gripper); the "
+                         f"{world.kind} world's actions are discrete")  # fmt: skip
+    if "total_timesteps" in learners["ppo"]:
+        budget = learners["ppo"].pop("total_timesteps")
+        learners["sac"].setdefault("total_timesteps", budget)
+    for group, what in (("ppo", "PPO"), ("rrl", "Reverse RL")):
+        if learners[group]:
+            first = next(iter(learners[group]))
+            raise UsageError(f"{option_name(group + '.' + first)}: an option of {what}; not "
+                             "with --algo sac (its options are --sac.*)")  # fmt: skip
+    base = saved.sac if saved is not None and saved.sac else preset.sac(world)
+    sac: SACConfig = from_dict(SACConfig, learners["sac"], base=base, prefix="sac.")
+    _validate(sac.validate, (("sac", SACConfig),))
+    return sac
 
 
 def resolve(cfg: TrainConfig) -> TrainConfig:
@@ -270,18 +309,21 @@ def _check_heads(world: World, ppo: PPOConfig, rrl: RRLSettings | None) -> None:
                          f"{ppo.network}")  # fmt: skip
 
 
-def _validate(check: Any) -> None:
-    """A learner config's ``validate`` as a :class:`UsageError` naming its option."""
+def _validate(
+    check: Any, groups: tuple[tuple[str, type], ...] = (("ppo", PPOConfig), ("rrl", RRLSettings))
+) -> None:
+    """A learner config's ``validate`` as a :class:`UsageError` naming its option, of the
+    first of ``groups`` (option group, config class) whose class has the field."""
     try:
         check()
     except ValueError as exc:
-        raise UsageError(_learner_option(str(exc))) from None
+        raise UsageError(_learner_option(str(exc), groups)) from None
 
 
-def _learner_option(message: str) -> str:
-    """``--ppo.<field>: message`` (or ``--rrl.<field>``) for a validate message naming
-    its field."""
-    for group, cls in (("ppo", PPOConfig), ("rrl", RRLSettings)):
+def _learner_option(message: str, groups: tuple[tuple[str, type], ...]) -> str:
+    """``--ppo.<field>: message`` (or ``--rrl.<field>``, ``--sac.<field>``) for a validate
+    message naming its field."""
+    for group, cls in groups:
         names = [f.name for f in dataclasses.fields(cls)]
         # The subject of the message first: "minibatch_size ... must divide num_envs * ...".
         named = [n for n in names if message.startswith(n)] or [

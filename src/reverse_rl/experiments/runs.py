@@ -165,7 +165,7 @@ def train(cfg: TrainConfig, command: Sequence[str] | None = None) -> int:
     the command line recorded in ``config.json`` (``sys.argv`` when None).
     """
     started = time.perf_counter()
-    if cfg.ppo is None or cfg.world.rules is None:
+    if (cfg.ppo is None and cfg.sac is None) or cfg.world.rules is None:
         raise ValueError("runs.train needs a resolved config (resolve.train_config)")
     structure = load_structure(cfg)
     for warning in validate(
@@ -293,8 +293,7 @@ def _run_log(
 
 
 def _progress(cfg: TrainConfig, total: int) -> run_logging.Progress:
-    assert cfg.ppo is not None  # resolved
-    steps = cfg.ppo.num_envs * cfg.ppo.num_steps * cfg.seeds
+    steps = cfg.steps_per_update * cfg.seeds
     quiet = cfg.quiet or cfg.progress is False
     what = cfg.world.structures if cfg.world.structures is not None else cfg.world.structure
     return run_logging.Progress(f"{cfg.algo} {what}", total, steps, quiet=quiet)

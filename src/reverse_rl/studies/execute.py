@@ -74,6 +74,10 @@ def program_name(group: Sequence[Job]) -> str:
 def _cost(group: Sequence[Job]) -> float:
     """A program's gradient steps, to start the biggest first (the last to start is short)."""
     cfg = group[0].config
+    if cfg.sac is not None:  # gradient steps after every train_freq steps of the envs
+        sac = cfg.sac
+        trainings = sac.total_timesteps / (sac.num_envs * sac.train_freq)
+        return trainings * sac.steps_per_training * len(group)
     assert cfg.ppo is not None  # resolved
     learners = 2 if cfg.rrl is not None else 1
     steps = cfg.ppo.total_timesteps + (cfg.rrl.finetune if cfg.rrl else 0)
@@ -266,10 +270,11 @@ def _show_progress(groups: Sequence[Sequence[Job]], reports: Any) -> threading.T
 
     board = ProgressBoard(sys.stderr)
     for group in groups:
-        ppo = group[0].config.ppo
-        assert ppo is not None  # resolved
-        steps = ppo.batch_size * len(group) * len(group[0].seeds)
-        board.add(program_name(group), ppo.num_updates, steps)
+        cfg = group[0].config
+        learner = cfg.sac if cfg.sac is not None else cfg.ppo
+        assert learner is not None  # resolved
+        steps = cfg.steps_per_update * len(group) * len(group[0].seeds)
+        board.add(program_name(group), learner.num_updates, steps)
 
     def listen() -> None:
         while (item := reports.get()) is not None:

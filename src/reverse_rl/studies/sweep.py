@@ -118,10 +118,11 @@ def _fields() -> set[str]:
 
 
 def _flatten(table: Mapping[str, Any], where: str) -> dict[str, Any]:
-    """Dotted keys for ``[ppo]`` and ``[rrl]`` sub-tables; every other value as it is."""
+    """Dotted keys for ``[ppo]``, ``[rrl]`` and ``[sac]`` sub-tables; every other value as it
+    is."""
     out: dict[str, Any] = {}
     for key, value in table.items():
-        if key in ("ppo", "rrl") and isinstance(value, Mapping):
+        if key in ("ppo", "rrl", "sac") and isinstance(value, Mapping):
             for k, v in value.items():
                 out[f"{key}.{k}"] = v
         else:

@@ -22,7 +22,7 @@ from typing import Annotated, Any, Union
 import tyro
 
 from reverse_rl.agents.config import PPOConfig, RRLSettings, SACConfig
-from reverse_rl.commands import evaluate, pictures, reproduce, sweep, train
+from reverse_rl.commands import evaluate, pictures, playback, reproduce, sweep, train
 from reverse_rl.errors import StructureError, UsageError
 from reverse_rl.experiments import config as C
 from reverse_rl.experiments.resolve import expand_aliases
@@ -77,8 +77,8 @@ COMMANDS = {
         C.RenderConfig, pictures.render_command, "draw a structure (image, LDraw model or text)"
     ),
     "play": Command(
-        C.PlayConfig, pictures.play_command,
-        "play the optimal sequence of a structure in the environment",
+        C.PlayConfig, playback.play_command,
+        "play the optimal sequence of a structure, or a trained policy, and draw it",
     ),
     "structure": Command(
         C.StructureConfig, pictures.structure_command, "validate, convert or generate a structure"

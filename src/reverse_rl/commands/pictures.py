@@ -57,7 +57,7 @@ def check_output(path: str | None, allowed: Sequence[str], what: str) -> Path | 
     return out
 
 
-def _check_width(width: int | None) -> None:
+def check_width(width: int | None) -> None:
     if width is not None and width < MIN_WIDTH:
         raise UsageError(f"--width must be at least {MIN_WIDTH} pixels, got {width}")
 
@@ -88,7 +88,7 @@ def render_command(args: RenderConfig, argv: Sequence[str] = ()) -> int:
     if args.world == "gripper":
         return _render_gripper(args)
     out = check_output(args.output, RENDER_SUFFIXES, "a picture")
-    _check_width(args.width)
+    check_width(args.width)
     structure = load_structure(args.structure, args.rules or "reference")
 
     from reverse_rl.env import render as R
@@ -116,7 +116,7 @@ def _render_gripper(args: RenderConfig) -> int:
     """The built structure in the gripper world (as a disassembly starts): a ``.png``
     picture, or the MuJoCo scene, to ``.xml`` or, without -o, on stdout."""
     out = check_output(args.output, GRIPPER_RENDER_SUFFIXES, "a gripper-world scene")
-    _check_width(args.width)
+    check_width(args.width)
     World(kind="gripper", structure=args.structure, rules=args.rules).check()
     structure = load_structure(args.structure, "physical")
 
@@ -187,13 +187,9 @@ def play_actions(
         )  # fmt: skip
 
 
-def play_command(args: PlayConfig, argv: Sequence[str] = ()) -> int:
-    """``rrl play``: play the optimal sequence, or a saved policy, and draw the episode."""
-    _check_width(args.width)
-    if args.checkpoint is not None:
-        from reverse_rl.commands.playback import play_policy
-
-        return play_policy(args)
+def play_optimal(args: PlayConfig) -> int:
+    """``rrl play`` without ``--checkpoint``: play the optimal sequence and draw the
+    episode (:func:`reverse_rl.commands.playback.play_command` dispatches)."""
     out = check_output(args.output, PLAY_SUFFIXES, "an episode")
     if args.world == "gripper":
         raise UsageError(
@@ -260,6 +256,6 @@ def structure_command(args: StructureConfig, argv: Sequence[str] = ()) -> int:
 
 __all__ = [
     "GRIPPER_PLAY_SUFFIXES", "GRIPPER_RENDER_SUFFIXES", "PLAY_SUFFIXES", "RENDER_SUFFIXES",
-    "STRUCTURE_SUFFIXES", "check_output", "load_structure", "optimal_actions", "play_actions",
-    "play_command", "render_command", "structure_command", "summary", "writing",
+    "STRUCTURE_SUFFIXES", "check_output", "check_width", "load_structure", "optimal_actions",
+    "play_actions", "play_optimal", "render_command", "structure_command", "summary", "writing",
 ]  # fmt: skip

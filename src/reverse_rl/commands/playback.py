@@ -10,6 +10,7 @@ structure and the policy's description are checked before JAX is loaded.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -18,8 +19,10 @@ from reverse_rl.commands.pictures import (
     GRIPPER_PLAY_SUFFIXES,
     PLAY_SUFFIXES,
     check_output,
+    check_width,
     load_structure,
     play_actions,
+    play_optimal,
     writing,
 )
 from reverse_rl.errors import UsageError
@@ -29,7 +32,7 @@ from reverse_rl.experiments.resolve import saved_config
 from reverse_rl.structures import Structure
 from reverse_rl.world import World
 
-__all__ = ["GRIPPER_FRAME_MS", "play_policy"]
+__all__ = ["GRIPPER_FRAME_MS", "play_command", "play_policy"]
 
 GRIPPER_FRAME_MS = 80
 """Milliseconds per frame of a gripper episode: a move is half a stud, so a brick's
@@ -50,6 +53,15 @@ def _described(source: Any) -> dict[str, Any]:
     if cfg is None:
         raise UsageError(f"--checkpoint: {run} has no config.json to rebuild the run from")
     return {"kind": cfg.world.kind}
+
+
+def play_command(args: PlayConfig, argv: Sequence[str] = ()) -> int:
+    """``rrl play``: play a saved policy (``--checkpoint``) or the optimal sequence, and draw
+    the episode."""
+    check_width(args.width)
+    if args.checkpoint is not None:
+        return play_policy(args)
+    return play_optimal(args)
 
 
 def play_policy(args: PlayConfig) -> int:

@@ -36,17 +36,17 @@ def jitted_step(env):
     return jax.jit(env.step)
 
 
-def scripted_rollout(env, params, bricks, skip=0):
-    """A disassembly rollout column ``[T]`` of scripted bricks, as ``collect_rollout``
-    stores it; the first ``skip`` steps are played but not kept (so the kept
-    column can start in the middle of an episode)."""
+def scripted_rollout(env, params, bricks, skip=0, branches=(0, 0)):
+    """A disassembly rollout column ``[T]`` of scripted bricks (target and position
+    ``branches``), as ``collect_rollout`` stores it; the first ``skip`` steps are played
+    but not kept (so the kept column can start in the middle of an episode)."""
     wrapped = AutoReset(env)
     state, ts = wrapped.reset(jax.random.key(0), params)
     step = jitted_step(wrapped)
     rows = []
     for brick in bricks:
         obs, before = ts.observation, state.env_state
-        action = jnp.array([brick, 0, 0], jnp.int32)
+        action = jnp.array([brick, *branches], jnp.int32)
         state, ts = step(state, action, params)
         zero = jnp.float32(0.0)
         rows.append(make_transition(before, obs, obs.action_mask, action, zero, zero, ts, params,
@@ -241,10 +241,41 @@ def test_stale_augmentation_starts_from_the_channel_and_follows_evaluations():
     stale, _ = stale_augmentation(traj, jnp.array([6, 6], jnp.int32), jnp.full((3,), -1))
     np.testing.assert_array_equal(stale[:, 1:], [[6, 6], [1, 3], [1, 3], [1, 3]])
     # A channel that hears every step: failed removals keep their own sampled branches.
-    sent, _ = stale_augmentation(traj, jnp.array([6, 6], jnp.int32), evaluation, every_step=True)
+    sent, _ = stale_augmentation(traj, jnp.array([6, 6], jnp.int32), evaluation, "every_step")
     want = np.asarray(traj.action).copy()
     want[1] = [3, 1, 3]
     np.testing.assert_array_equal(sent, want)
+
+
+def test_every_step_reset_stores_the_10_brick_published_pattern():
+    # The 10-brick published buffers (benchmarks/published_buffers.py): a removal stores its
+    # goal (parent, position), a failed removal its sampled branches, and the failed step
+    # that ends an episode (0, 0).
+    env, params = make("disassembly", load("10"), rules="reference")
+    # 1 fails (3 sits on it), nine removals, the extra final step, then 9 and 1 (a failure).
+    bricks = [1, 9, 7, 4, 2, 8, 6, 5, 3, 1, 0, 9, 1]
+    traj = scripted_rollout(env, params, bricks, branches=(5, 4))
+    done = np.asarray(traj.terminated | traj.truncated)
+    np.testing.assert_array_equal(np.flatnonzero(done), [10])
+    goal = dict(enumerate(np.stack([params.goal_parent, params.goal_position], 1).tolist()))
+    ok = np.asarray(traj.effective)
+    want = [[b, *goal[b]] if ok[t] else [b, 5, 4] for t, b in enumerate(bricks)]
+    want[10] = [0, 0, 0]
+    none = jnp.full((3,), -1, jnp.int32)
+    start = jnp.array([6, 6], jnp.int32)
+    stored, channel = stale_augmentation(traj, start, none, "every_step_reset")
+    np.testing.assert_array_equal(stored, want)
+    # Plain every_step keeps the sampled branches at the episode's end too.
+    sampled, _ = stale_augmentation(traj, start, none, "every_step")
+    differs = np.any(np.asarray(sampled) != np.asarray(stored), axis=1)
+    np.testing.assert_array_equal(np.flatnonzero(differs), [10])
+    np.testing.assert_array_equal(np.asarray(sampled)[10], [0, 5, 4])
+    # An evaluation's episodes end in resets too: the channel it leaves is (0, 0).
+    evaluation = jnp.array([4, 2, 5], jnp.int32)
+    np.testing.assert_array_equal(channel, [5, 4])
+    last = traj.replace(restarted=jnp.zeros_like(done).at[-1].set(True))
+    _, after = stale_augmentation(last, start, evaluation, "every_step_reset")
+    np.testing.assert_array_equal(after, [0, 0])
 
 
 PADDED = 7

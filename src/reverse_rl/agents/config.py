@@ -25,7 +25,7 @@ AssemblyUpdate = Literal["ppo", "awr", "bc"]
 """How Reverse RL trains assembly on reversed experience."""
 Reversal = Literal["corrected", "reference"]
 """Reverse RL's reversal: the corrected one, or the published one (an ablation)."""
-SideChannel = Literal["every_step", "removals"]
+SideChannel = Literal["every_step", "removals", "every_step_reset"]
 """What the published reversal's side channel reported (:attr:`RRLSettings.side_channel`)."""
 Network = Literal["mlp", "entity", "entity-studs", "entity-state"]
 """Actor-critic networks (see :class:`reverse_rl.agents.policy.PolicySpec`)."""
@@ -195,7 +195,10 @@ class RRLSettings:
     ``every_step`` (each action's own target and position, then a removal's connection,
     so a failed removal keeps its sampled branches: what the published runs' saved
     buffers show) or ``removals`` (only removals, so a failed removal gets the last
-    removal's values: what the committed ``RLAgent.cs`` does)."""
+    removal's values: what the committed ``RLAgent.cs`` does), or ``every_step_reset``
+    (``every_step``, and the reset after an episode's end, at completion or at the time
+    limit, sends ``(0, 0)`` before that last step is stored, so it stores ``(0, 0)``: what
+    the 10-brick published runs' buffers show, ``benchmarks/published_buffers.py``)."""
     awr_beta: float = 1.0
     """AWR temperature on standardized advantages."""
     awr_max_weight: float = 20.0

@@ -31,43 +31,52 @@ from reverse_rl.reversal import ReversedSteps
 
 
 def stale_augmentation(
-    traj: Transition, channel: jax.Array, evaluation: jax.Array, every_step: bool = False
+    traj: Transition, channel: jax.Array, evaluation: jax.Array, side_channel: str = "removals"
 ) -> tuple[jax.Array, jax.Array]:
     """The published augmentation of one column: ``(actions int32 [T, 3], channel [2])``.
 
     The reference's side channel holds the last ``(parent, position)`` it was sent;
     after every step, branches 1 and 2 of the stored action are overwritten with it.
-    A successful removal sends its connection. With ``every_step`` every step first
-    sends the action's own target and position (so a failed removal keeps its
-    sampled branches); without it a failed removal sends nothing and leaves the
-    previous values. ``channel`` [2] is its value before the column's first step
-    (zeros at the start of training). An evaluation on the training environment
+    A successful removal sends its connection. With ``side_channel`` ``every_step``
+    every step first sends the action's own target and position (so a failed removal
+    keeps its sampled branches); with ``removals`` a failed removal sends nothing and
+    leaves the previous values. ``every_step_reset`` is ``every_step`` where the reset
+    that follows an episode's end (termination or time limit) sends ``(0, 0)`` before
+    the ending step's action is stored, so that step stores ``(0, 0)``: the 10-brick
+    published runs' buffers. ``channel`` [2] is its value before the column's first
+    step (zeros at the start of training). An evaluation on the training environment
     after a step (``traj.restarted``) leaves the last removal of its episodes,
     ``evaluation`` ``(brick, parent, position)`` (-1s where it removed nothing, which
-    leaves the channel as it was). Returns the stored actions and the channel after
-    the column."""
+    leaves the channel as it was), or ``(0, 0)`` under ``every_step_reset``, whose
+    evaluation episodes end in resets too."""
     moved = evaluation[0] >= 0
+    every_step = side_channel in ("every_step", "every_step_reset")
+    reset_zero = side_channel == "every_step_reset"
 
     def step(last: jax.Array, xs: tuple[jax.Array, ...]) -> tuple[jax.Array, jax.Array]:
-        action, augmented, effective, restarted = xs
+        action, augmented, effective, done, restarted = xs
         if every_step:
             last = action[1:]
         last = jnp.where(effective, augmented[1:], last)
+        if reset_zero:
+            last = jnp.where(done, jnp.zeros_like(last), last)
         stored = jnp.concatenate([action[:1], last])
-        return jnp.where(restarted & moved, evaluation[1:], last), stored
+        after_eval = jnp.zeros_like(last) if reset_zero else evaluation[1:]
+        return jnp.where(restarted & (moved | reset_zero), after_eval, last), stored
 
-    xs = (traj.action, traj.augmented_action, traj.effective, traj.restarted)
+    done = traj.terminated | traj.truncated
+    xs = (traj.action, traj.augmented_action, traj.effective, done, traj.restarted)
     channel, actions = jax.lax.scan(step, channel, xs)
     return actions, channel
 
 
 def stored_actions(
-    traj: Transition, channel: jax.Array, evaluation: jax.Array, every_step: bool = False
+    traj: Transition, channel: jax.Array, evaluation: jax.Array, side_channel: str = "removals"
 ) -> tuple[jax.Array, jax.Array]:
     """The published code's stored actions of a rollout ``[T, E]`` and the side channel
     after it ``[E, 2]`` (:func:`stale_augmentation`, per column, from ``channel`` [E, 2])."""
     per_column = jax.vmap(
-        functools.partial(stale_augmentation, every_step=every_step),
+        functools.partial(stale_augmentation, side_channel=side_channel),
         in_axes=(1, 0, None), out_axes=(1, 0),
     )  # fmt: skip
     actions, channel = per_column(traj, channel, evaluation)
@@ -75,14 +84,14 @@ def stored_actions(
 
 
 def relabel(
-    traj: Transition, channel: jax.Array, evaluation: jax.Array, every_step: bool = False
+    traj: Transition, channel: jax.Array, evaluation: jax.Array, side_channel: str = "removals"
 ) -> tuple[Transition, jax.Array]:
     """The rollout ``[T, E]`` as the published code stored it for the disassembly
     learner's own update, and the side channel after it ``[E, 2]``: the published code
     wrote the augmentation into the action array that the disassembly buffer stores too,
     so that update sees the stored actions (:func:`stored_actions`), not the sampled
     ones."""
-    actions, channel = stored_actions(traj, channel, evaluation, every_step)
+    actions, channel = stored_actions(traj, channel, evaluation, side_channel)
     return dataclasses.replace(traj, action=actions), channel
 
 

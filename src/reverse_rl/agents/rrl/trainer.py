@@ -154,7 +154,7 @@ class RRLTrainer(TrainerBase):
                 )
             return batch.flatten(), used, stats
         else:
-            actions, _ = stored_actions(traj, runner.channel, evaluation, self.every_step)
+            actions, _ = stored_actions(traj, runner.channel, evaluation, self.config.side_channel)
             dis = self.learner("disassembly")
             _, last_value = forward(dis.network, runner.disassembly.params,
                                     traj.next_features[-1])  # fmt: skip
@@ -164,11 +164,6 @@ class RRLTrainer(TrainerBase):
             batch, weight = reference_batch(traj, actions, learner, params, self.assembly_env,
                                             self.env_params, key, last_value)  # fmt: skip
         return batch.flatten(), jnp.mean(weight), {}
-
-    @property
-    def every_step(self) -> bool:
-        """Whether the published side channel is sent on every step (``side_channel``)."""
-        return self.config.side_channel == "every_step"
 
     def update(self, runner: RRLRunner) -> tuple[RRLRunner, dict[str, jax.Array]]:
         """One disassembly rollout; a PPO update of disassembly; the reversal; an
@@ -207,7 +202,7 @@ class RRLTrainer(TrainerBase):
             # sampled ones: PPO's rollout and update with the relabelling between them.
             runner, traj = learner.collect(runner.disassembly, runner, env, self.env_params,
                                            rollout_key)  # fmt: skip
-            stored, channel = relabel(traj, runner.channel, removal, self.every_step)
+            stored, channel = relabel(traj, runner.channel, removal, self.config.side_channel)
             disassembly, dis_metrics = learner.learn_from(runner.disassembly, stored,
                                                           runner.window, dis_key)  # fmt: skip
             runner = dataclasses.replace(runner, channel=channel)

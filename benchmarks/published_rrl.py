@@ -44,7 +44,12 @@ by turning one off:
    stale values no more often than chance, i.e. the sampled branches (as if
    the Unity build also sent the action's own ``(target, position)`` every
    step, the call that ``RLAgent.cs`` has commented out). So
-   ``--failed-removal sampled`` is the published runs' behaviour.
+   ``--failed-removal sampled`` is the published runs' behaviour, and in the
+   10-brick runs the failed step that ends an episode carries ``(0, 0)``
+   every time (``benchmarks/published_buffers.py``): ``--failed-removal
+   sampled-reset`` also has every reset of the env write ``(0, 0)`` into the
+   side channel, which SB3's vector env does inside the step that ended the
+   episode, before the callback stores it.
 4. The assembly policy's stored values and log-probabilities come from
    ``policy_rev`` at the observation *before* the step, for an action it
    sampled itself and that is thrown away (``--assembly-logprobs pre-step``).
@@ -145,7 +150,7 @@ class Switches:
     timeouts: str = "terminal"  # detail 1 (and 6): "terminal" | "bootstrap"
     eval_env: str = "training"  # detail 2: "training" | "separate"
     augment_disassembly_buffer: bool = True  # detail 3
-    failed_removal: str = "stale"  # detail 3: "stale" | "sampled"
+    failed_removal: str = "stale"  # detail 3: "stale" | "sampled" | "sampled-reset"
     assembly_logprobs: str = "pre-step"  # detail 4: "pre-step" | "stored"
     reversal: str = "buffer"  # detail 5: "buffer" | "episode"
     assembly_last_obs: str = "reset"  # detail 6: "reset" | "terminal"
@@ -159,7 +164,7 @@ class Switches:
 CHOICES = {
     "timeouts": ("terminal", "bootstrap"),
     "eval_env": ("training", "separate"),
-    "failed_removal": ("stale", "sampled"),
+    "failed_removal": ("stale", "sampled", "sampled-reset"),
     "assembly_logprobs": ("pre-step", "stored"),
     "reversal": ("buffer", "episode"),
     "assembly_last_obs": ("reset", "terminal"),
@@ -176,12 +181,20 @@ class SideChannel(gymnasium.Wrapper):
 
     ``values`` plays the role of ``main.py``'s ``fakeactions`` dict: it starts
     at ``{"blockNr": 0, "blockPos": 0}`` and every successful removal writes the
-    removed brick's parent and position into it; nothing else touches it.
+    removed brick's parent and position into it; with ``reset_zero`` every reset
+    writes ``(0, 0)`` (``--failed-removal sampled-reset``); nothing else touches it.
     """
 
-    def __init__(self, env: gymnasium.Env, values: dict[str, int]):
+    def __init__(self, env: gymnasium.Env, values: dict[str, int], reset_zero: bool = False):
         super().__init__(env)
         self.values = values
+        self.reset_zero = reset_zero
+
+    def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
+        if self.reset_zero:
+            self.values["blockNr"] = 0
+            self.values["blockPos"] = 0
+        return self.env.reset(**kwargs)
 
     def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
         obs, reward, terminated, truncated, info = self.env.step(action)
@@ -208,7 +221,7 @@ def make_env(
     name = "BrickAssembly-v0" if direction == "assembly" else "BrickDisassembly-v0"
     env = gymnasium.make(f"reverse_rl/{name}", structure=bricks, rules="reference", mask="none")
     if side_channel is not None:
-        env = SideChannel(env, side_channel)
+        env = SideChannel(env, side_channel, switches.failed_removal == "sampled-reset")
     if switches.timeouts == "terminal":
         env = TimeoutsTerminal(env)
     return Monitor(env)
@@ -229,7 +242,11 @@ class AugmentActions(BaseCallback):
         self.failed_removal = failed_removal
 
     def _on_step(self) -> bool:
-        if self.failed_removal == "sampled" and "augmented_action" not in self.locals["infos"][0]:
+        removal = "augmented_action" in self.locals["infos"][0]
+        # SB3's vector env has already reset after a step that ended an episode, so under
+        # sampled-reset the channel holds the reset's (0, 0) there.
+        reset = self.failed_removal == "sampled-reset" and bool(self.locals["dones"][0])
+        if self.failed_removal != "stale" and not removal and not reset:
             return True
         actions = self.locals["actions"]
         actions[0][1] = self.side_channel["blockNr"]
@@ -651,7 +668,7 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
         default="stale",
         choices=CHOICES["failed_removal"],
         help="detail 3: after a failed removal, stale side channel (published)"
-        " or the sampled branches",
+        " or the sampled branches (sampled-reset: and (0, 0) where the step ends an episode)",
     )
     parser.add_argument(
         "--assembly-logprobs",

@@ -64,6 +64,24 @@ def test_augmentation_writes_stale_side_channel_after_a_failed_removal(rrl):
         assert actions.tolist() == [expected]
 
 
+def test_sampled_reset_stores_zeros_where_a_step_ends_an_episode(rrl):
+    # The 10-brick published buffers: the failed step that ends an episode carries (0, 0);
+    # every other step is as under "sampled" (the same seed samples the same actions).
+    stored = {}
+    for failed_removal in ("sampled", "sampled-reset"):
+        m, _, channel = model(rrl, rrl.Switches(failed_removal=failed_removal))
+        _, callback = m._setup_learn(64, [rrl.AugmentActions(channel, failed_removal)])
+        assert m.collect_rollouts_fw_bw(m.env, callback, m.rollout_buffer, m.rollout_buffer_bw, 64)
+        stored[failed_removal] = m.rollout_buffer.actions[:, 0].astype(int)
+        starts = m.rollout_buffer.episode_starts[:, 0] > 0
+    done = np.r_[starts[1:], False]  # the last step's done is not in the buffer
+    assert done.any(), "the rollout should cross an episode boundary"
+    differs = np.any(stored["sampled"] != stored["sampled-reset"], axis=1)
+    assert not differs[~done].any()
+    np.testing.assert_array_equal(stored["sampled-reset"][done, 1:], 0)
+    assert differs[done].any(), "the sampled branches should not all be (0, 0) already"
+
+
 def test_second_buffer_is_the_flipped_augmented_rollout(rrl):
     m, _, channel = model(rrl)
     _, callback = m._setup_learn(64, [rrl.AugmentActions(channel)])

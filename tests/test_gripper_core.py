@@ -532,6 +532,34 @@ def test_shaping_is_off_by_default_and_potential_based(direction):
     assert np.abs(extra).max() > 0.01
     held = np.array([int(s.held) >= 0 for s in shaped.states])
     assert np.ptp(np.array(phis)[held]) > 0 and np.ptp(np.array(phis)[~held]) > 0
+    # The finished task has Phi = 0 (stopping short never pays), and no grasp or release
+    # of the solution (each finishes a leg) lowers Phi.
+    assert shaped.terminated[-1] and phis[-1] == pytest.approx(0.0, abs=1e-6)
+    events = np.flatnonzero(np.diff(held.astype(int)) != 0)
+    assert len(events) == 2 * 4 and (np.diff(phis)[events] >= -1e-6).all()
+
+
+@pytest.mark.parametrize("direction", ["disassembly", "assembly"])
+def test_a_drop_costs_what_the_carry_gained(direction):
+    """Opening the fingers where the brick does not belong (in the air left of the
+    structure, where it falls loose to the table) takes back what the carry had gained."""
+    from reverse_rl.gripper import potentials
+
+    episode = disassemble if direction == "disassembly" else assemble
+    env, _ = world(direction)
+    params = G.make_params(PRESET, reach_shaping=0.0, carry_shaping=1.0)
+    states = episode(params=params).states
+    grasped = next(s for s in states if int(s.held) >= 0)
+    away = dataclasses.replace(grasped, gripper=jnp.array([-3.7, 4.0]))
+    away = dataclasses.replace(away, x=away.x.at[grasped.held].set(-3.7 - 2.0),
+                               z=away.z.at[grasped.held].set(3.0))  # fmt: skip
+    dropped, _ = stepper(direction)(away, jnp.array([0.0, 0.0, -1.0]), params)
+    assert int(dropped.status[grasped.held]) == LOOSE
+    phi = jax.jit(env.potential)
+    bound = float(potentials.leg_bound(params))
+    # Four legs to carry again, none under way; the carry had made up some of one.
+    assert float(phi(dropped, params)) == pytest.approx(-4 * bound / SCALE, abs=1e-5)
+    assert float(phi(away, params)) > float(phi(dropped, params)) + 0.5
 
 
 def test_the_observation_layout():

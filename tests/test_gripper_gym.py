@@ -131,11 +131,13 @@ def test_make_takes_the_core_keywords():
     assert int(params.max_steps) == 7 and int(params.n_bricks) == 5
     obs, _ = env.reset(seed=3)
     # The tip starts in the tray zone, right of everything: a full step left moves it
-    # by max_move; the reach shaping pays (or charges) for its distance to the tray zone.
+    # by max_move; the reach shaping pays (or charges) for its distance to the middle of
+    # the tray zone.
     moved, reward, terminated, truncated, info = env.step(np.array([-1.0, 0.0, -1.0]))
     assert moved[0] == pytest.approx(obs[0] - 0.25 / SCALE, abs=1e-6)
     assert info == {"task_reward": 0.0, "effective": True}
-    assert reward == pytest.approx(-(max(moved[5], 0.0) - max(obs[5], 0.0)), abs=1e-6)
+    middle = (float(params.tray_x0) + float(params.x_hi)) / 2 / SCALE
+    assert reward == pytest.approx(-(abs(middle - moved[0]) - abs(middle - obs[0])), abs=1e-6)
     env.step(np.array([-1.0, 0.0, -1.0]))
     _, reward, *_ = env.step(np.array([-1.0, 0.0, -1.0]))  # now out of the tray zone
     assert reward == pytest.approx(-0.25 / SCALE, abs=1e-6)
@@ -148,7 +150,7 @@ def test_make_takes_the_core_keywords():
 
 def test_default_max_steps_and_padding():
     env = gym.make(IDS["disassembly"], structure="5", max_bricks=7)
-    assert int(env.unwrapped.params.max_steps) == 60 * 4
+    assert int(env.unwrapped.params.max_steps) == 100 * 4
     assert env.observation_space.shape == (feature_size(7),)
     obs, _ = env.reset(seed=0)
     padding = obs[GLOBAL_FEATURES:].reshape(7, 10)[5:]

@@ -294,7 +294,7 @@ def test_sac_learns_to_reach_the_brick_in_the_gripper_world() -> None:
     # distance to the brick it can grasp): the greedy policy learns to bring the tip there
     # (at 6k steps one of two seeds did). The tasks themselves (the brick into the tray,
     # onto its slot) were not learned in 30k to 40k steps (docs/sac.md).
-    from reverse_rl.gripper.core import graspable_distance
+    from reverse_rl.gripper import physics, potentials
 
     env, params = gripper.make("disassembly", TWO_BRICKS, reach_shaping=1.0)
     cfg = SACConfig(total_timesteps=REACH_STEPS, eval_freq=REACH_STEPS, hidden=(64, 64),
@@ -316,7 +316,7 @@ def test_sac_learns_to_reach_the_brick_in_the_gripper_world() -> None:
             return (state, ts.observation), None
 
         (state, _), _ = jax.lax.scan(step, (state, ts.observation), None, length=40)
-        return graspable_distance(state, params)
+        return potentials.grasp_distance(state, physics.solid(state.status))
 
     starts = jax.random.split(jax.random.key(7), 32)
     measure = jax.jit(jax.vmap(distance, in_axes=(None, 0)))

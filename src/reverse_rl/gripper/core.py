@@ -15,7 +15,7 @@ import jax
 import jax.numpy as jnp
 
 from reverse_rl.env.types import Array, Observation, TimeStep
-from reverse_rl.gripper import physics
+from reverse_rl.gripper import physics, potentials
 from reverse_rl.gripper import types as T
 from reverse_rl.gripper.types import GripperParams, GripperState
 from reverse_rl.rulesets import RuleSet
@@ -227,22 +227,6 @@ def uniform(key: Array, lo: Array, hi: Array) -> Array:
     return jax.random.uniform(key, (2,), minval=lo, maxval=hi, dtype=jnp.float32)
 
 
-def graspable_distance(state: GripperState, params: GripperParams) -> Array:
-    """float32 []: from the tip to the grasp point of the nearest placed non-base brick
-    with a free top; 0 when there is none."""
-    ids = jnp.arange(state.x.shape[0])
-    ready = physics.free_tops(state) & (state.status == T.PLACED) & (ids > 0)
-    gx, gz = state.gripper[0], state.gripper[1]
-    dist = jnp.where(ready, jnp.hypot(state.x + physics.HALF - gx, state.z + 1.0 - gz), jnp.inf)
-    nearest = physics.min_of(physics.unroll(dist))
-    return jnp.where(jnp.isfinite(nearest), nearest, 0.0)
-
-
-def held_position(state: GripperState) -> tuple[Array, Array]:
-    """``(x, z)`` of a brick held by the gripper as it is now."""
-    return state.gripper[0] - physics.HALF, state.gripper[1] - 1.0
-
-
 class GripperDisassemblyEnv(GripperEnv):
     """Take the built structure apart into the tray: ``reward`` per brick put in the tray
     (and as much taken off per brick taken out); done when all are in it."""
@@ -260,15 +244,8 @@ class GripperDisassemblyEnv(GripperEnv):
         return physics.in_tray(state)
 
     def potential(self, state: GripperState, params: GripperParams) -> Array:
-        """Empty: ``-reach_shaping`` times the distance to the nearest brick that can be
-        taken (over ``SCALE``); holding: ``carry_shaping`` times how far (0..2 layers,
-        over 2) the held brick's bottom is above the highest placed top."""
-        holding = state.held >= 0
-        reach = -params.reach_shaping * graspable_distance(state, params) / T.SCALE
-        placed = state.status == T.PLACED
-        tops = physics.max_of(physics.unroll(jnp.where(placed, state.z + 1.0, 0.0)))
-        lift = jnp.clip(held_position(state)[1] - tops, 0.0, 2.0) / 2.0
-        return jnp.where(holding, params.carry_shaping * lift, reach).astype(jnp.float32)
+        """:func:`reverse_rl.gripper.potentials.disassembly`."""
+        return potentials.disassembly(state, params)
 
 
 class GripperAssemblyEnv(GripperEnv):
@@ -300,14 +277,5 @@ class GripperAssemblyEnv(GripperEnv):
         return physics.fold(jnp.add, physics.unroll(filled))
 
     def potential(self, state: GripperState, params: GripperParams) -> Array:
-        """Empty: ``-reach_shaping`` times the distance from the tip to the tray zone;
-        holding: ``-carry_shaping`` times the distance from the held brick to the nearest
-        open goal slot (0 when none is open); both over ``SCALE``."""
-        holding = state.held >= 0
-        reach = -params.reach_shaping * jnp.maximum(params.tray_x0 - state.gripper[0], 0.0)
-        bx, bz = held_position(state)
-        open_slot = params.goal_valid & ~physics.filled_slots(state, params)
-        dist = jnp.where(open_slot, jnp.hypot(params.goal_x - bx, params.goal_z - bz), jnp.inf)
-        nearest = physics.min_of(physics.unroll(dist))
-        carry = -params.carry_shaping * jnp.where(jnp.isfinite(nearest), nearest, 0.0)
-        return (jnp.where(holding, carry, reach) / T.SCALE).astype(jnp.float32)
+        """:func:`reverse_rl.gripper.potentials.assembly`."""
+        return potentials.assembly(state, params)

@@ -15,8 +15,8 @@ from reverse_rl.geometry import BRICK_WIDTH
 
 __all__ = [
     "ABSENT", "ACTION_SIZE", "BRICK_WIDTH", "FEATURES_PER_BRICK", "GLOBAL_FEATURES", "HELD",
-    "LOOSE", "PLACED", "SCALE", "TRAY", "GripperParams", "GripperState", "default_max_steps",
-    "feature_size",
+    "LOOSE", "PLACED", "SCALE", "STEPS_PER_BRICK", "TRAY", "GripperParams", "GripperState",
+    "default_max_steps", "feature_size",
 ]  # fmt: skip
 
 ABSENT = 0
@@ -45,9 +45,16 @@ def feature_size(max_bricks: int) -> int:
     return GLOBAL_FEATURES + FEATURES_PER_BRICK * max_bricks
 
 
+STEPS_PER_BRICK = 100
+"""The default episode limit per brick to move. A scripted solution at full speed along
+straight lines takes 49 to 55 per brick of the 5-brick preset; a learned policy wanders
+and corrects, and at 60 per brick the limit, not the task, ended its episodes."""
+
+
 def default_max_steps(n_bricks: int) -> int:
-    """The gripper world's episode limit: 60 steps per brick to move (the base stays)."""
-    return 60 * (n_bricks - 1)
+    """The gripper world's episode limit: :data:`STEPS_PER_BRICK` per brick to move (the
+    base stays)."""
+    return STEPS_PER_BRICK * (n_bricks - 1)
 
 
 @struct.dataclass

@@ -78,3 +78,21 @@ def test_a_greedy_episode_is_frozen_after_its_end():
     assert not bool(success)
     np.testing.assert_array_equal(steps.truncated, np.arange(9) == 5)
     assert not np.asarray(steps.effective).any() and not np.asarray(steps.terminated).any()
+
+
+@pytest.mark.slow  # a brick-world program compiles: 45 s on the loaded 2-core machine
+def test_the_derived_plan_of_the_brick_world_is_still_its_own_planner_s():
+    """``plan`` dispatches on the world: a brick-world program's plan is the brick
+    world's (placements: int32 effects), evaluated on the run's episodes per seed."""
+    from reverse_rl.experiments import driver
+    from reverse_rl.experiments.factory import build_trainer
+    from reverse_rl.experiments.resolve import study_config
+    from reverse_rl.studies.derived import DERIVED
+    from reverse_rl.studies.job import smoke
+
+    config = smoke(study_config("5", "rrl", "fast", (100, 200), rules="physical"))
+    batched, runner = driver.start_runs([build_trainer(config)], (100, 200))
+    found, stats = DERIVED["plan"](batched, runner, (100, 200), 1)
+    assert found["plan/found"].shape == (2, 1)
+    assert config.ppo is not None and stats.success.shape == (2, config.ppo.eval_episodes)
+    assert np.asarray(stats.last_effect).dtype == np.int32

@@ -26,6 +26,10 @@ def study_of(cfg: ReproduceConfig) -> Any:
         policy = None if cfg.policy is None else Path(cfg.policy)
         return Scaling(cfg.preset, seed_values(cfg.seeds or SEEDS), smoke=cfg.smoke,
                        policy=policy)  # fmt: skip
+    if cfg.what == "motion":
+        from reverse_rl.studies.motion import Motion
+
+        return Motion(cfg.preset, seed_values(cfg.seeds or 8), cfg.smoke)
     from reverse_rl.studies.table1 import Table1
 
     return Table1(cfg.preset, seed_values(cfg.seeds or 8), cfg.smoke, cfg.what)

@@ -15,7 +15,7 @@ from typing import Any
 
 from reverse_rl.experiments.config import TrainConfig, computed
 
-__all__ = ["Job", "fingerprint", "program_key", "settings", "smoke"]
+__all__ = ["SMOKE_PPO", "SMOKE_SAC", "Job", "fingerprint", "program_key", "settings", "smoke"]
 
 TRACED_WORLD = ("structure", "max_steps", "slip", "drag", "reach_shaping", "carry_shaping")
 """World fields that are numbers of the environment's parameters, traced in the program:
@@ -102,14 +102,31 @@ SMOKE_PPO: dict[str, Any] = {
 rollouts): it exercises the pipeline, its numbers mean nothing."""
 
 
+SMOKE_SAC: dict[str, Any] = {
+    "eval_freq": 32,
+    "eval_episodes": 2,
+    "learning_starts": 16,
+    "batch_size": 32,
+}
+"""What a smoke run's SAC config is shrunk to (besides at most 2 environments, two
+updates and a buffer that holds them)."""
+
+
 def smoke(config: TrainConfig) -> TrainConfig:
     """``config`` with tiny budgets (:data:`SMOKE_PPO`, at most 2 environments, two
-    rollouts; a fine-tuning phase of one rollout); still valid, since every shrunk value
-    divides the next."""
-    assert config.ppo is not None  # resolved
+    rollouts; a fine-tuning phase of one rollout; a SAC learner, alone or Reverse RL's
+    assembly learner, :data:`SMOKE_SAC` and two updates' steps); still valid, since every
+    shrunk value divides the next."""
+    sac = config.sac
+    if sac is not None:
+        sac = dataclasses.replace(sac, num_envs=min(sac.num_envs, 2), **SMOKE_SAC)
+        steps = 2 * sac.steps_per_update
+        sac = dataclasses.replace(sac, total_timesteps=steps, buffer_size=steps)
+    if config.ppo is None:  # SAC alone
+        return dataclasses.replace(config, sac=sac)
     envs = min(config.ppo.num_envs, 2)
     ppo = dataclasses.replace(config.ppo, num_envs=envs, total_timesteps=64 * envs, **SMOKE_PPO)
     rrl = config.rrl
     if rrl is not None and rrl.finetune:
         rrl = dataclasses.replace(rrl, finetune=64)
-    return dataclasses.replace(config, ppo=ppo, rrl=rrl)
+    return dataclasses.replace(config, ppo=ppo, rrl=rrl, sac=sac)

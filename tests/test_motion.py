@@ -1,0 +1,143 @@
+"""``rrl reproduce motion``: every method on every structure of the gripper world, the
+table (with the reward each learner saw) and the figure."""
+
+from __future__ import annotations
+
+import csv
+import time
+
+import numpy as np
+import pytest
+
+from reverse_rl.cli import main
+from reverse_rl.evaluation import EpisodeStats
+from reverse_rl.structures import load
+from reverse_rl.studies.execute import group_jobs
+from reverse_rl.studies.motion import (
+    PPO_BUDGETS,
+    SAC_BUDGETS,
+    SIZES,
+    SMOKE_PAD,
+    Motion,
+    methods,
+)
+from reverse_rl.studies.motion_report import COLUMNS
+from reverse_rl.studies.store import write_job
+
+
+def test_the_study_is_every_method_on_every_structure(tmp_path):
+    study = Motion("fast", (100, 200))
+    jobs = study.jobs(tmp_path)
+    trained = [m for m in methods() if m.derived_from is None]
+    assert len(jobs) == len(trained) * len(SIZES)
+    # The random structures are fixed, physical, and the 3-brick one is a stack.
+    two, three = (load(str(tmp_path / "structures" / f"random-{n}-1.json")) for n in (2, 3))
+    assert (two.n_bricks, three.n_bricks) == (2, 3)
+    assert three.parent == (-1, 0, 1)
+    by = {j.name: j.config for j in jobs}
+    for n in (2, 3, 5):
+        ppo, sac, rrl, bc = (by[f"{m}-{n}"] for m in ("ppo", "sac", "rrl", "bc"))
+        assert ppo.ppo is not None and ppo.ppo.total_timesteps == PPO_BUDGETS[n]
+        assert sac.sac is not None and sac.sac.total_timesteps == SAC_BUDGETS[n]
+        assert sac.sac.buffer_size == SAC_BUDGETS[n] and sac.sac.eval_episodes == 20
+        assert rrl.ppo is not None and rrl.ppo.total_timesteps == PPO_BUDGETS[n]
+        assert rrl.rrl is not None and bc.rrl is not None
+        assert (rrl.rrl.assembly_update, bc.rrl.assembly_update) == ("awr", "bc")
+        assert {c.world.kind for c in (ppo, sac, rrl, bc)} == {"gripper"}
+        # Sparse: no shaping; shaped and Reverse RL's disassembly world: both terms.
+        for name, weight in (("ppo", 0), ("sac", 0), ("ppo-shaped", 1), ("sac-shaped", 1),
+                             ("rrl", 1), ("bc", 1)):  # fmt: skip
+            world = by[f"{name}-{n}"].world
+            assert (world.reach_shaping, world.carry_shaping) == (weight, weight)
+    # Only rrl's programs derive the inverted plan.
+    assert {j.name for j in jobs if j.derived} == {f"rrl-{s.bricks}" for s in SIZES}
+    # Shaping is a traced number: a learner's sparse and shaped jobs share a program.
+    learners = {(m.algo, m.rrl) for m in trained}
+    assert len(group_jobs(jobs)) == len(learners) * len(SIZES)
+
+
+def test_rrl_sac_is_listed_only_where_reverse_rl_has_the_sac_update(monkeypatch):
+    from reverse_rl.agents import config
+
+    monkeypatch.setattr(config, "ASSEMBLY_UPDATES", ("ppo", "awr", "bc"))
+    names = [m.name for m in methods()]
+    assert "rrl-sac" not in names and names.index("sac") < names.index("ppo-shaped")
+    monkeypatch.setattr(config, "ASSEMBLY_UPDATES", ("ppo", "awr", "bc", "sac"))
+    assert "rrl-sac" in [m.name for m in methods()]
+
+
+def test_bad_input_is_one_line_and_exit_2(capsys):
+    assert main(["reproduce", "motion", "--seeds", "0", "--smoke"]) == 2
+    assert (
+        capsys.readouterr().err.strip() == "rrl reproduce: error: --seeds must be at least 1, got 0"
+    )
+
+
+def check_report(out, seeds):
+    """The table's columns, one row per method and size (sparse-reward rows first, every
+    row naming what each learner was paid), the Markdown table and the figure."""
+    with (out / "motion.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert tuple(rows[0]) == COLUMNS
+    names = [m.name for m in methods()]
+    assert [(r["method"], int(r["bricks"])) for r in rows] == [
+        (m, s.bricks) for m in names for s in SIZES
+    ]
+    rewards = [r["reward"] for r in rows]
+    assert rewards[: 2 * len(SIZES)] == ["sparse"] * (2 * len(SIZES))
+    assert all(r != "sparse" for r in rewards[2 * len(SIZES) :])
+    for r in rows:
+        assert 0.0 <= float(r["success_mean"]) <= 1.0 and r["seeds"] == str(seeds)
+        assert int(r["env_steps"]) > 0 and r["preset"] == "fast"
+        reversed_data = r["method"] in ("rrl", "bc", "rrl-sac")
+        assert (r["kept_fraction"] != "") == reversed_data
+        if reversed_data:
+            assert 0.0 <= float(r["kept_fraction"]) <= 1.0
+            assert "assembly: sparse (reversed task reward)" in r["reward"]
+        assert (r["steps_to_first_success"] == "") or r["method"] != "plan"
+    assert (out / "motion.png").stat().st_size > 0
+    assert (out / "motion.md").read_text().count("\n") == len(rows) + 2
+    return rows
+
+
+def test_the_report_from_finished_folders(tmp_path):
+    """Folders written as a program writes them (numbers made up): every seed succeeds
+    from the second evaluation on, Reverse RL keeps half its steps."""
+    study = Motion("fast", (100, 200))
+    jobs = study.jobs(tmp_path)
+    times = {"wall": 1.0}
+    for job in jobs:
+        steps = np.tile([1000.0, 2000.0, 3000.0], (2, 1))
+        metrics = {"charts/global_step": steps,
+                   "assembly/eval/success_rate": np.tile([0.0, 1.0, 1.0], (2, 1))}  # fmt: skip
+        if job.config.rrl is not None:
+            metrics["reversal/kept_fraction"] = np.full((2, 3), 0.5)
+        ones = np.ones((2, 4))
+        stats = EpisodeStats(ones * 0.5, ones.astype(int), ones > 0, np.zeros((2, 4, 3)))
+        write_job(job, tmp_path, metrics, {"assembly": stats}, times)
+        for what in job.derived:
+            write_job(job, tmp_path, {"plan/found": np.ones((2, 1))}, {"assembly": stats},
+                      times, name=job.derived_name(what))  # fmt: skip
+    study.report(jobs, tmp_path, {}, lambda _: None)
+    rows = check_report(tmp_path, 2)
+    for r in rows:
+        assert float(r["success_mean"]) == 1.0 and float(r["return_mean"]) == 0.5
+        assert int(r["env_steps"]) == 3000
+        if r["method"] != "plan":
+            assert float(r["steps_to_first_success"]) == 2000.0
+    assert {r["kept_fraction"] for r in rows if r["method"] in ("rrl", "bc")} == {"0.5"}
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(3600)  # four or five programs compile: minutes on a loaded 2-core machine
+def test_smoke_study_writes_the_table_and_the_figure(tmp_path, capsys):
+    out = tmp_path / "motion"
+    start = time.perf_counter()
+    args = ["reproduce", "motion", "--smoke", "--seeds", "1", "--out", str(out), "--no-cache",
+            "--workers", "2", "--no-progress"]  # fmt: skip
+    assert main(args) == 0
+    seconds = time.perf_counter() - start
+    check_report(out, 1)
+    assert (out / "runs" / "plan-3" / "summary.json").is_file()
+    with capsys.disabled():
+        print(f"smoke study: {seconds:.1f} s, every size padded to {SMOKE_PAD} bricks")

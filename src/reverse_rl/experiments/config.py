@@ -46,7 +46,7 @@ Algo = Literal["ppo", "rrl", "sac"]
 Direction = Literal["assembly", "disassembly"]
 Preset = Literal["paper", "fast"]
 """The names of :data:`reverse_rl.experiments.presets.PRESETS`."""
-Target = Literal["all", "table1", "figure3", "updates", "irreversible", "scaling"]
+Target = Literal["all", "table1", "figure3", "updates", "irreversible", "scaling", "motion"]
 """The studies of ``rrl reproduce`` (:data:`reverse_rl.studies.STUDIES`)."""
 # tests/test_config.py checks that these are exactly the names that the environment, the
 # presets and the studies accept.
@@ -234,7 +234,9 @@ class ReproduceConfig:
     what: Positional[Target] = "all"
     """all (Table 1 and figures), table1, figure3, updates (RRL with ppo, awr and bc),
     irreversible (10 bricks with slips and drag: every method, irreversible.csv and .png),
-    or scaling (RRL on random structures of 5 to 100 bricks: steps and time against size)."""
+    scaling (RRL on random structures of 5 to 100 bricks: steps and time against size), or
+    motion (the gripper world, 2, 3 and 5 bricks: PPO, SAC, RRL, BC and the inverted plan,
+    motion.csv and .png)."""
     preset: Preset = "fast"
     """fast: our quick setup; paper: the paper's exact setup."""
     seeds: int | None = None

@@ -30,6 +30,7 @@ from reverse_rl.experiments.resolve import study_config
 from reverse_rl.io import atomic_write_text
 from reverse_rl.studies.job import Job, smoke
 from reverse_rl.studies.store import folder, read_csv, read_metrics
+from reverse_rl.studies.tables import write_rows
 from reverse_rl.world import Rules
 
 SLIPS = (0.0, 0.05, 0.1, 0.2, 0.3)
@@ -180,26 +181,11 @@ def cell_row(method: str, slip: float, drag: float, job: Job, out: Path) -> dict
     return row
 
 
-def _cell_text(value: Any) -> str:
-    if isinstance(value, float):
-        return "" if np.isnan(value) else f"{value:.4g}"
-    return str(value)
-
-
 def write_table(rows: Sequence[dict[str, Any]], out: Path) -> tuple[Path, Path]:
     """``irreversible.csv`` and ``irreversible.md`` in ``out``."""
-    from reverse_rl.experiments.logging import csv_text
-
-    csv_path, md_path = out / "irreversible.csv", out / "irreversible.md"
-    atomic_write_text(csv_path, csv_text(COLUMNS, [[_cell_text(r[c]) for c in COLUMNS]
-                                                   for r in rows]))  # fmt: skip
     shown = ("method", "update", "slip", "drag", "env_steps", "success_mean", "success_std",
              "seeds_solved", "return_mean", "steps_to_first_success", "steps_to_best")  # fmt: skip
-    lines = ["| " + " | ".join(shown) + " |", "|" + "---|" * len(shown)]
-    for r in rows:
-        lines.append("| " + " | ".join(_cell_text(r[c]) for c in shown) + " |")
-    atomic_write_text(md_path, "\n".join(lines) + "\n")
-    return csv_path, md_path
+    return write_rows(rows, out, "irreversible", COLUMNS, shown)
 
 
 def figure(rows: Sequence[dict[str, Any]], out: Path) -> Path:

@@ -10,10 +10,11 @@ from typing import Any
 
 import numpy as np
 
-from reverse_rl.io import atomic_write_bytes, atomic_write_text
+from reverse_rl.io import atomic_write_bytes
 from reverse_rl.studies.job import Job
 from reverse_rl.studies.motion import Method, Size, job_name
 from reverse_rl.studies.store import folder, read_csv, read_metrics
+from reverse_rl.studies.tables import write_rows
 
 __all__ = ["COLUMNS", "figure", "learner_columns", "row", "rows_of", "write_table"]
 
@@ -94,24 +95,11 @@ def rows_of(
     return rows
 
 
-def _text(value: Any) -> str:
-    if isinstance(value, float):
-        return "" if np.isnan(value) else f"{value:.4g}"
-    return str(value)
-
-
 def write_table(rows: Sequence[dict[str, Any]], out: Path) -> tuple[Path, Path]:
     """``motion.csv`` (:data:`COLUMNS`) and ``motion.md`` in ``out``."""
-    from reverse_rl.experiments.logging import csv_text
-
-    csv_path, md_path = out / "motion.csv", out / "motion.md"
-    atomic_write_text(csv_path, csv_text(COLUMNS, [[_text(r[c]) for c in COLUMNS] for r in rows]))
     shown = ("method", "reward", "update", "bricks", "env_steps", "success_mean",
              "success_std", "return_mean", "steps_to_first_success", "kept_fraction")  # fmt: skip
-    lines = ["| " + " | ".join(shown) + " |", "|" + "---|" * len(shown)]
-    lines += ["| " + " | ".join(_text(r[c]) for c in shown) + " |" for r in rows]
-    atomic_write_text(md_path, "\n".join(lines) + "\n")
-    return csv_path, md_path
+    return write_rows(rows, out, "motion", COLUMNS, shown)
 
 
 def figure(rows: Sequence[dict[str, Any]], sizes: Sequence[Size], out: Path) -> Path:

@@ -6,6 +6,7 @@ Each job is labelled by its study (:mod:`reverse_rl.studies.table1`) with its
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -159,3 +160,25 @@ def write_table1(rows: Sequence[dict[str, Any]], out: Path, meta: dict[str, Any]
     atomic_write_text(out / "table1.csv", csv_text(TABLE1_COLUMNS, csv_rows))
     atomic_write_text(out / "table1.md", markdown_table(rows))
     atomic_write_text(out / "table1.json", json.dumps({**meta, "rows": list(rows)}, indent=1))
+
+
+def cell_text(value: Any) -> str:
+    """A table cell: a float to 4 significant digits (NaN: empty), anything else as text."""
+    if isinstance(value, float):
+        return "" if math.isnan(value) else f"{value:.4g}"
+    return str(value)
+
+
+def write_rows(
+    rows: Sequence[dict[str, Any]], out: Path, stem: str, columns: Sequence[str],
+    shown: Sequence[str],
+) -> tuple[Path, Path]:  # fmt: skip
+    """``STEM.csv`` (every one of ``columns``) and ``STEM.md`` (the ``shown`` ones) of a
+    study's ``rows`` in ``out``."""
+    csv_path, md_path = out / f"{stem}.csv", out / f"{stem}.md"
+    atomic_write_text(csv_path, csv_text(columns, [[cell_text(r[c]) for c in columns]
+                                                   for r in rows]))  # fmt: skip
+    lines = ["| " + " | ".join(shown) + " |", "|" + "---|" * len(shown)]
+    lines += ["| " + " | ".join(cell_text(r[c]) for c in shown) + " |" for r in rows]
+    atomic_write_text(md_path, "\n".join(lines) + "\n")
+    return csv_path, md_path

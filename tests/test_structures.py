@@ -403,6 +403,31 @@ def _run(args: list[str], env: dict[str, str], cwd: Path) -> subprocess.Complete
     return subprocess.run(args, env=env, cwd=cwd, capture_output=True, text=True, timeout=120)
 
 
+IN_ONE_PROCESS = """
+import contextlib, io, json, sys
+from reverse_rl.cli import main
+results = []
+for args in json.loads(sys.argv[1]):
+    err, out = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(out):
+        try:
+            code = main(args)
+        except SystemExit as exc:
+            code = exc.code
+    results.append([code, err.getvalue(), out.getvalue()])
+print(json.dumps(results))
+"""
+"""Runs ``rrl`` on each command line of ``argv[1]`` (JSON) in one interpreter and prints
+each one's exit code, stderr and stdout: one start of Python for many command lines (a
+start here costs seconds). A JAX import by any of them still ends the process (the poison)."""
+
+
+def _run_each(argvs: list[list[str]], env: dict[str, str], cwd: Path) -> list[list]:
+    result = _run([sys.executable, "-c", IN_ONE_PROCESS, json.dumps(argvs)], env, cwd)
+    assert result.returncode == 0, result.stderr[-3000:]
+    return json.loads(result.stdout.splitlines()[-1])
+
+
 def test_poison_catches_a_jax_import(tmp_path):
     args = [sys.executable, "-c", "import reverse_rl.env"]
     result = _run(args, _poisoned_env(tmp_path), tmp_path)
@@ -423,20 +448,19 @@ def test_cli_refuses_bad_files_in_one_line_without_jax(tmp_path):
     env = _poisoned_env(tmp_path)
     for name, text in CLI_BAD_FILES.items():
         (tmp_path / name).write_text(text)
-    runs = [[sys.executable, "-m", "reverse_rl.cli", "render", name] for name in CLI_BAD_FILES]
+    runs = [["render", name] for name in CLI_BAD_FILES]
     runs += [
-        [sys.executable, "-m", "reverse_rl.cli", "render", "missing.json", "-o", "x.png"],
-        [sys.executable, "-m", "reverse_rl.cli", "play", "cycle.json", "-o", "x.gif"],
-        [sys.executable, "-m", "reverse_rl.cli", "play", "5", "--direction", "sideways"],
-        [sys.executable, "-m", "reverse_rl.cli", "structure", "orphan.json"],
-        [sys.executable, "-m", "reverse_rl.cli", "render", "5", "--rules", "loose"],
+        ["render", "missing.json", "-o", "x.png"],
+        ["play", "cycle.json", "-o", "x.gif"],
+        ["play", "5", "--direction", "sideways"],
+        ["structure", "orphan.json"],
+        ["render", "5", "--rules", "loose"],
     ]
-    for args in runs:
-        result = _run(args, env, tmp_path)
-        lines = result.stderr.splitlines()
-        assert result.returncode == 2, (args, result.stderr)
-        assert len(lines) == 1 and lines[0].startswith("rrl "), (args, result.stderr)
-        assert result.stdout == ""
+    for args, (code, stderr, stdout) in zip(runs, _run_each(runs, env, tmp_path), strict=True):
+        lines = stderr.splitlines()
+        assert code == 2, (args, stderr)
+        assert len(lines) == 1 and lines[0].startswith("rrl "), (args, stderr)
+        assert stdout == ""
     assert list(tmp_path.glob("x.*")) == []
 
 
@@ -455,12 +479,13 @@ USAGE_FAULTS = [
 
 def test_cli_refuses_bad_arguments_in_one_line_without_jax(tmp_path):
     env = _poisoned_env(tmp_path)
-    entry = "import sys; from reverse_rl.cli import main; sys.exit(main())"
-    for args, fault in USAGE_FAULTS:
-        result = _run([sys.executable, "-c", entry, *args], env, tmp_path)
-        lines = result.stderr.splitlines()
-        assert result.returncode == 2, (args, result.stderr)
-        assert len(lines) == 1 and fault in lines[0], (args, result.stderr)
+    argvs = [args for args, _ in USAGE_FAULTS]
+    for (args, fault), (code, stderr, _) in zip(
+        USAGE_FAULTS, _run_each(argvs, env, tmp_path), strict=True
+    ):
+        lines = stderr.splitlines()
+        assert code == 2, (args, stderr)
+        assert len(lines) == 1 and fault in lines[0], (args, stderr)
     assert list(tmp_path.glob("x.*")) == []
 
 

@@ -4,16 +4,22 @@ Both learners get the same task (reference rules, no mask, the paper's budgets)
 and the same hyper-parameters (SB3's PPO defaults, which the ``paper`` preset
 copies). For each seed the script records the wall time and the final
 deterministic evaluation (10 episodes), then reports the wall-time ratio for
-all seeds and both learners' outcomes per seed.
+all seeds and both learners' outcomes per seed. A third peer,
+``benchmarks/purejaxrl_ppo.py`` (a one-file PureJaxRL-style PPO with SB3's defaults
+on our functional core), learns the same task on the same budget.
 
-SB3 runs one seed per process (one core each, ``torch`` on one thread); ours
-runs every seed in one vmapped program on one core, with its compilation timed
-apart from its run. ``--many K`` also trains K seeds of ours in one program, for
-the ratio per seed-run (SB3's mean seconds per seed over ours' seconds per seed at
-K seeds). Every pool spawns its workers. Per-seed SB3 results are written as they
-finish, so an interrupted run resumes where it stopped::
+Each peer runs alone: one process at a time, a fresh spawned interpreter pinned to
+one core, with nothing else of this script running beside it (a second process on the
+other core would share the memory bus and the caches). In it ``torch`` runs on one
+thread and XLA on one thread (its Eigen pool off, the core's affinity set before JAX
+starts). SB3 runs one seed per process, the seeds one after another; ours and the
+PureJaxRL peer run every seed in one vmapped program, with compilation timed apart
+from the run. ``--many K`` also trains K seeds of ours in one program, for the ratio
+per seed-run (SB3's mean seconds per seed over ours' seconds per seed at K seeds).
+Per-seed SB3 results are written as they finish, so an interrupted run resumes where
+it stopped::
 
-    python benchmarks/sb3_compare.py --bricks 5 --steps 100000 --seeds 8 --many 64 --workers 2
+    python benchmarks/sb3_compare.py --bricks 5 --steps 100000 --seeds 8 --many 64
 """
 
 from __future__ import annotations
@@ -24,6 +30,7 @@ import multiprocessing
 import os
 import sys
 import time
+from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
@@ -36,16 +43,40 @@ SPAWN = multiprocessing.get_context("spawn")
 forever in XLA compilation."""
 
 
-def _pin(core: int | None) -> None:
+CORE = 0
+"""The one core every peer runs on, in turn."""
+SINGLE_THREADED = "--xla_cpu_multi_thread_eigen=false"
+"""XLA's CPU client on one thread (its thread pool follows the pinned affinity)."""
+
+
+def _alone(core: int | None) -> None:
+    """Pin this fresh process to one core and keep every library on one thread: called
+    before torch or JAX starts, which size their thread pools when they start."""
     if core is not None and hasattr(os, "sched_setaffinity"):
         cores = sorted(os.sched_getaffinity(0))
         os.sched_setaffinity(0, {cores[core % len(cores)]})
+    for name in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+        os.environ[name] = "1"
+    if SINGLE_THREADED not in os.environ.get("XLA_FLAGS", ""):
+        os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {SINGLE_THREADED}".strip()
 
 
-def run_sb3(bricks: str, steps: int, seed: int, core: int | None, n_steps: int = 2048
-            ) -> dict[str, Any]:  # fmt: skip
+def alone(fn: Callable[..., Any], *args: Any) -> Any:
+    """``fn(*args)`` in a fresh spawned interpreter made :func:`_alone` on :data:`CORE`,
+    the only one this script runs: nothing compiled or warmed by one peer helps the next."""
+    with ProcessPoolExecutor(max_workers=1, mp_context=SPAWN, initializer=_alone,
+                             initargs=(CORE,)) as pool:  # fmt: skip
+        return pool.submit(fn, *args).result()
+
+
+def _seen() -> list[Any]:
+    """What a process made :func:`_alone` sees: its cores, OpenMP's threads, XLA's flags."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None
+    return [cores, os.environ.get("OMP_NUM_THREADS"), os.environ.get("XLA_FLAGS", "")]
+
+
+def run_sb3(bricks: str, steps: int, seed: int, n_steps: int = 2048) -> dict[str, Any]:
     """One SB3 PPO run (defaults = the paper's) and its final deterministic evaluation."""
-    _pin(core)
     import gymnasium as gym
     import torch
     from stable_baselines3 import PPO
@@ -60,6 +91,7 @@ def run_sb3(bricks: str, steps: int, seed: int, core: int | None, n_steps: int =
     eval_env = gym.make("reverse_rl/BrickAssembly-v0", structure=bricks)
     rewards, lengths = evaluate_policy(model, eval_env, n_eval_episodes=10, deterministic=True,
                                        return_episode_rewards=True)  # fmt: skip
+    assert isinstance(rewards, list) and isinstance(lengths, list)  # per episode, when asked
     best = 0.1 * (int(bricks) - 1)
     return {
         "seed": seed,
@@ -69,11 +101,9 @@ def run_sb3(bricks: str, steps: int, seed: int, core: int | None, n_steps: int =
     }
 
 
-def run_ours(bricks: str, steps: int, seeds: list[int], core: int | None,
-             n_steps: int = 2048) -> dict[str, Any]:  # fmt: skip
+def run_ours(bricks: str, steps: int, seeds: list[int], n_steps: int = 2048) -> dict[str, Any]:
     """Our ``paper`` preset's learner (SB3's defaults), every seed in one jitted, vmapped
     program; the seconds to set up, to compile and to run are reported apart."""
-    _pin(core)
     import jax
     import numpy as np
 
@@ -109,9 +139,9 @@ def run_ours(bricks: str, steps: int, seeds: list[int], core: int | None,
     }  # fmt: skip
 
 
-def run_fast(bricks: str, seeds: list[int], core: int | None) -> dict[str, Any]:
-    """Our ``fast`` preset on the same structure: environment steps per second, all seeds."""
-    _pin(core)
+def run_fast(bricks: str, seeds: list[int], steps: int | None = None) -> dict[str, Any]:
+    """Our ``fast`` preset on the same structure: environment steps per second, all seeds
+    (at the preset's budget, or ``steps`` of each seed)."""
     import jax
     import numpy as np
 
@@ -119,20 +149,29 @@ def run_fast(bricks: str, seeds: list[int], core: int | None) -> dict[str, Any]:
     from reverse_rl.experiments.resolve import train_config
 
     start = time.perf_counter()
-    run = train_config({"structure": bricks, "preset": "fast", "seeds": len(seeds)})
+    budget = {} if steps is None else {"ppo.total_timesteps": steps}
+    run = train_config({"structure": bricks, "preset": "fast", "seeds": len(seeds), **budget})
     assert run.ppo is not None
     cfg = run.ppo
     trainer = build_trainer(run)
     _, _, finals = trainer(jax.numpy.stack([jax.random.key(s) for s in seeds]))
     jax.block_until_ready(finals)
     wall = time.perf_counter() - start
-    steps = cfg.num_updates * cfg.batch_size * len(seeds)
+    total = cfg.num_updates * cfg.batch_size * len(seeds)
     return {
         "wall_seconds": wall,
-        "env_steps": steps,
-        "env_steps_per_second": steps / wall,
+        "env_steps": total,
+        "env_steps_per_second": total / wall,
         "solved_seeds": int(np.sum(np.asarray(finals["assembly"].success).all(axis=1))),
     }
+
+
+def run_purejaxrl(bricks: str, steps: int, seeds: list[int], n_steps: int = 2048
+                  ) -> dict[str, Any]:  # fmt: skip
+    """The PureJaxRL-style peer (``benchmarks/purejaxrl_ppo.py``), all seeds in one program."""
+    import purejaxrl_ppo  # beside this file; imports JAX, so only here, once pinned
+
+    return purejaxrl_ppo.run(bricks, steps, seeds, n_steps)
 
 
 def machine() -> dict[str, Any]:
@@ -182,15 +221,16 @@ def main(argv: list[str] | None = None) -> int:
         default=2048,
         help="steps per rollout of both learners (SB3's n_steps)",
     )
-    parser.add_argument("--workers", type=int, default=2, help="SB3 processes (one core each)")
     parser.add_argument("--out", default=None, help="JSON path (default benchmarks/results/)")
     parser.add_argument("--skip-sb3", action="store_true", help="reuse SB3 results in --out")
     parser.add_argument("--skip-fast", action="store_true", help="leave out the fast preset")
+    parser.add_argument("--skip-purejaxrl", action="store_true",
+                        help="leave out the PureJaxRL-style peer")  # fmt: skip
     args = parser.parse_args(argv)  # fmt: skip
     if not 1 <= args.seeds <= len(SEEDS) or not 0 <= args.many <= len(SEEDS):
         parser.error(f"--seeds must be 1..{len(SEEDS)} and --many 0..{len(SEEDS)}")
-    if args.steps < 1 or args.workers < 1 or args.n_steps < 64 or args.n_steps % 64:
-        parser.error("--steps and --workers must be positive, --n-steps a multiple of 64")
+    if args.steps < 1 or args.n_steps < 64 or args.n_steps % 64:
+        parser.error("--steps must be positive, --n-steps a multiple of 64")
     out = Path(args.out or f"benchmarks/results/sb3_compare_{args.bricks}.json")
     seeds = SEEDS[: args.seeds]
     from reverse_rl.io import atomic_write_text
@@ -203,23 +243,21 @@ def main(argv: list[str] | None = None) -> int:
         sys.argv[1:] if argv is None else argv
     )
     data["machine"] = machine()
+    data["isolation"] = (
+        f"one peer at a time, each in a fresh spawned process pinned to core {CORE}; torch on "
+        f"one thread, XLA with {SINGLE_THREADED}; SB3's seeds one after another"
+    )
 
     todo = [s for s in seeds if str(s) not in data["sb3"]]
     if todo and not args.skip_sb3:
-        with ProcessPoolExecutor(max_workers=args.workers, mp_context=SPAWN) as pool:
-            futures = {pool.submit(run_sb3, args.bricks, args.steps, s, i % args.workers,
-                                   args.n_steps): s for i, s in enumerate(todo)}  # fmt: skip
-            for fut, seed in futures.items():
-                data["sb3"][str(seed)] = fut.result()
-                atomic_write_text(out, json.dumps(data, indent=1))
-                print(f"sb3 seed {seed}: {data['sb3'][str(seed)]['wall_seconds']:.1f} s",
-                      flush=True)  # fmt: skip
-    # Each of ours in a fresh process: nothing compiled by one is reused by the next.
+        for seed in todo:
+            data["sb3"][str(seed)] = alone(run_sb3, args.bricks, args.steps, seed, args.n_steps)
+            atomic_write_text(out, json.dumps(data, indent=1))
+            print(f"sb3 seed {seed}: {data['sb3'][str(seed)]['wall_seconds']:.1f} s",
+                  flush=True)  # fmt: skip
     ours_runs = [("ours", seeds)] + ([("ours_many", SEEDS[: args.many])] if args.many else [])
     for name, run_seeds in ours_runs:
-        with ProcessPoolExecutor(max_workers=1, mp_context=SPAWN) as pool:
-            data[name] = pool.submit(run_ours, args.bricks, args.steps, run_seeds, 0,
-                                     args.n_steps).result()  # fmt: skip
+        data[name] = alone(run_ours, args.bricks, args.steps, run_seeds, args.n_steps)
         ours = data[name]
         print(
             f"ours, {ours['seeds']} seeds: {ours['wall_seconds']:.1f} s (compile "
@@ -228,9 +266,16 @@ def main(argv: list[str] | None = None) -> int:
         )
     if not args.many:
         data.pop("ours_many", None)  # from an earlier run with other seeds
+    if not args.skip_purejaxrl:
+        data["purejaxrl"] = alone(run_purejaxrl, args.bricks, args.steps, seeds, args.n_steps)
+        peer = data["purejaxrl"]
+        print(
+            f"purejaxrl, {peer['seeds']} seeds: {peer['wall_seconds']:.1f} s (compile "
+            f"{peer['compile_seconds']:.1f} s, run {peer['run_seconds']:.1f} s)",
+            flush=True,
+        )
     if not args.skip_fast:
-        with ProcessPoolExecutor(max_workers=1, mp_context=SPAWN) as pool:
-            data["fast"] = pool.submit(run_fast, args.bricks, seeds, 0).result()
+        data["fast"] = alone(run_fast, args.bricks, seeds)
     done = [s for s in seeds if str(s) in data["sb3"]]
     sb3_total = sum(data["sb3"][str(s)]["wall_seconds"] for s in done)
     per_seed = sb3_total / len(done) if done else None
@@ -240,6 +285,7 @@ def main(argv: list[str] | None = None) -> int:
         "sb3_seconds_per_seed": round(per_seed, 2) if per_seed else None,
         "at_seeds": _ratio(per_seed, data["ours"]),
         "at_many": _ratio(per_seed, data.get("ours_many")),
+        "purejaxrl_at_seeds": _ratio(per_seed, data.get("purejaxrl")),
     }
     if "fast" in data and not args.skip_fast:
         data["summary"]["fast_env_steps_per_second"] = round(data["fast"]["env_steps_per_second"])
@@ -250,7 +296,13 @@ def main(argv: list[str] | None = None) -> int:
         ours = next(p for p in data["ours"]["per_seed"] if p["seed"] == s)
         theirs = data["sb3"].get(str(s))
         sb3_ret = f"{_mean(theirs['return_normalized']):.2f}" if theirs else "-"
-        print(f"seed {s}: sb3 {sb3_ret}  ours {_mean(ours['return_normalized']):.2f}")
+        peer = next((p for p in data.get("purejaxrl", {}).get("per_seed", []) if p["seed"] == s),
+                    None)  # fmt: skip
+        peer_ret = f"{_mean(peer['return_normalized']):.2f}" if peer else "-"
+        print(
+            f"seed {s}: sb3 {sb3_ret}  ours {_mean(ours['return_normalized']):.2f}  "
+            f"purejaxrl {peer_ret}"
+        )
     return 0
 
 

@@ -65,7 +65,10 @@ def test_spaces_under_every_rule_set():
                 assert (space.low == -1).all() and (space.high == max(n - 1, 6)).all()
 
 
-@pytest.mark.parametrize("direction", sorted(IDS))
+# One direction in the default suite: both faces are checked against the core below.
+@pytest.mark.parametrize(
+    "direction", ["assembly", pytest.param("disassembly", marks=pytest.mark.slow)]
+)
 def test_maskable_ppo_learns(direction):
     from sb3_contrib import MaskablePPO
 
@@ -189,7 +192,9 @@ def core_rollout(direction: str, rules: str, mask: str, size: int):
     return jax.jit(run)
 
 
-@settings(max_examples=60, deadline=None)
+# 20 examples: each steps two faces from Python (one jitted call a step); the rollouts of
+# the core they are checked against compile once per (direction, rules, mask).
+@settings(max_examples=20, deadline=None)
 @given(
     direction=st.sampled_from(sorted(IDS)),
     rules=st.sampled_from(["reference", "physical"]),

@@ -25,7 +25,9 @@ from reverse_rl.agents.masked import (
 
 P = 7
 KINDS = tuple(HEAD_KINDS)
-SETTINGS = settings(max_examples=20, deadline=None, database=None)
+SETTINGS = settings(max_examples=10, deadline=None, database=None)
+"""Ten examples a property: each (kind, N) compiles once per process, the examples after
+the first cost little, and every kind meets several masks across the file's properties."""
 
 pytestmark = pytest.mark.timeout(300)
 
@@ -232,7 +234,8 @@ def test_masked_argmax_is_the_first_allowed_maximum(logits: np.ndarray, mask: np
 
 
 @pytest.mark.parametrize("kind", KINDS)
-@pytest.mark.parametrize("n", [3, 5])
+# N = 5 compiles every head's sampler again for the same rule (N = 4 is met in the others).
+@pytest.mark.parametrize("n", [3, pytest.param(5, marks=pytest.mark.slow)])
 def test_samples_are_never_masked(kind: str, n: int) -> None:
     rng = np.random.default_rng(10 * KINDS.index(kind) + n)
     densities = [0.0, 0.02, 0.05, 0.1, 0.3, 0.6, 1.0]
@@ -451,9 +454,10 @@ def test_vmapped_calls_match_single_calls(kind: str) -> None:
     actions = jax.vmap(head.mode)(logits, masks)
     log_probs = jax.jit(jax.vmap(head.log_prob))(logits, masks, actions)
     entropies = jax.jit(jax.vmap(head.entropy))(logits, masks)
+    # The single calls jitted too (one compilation each, not one per operation and shape).
+    mode, log_prob, entropy = jax.jit(head.mode), jax.jit(head.log_prob), jax.jit(head.entropy)
     for i in range(batch):
-        np.testing.assert_array_equal(actions[i], head.mode(logits[i], masks[i]))
-        np.testing.assert_allclose(
-            log_probs[i], head.log_prob(logits[i], masks[i], actions[i]), rtol=1e-6
-        )
-        np.testing.assert_allclose(entropies[i], head.entropy(logits[i], masks[i]), rtol=1e-6)
+        np.testing.assert_array_equal(actions[i], mode(logits[i], masks[i]))
+        np.testing.assert_allclose(log_probs[i], log_prob(logits[i], masks[i], actions[i]),
+                                   rtol=1e-6)  # fmt: skip
+        np.testing.assert_allclose(entropies[i], entropy(logits[i], masks[i]), rtol=1e-6)

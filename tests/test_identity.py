@@ -80,7 +80,16 @@ def recorded_hashes(name: str) -> dict[str, str]:
     return {path: digest for digest, path in (line.split() for line in lines)}
 
 
-@pytest.mark.parametrize("name", sorted(RUNS))
+DEFAULT = ("ppo-paper", "rrl-fast")
+"""The runs of the default suite: the paper preset's PPO and the fast preset's corrected
+Reverse RL (the published update and the other two presets' programs run with -m slow;
+each learner's own tests keep it in the default suite). Each run is a compilation of a
+whole program, tens of seconds on two cores."""
+
+
+@pytest.mark.parametrize(
+    "name", [n if n in DEFAULT else pytest.param(n, marks=pytest.mark.slow) for n in sorted(RUNS)]
+)
 def test_same_run_same_files(name: str, tmp_path: Path) -> None:
     out = tmp_path / name
     assert cli.main(["train", *RUNS[name], *COMMON, "--out", str(out)]) == 0

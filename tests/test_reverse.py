@@ -426,6 +426,7 @@ def test_brick_conditioned_head_learns_ten_bricks_in_the_default_budget():
     np.testing.assert_array_equal(finals["assembly"].length, 9)
 
 
+@pytest.mark.slow  # corrected RRL's learning test is above; the repairs' reversal is tested above
 def test_with_repairs_reverse_rl_builds_through_slips():
     """Five bricks under physical rules where a fifth of the correct placements slip: the
     fast preset's Reverse RL (entity network, repairs), which never acted in the assembly

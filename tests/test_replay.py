@@ -7,7 +7,15 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from reverse_rl.agents.replay import ReplayBuffer, Transitions, add, empty, sample, sample_mixed
+from reverse_rl.agents.replay import (
+    ReplayBuffer,
+    Transitions,
+    add,
+    add_where,
+    empty,
+    sample,
+    sample_mixed,
+)
 
 
 def steps(first: int, count: int, features: int = 2) -> Transitions:
@@ -108,3 +116,22 @@ def test_mixed_sampling_takes_its_fraction_from_the_prior_buffer_first() -> None
     assert (np.asarray(mixed(online, prior, jax.random.key(5), 7, 1.0).rewards) >= 100).all()
     with pytest.raises(ValueError, match="prior_fraction"):
         sample_mixed(online, prior, jax.random.key(6), 8, 1.5)
+
+
+def test_add_where_writes_only_the_kept_transitions_in_order_and_wraps() -> None:
+    buffer = empty(5, EXAMPLE)
+    keep = jnp.array([True, False, True, True])
+    buffer = jax.jit(add_where)(buffer, steps(0, 4), keep)
+    assert int(buffer.size) == 3 and int(buffer.position) == 3
+    np.testing.assert_array_equal(buffer.data.rewards, [0, 2, 3, 0, 0])
+    # Nothing kept: nothing written, nothing moved.
+    same = add_where(buffer, steps(10, 4), jnp.zeros(4, bool))
+    np.testing.assert_array_equal(same.data.rewards, buffer.data.rewards)
+    assert int(same.size) == 3 and int(same.position) == 3
+    # Three more kept, of four: they wrap around past the ring's end.
+    buffer = add_where(buffer, steps(10, 4), jnp.array([True, True, False, True]))
+    assert int(buffer.size) == 5 and int(buffer.position) == 1
+    np.testing.assert_array_equal(buffer.data.rewards, [13, 2, 3, 10, 11])
+    np.testing.assert_array_equal(buffer.data.actions[:, 0], [-13, -2, -3, -10, -11])
+    with pytest.raises(ValueError, match="does not fit"):
+        add_where(buffer, steps(0, 6), jnp.ones(6, bool))

@@ -21,7 +21,7 @@ AssemblyHead = Literal["joint", "autoregressive", "factorized", "brick-condition
 """Heads that give all three branches of an assembly action."""
 DisassemblyHead = Literal["factorized", "brick", "joint", "autoregressive", "gaussian"]
 """Heads a disassembly learner may use."""
-AssemblyUpdate = Literal["ppo", "awr", "bc"]
+AssemblyUpdate = Literal["ppo", "awr", "bc", "sac"]
 """How Reverse RL trains assembly on reversed experience."""
 Reversal = Literal["corrected", "reference"]
 """Reverse RL's reversal: the corrected one, or the published one (an ablation)."""
@@ -184,8 +184,10 @@ class RRLSettings:
     placements)."""
     assembly_update: AssemblyUpdate = "awr"
     """How reversed experience trains assembly: ``awr`` (advantage-weighted regression,
-    the corrected method's), ``ppo`` (the paper's clipped surrogate on GAE advantages) or
-    ``bc`` (cloning)."""
+    the corrected method's), ``ppo`` (the paper's clipped surrogate on GAE advantages),
+    ``bc`` (cloning) or ``sac`` (a world with continuous actions: a SAC learner, the run's
+    ``--sac.*`` config, acting in the assembly world, with the reversed transitions in a
+    second replay buffer beside its own: :mod:`reverse_rl.agents.rrl.offpolicy`)."""
     reversal: Reversal = "corrected"
     """``corrected`` (per episode, sanitized, own log-probabilities) or ``reference``
     (the published update, kept as an ablation)."""
@@ -360,6 +362,10 @@ class SACConfig:
     metrics.csv per seed, a best policy considered, ``--checkpoint-every`` counts them."""
     eval_episodes: int = 10
     """Deterministic episodes of each evaluation, periodic and final."""
+    prior_fraction: float = 0.5
+    """Where the learner also has prior transitions (Reverse RL's reversed disassemblies,
+    ``--rrl.assembly-update sac``): the fraction of every batch drawn from them, the rest
+    from its own (RLPD's symmetric sampling is 0.5). Unused without them."""
 
     @property
     def steps_per_update(self) -> int:
@@ -410,8 +416,18 @@ class SACConfig:
         parse_ent_coef(self.ent_coef)
         if self.target_entropy is not None and not math.isfinite(self.target_entropy):
             raise ValueError(f"target_entropy must be a finite number, got {self.target_entropy}")
+        if not 0.0 <= self.prior_fraction <= 1.0:
+            raise ValueError(f"prior_fraction must be in [0, 1], got {self.prior_fraction}")
         if not self.hidden or any(h < 1 for h in self.hidden):
             raise ValueError(f"hidden must be positive widths, got {self.hidden}")
+
+
+def assembly_sac(sac: SACConfig, ppo_updates: int) -> SACConfig:
+    """Reverse RL's assembly SAC config (``--rrl.assembly-update sac``) in a run of
+    ``ppo_updates`` updates: its own acting, ``sac.total_timesteps``, spread evenly over
+    them (``eval_freq``: steps of every assembly environment per update, rounded up)."""
+    per_update = math.ceil(sac.total_timesteps / (ppo_updates * sac.num_envs))
+    return dataclasses.replace(sac, eval_freq=max(1, per_update))
 
 
 def parse_ent_coef(text: str) -> tuple[bool, float]:

@@ -24,7 +24,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-__all__ = ["ReplayBuffer", "Transitions", "add", "empty", "sample", "sample_mixed"]
+__all__ = ["ReplayBuffer", "Transitions", "add", "add_where", "empty", "sample", "sample_mixed"]
 
 
 @struct.dataclass
@@ -89,6 +89,26 @@ def add(buffer: ReplayBuffer, batch: Transitions) -> ReplayBuffer:
         data=data,
         position=((buffer.position + count) % capacity).astype(jnp.int32),
         size=jnp.minimum(buffer.size + count, capacity).astype(jnp.int32),
+    )
+
+
+def add_where(buffer: ReplayBuffer, batch: Transitions, keep: jax.Array) -> ReplayBuffer:
+    """``buffer`` with the transitions of ``batch`` (``[E]``) where ``keep`` (bool ``[E]``)
+    written at its position, in order, wrapping around: :func:`add` of a batch whose size
+    is only known at run time (the others are scattered out of bounds, which drops them)."""
+    count = batch.rewards.shape[0]
+    capacity = buffer.capacity
+    if count > capacity:
+        raise ValueError(f"a batch of {count} transitions does not fit a buffer of {capacity}")
+    offset = jnp.cumsum(keep.astype(jnp.int32)) - 1
+    slots = jnp.where(keep, (buffer.position + offset) % capacity, capacity)
+    data = jax.tree.map(lambda store, new: store.at[slots].set(new, mode="drop"), buffer.data,
+                        batch)  # fmt: skip
+    kept = jnp.sum(keep.astype(jnp.int32))
+    return ReplayBuffer(
+        data=data,
+        position=((buffer.position + kept) % capacity).astype(jnp.int32),
+        size=jnp.minimum(buffer.size + kept, capacity).astype(jnp.int32),
     )
 
 

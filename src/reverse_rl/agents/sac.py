@@ -37,7 +37,7 @@ from flax import struct
 from reverse_rl.agents.config import SACConfig
 from reverse_rl.agents.networks import forward, init_params_batched
 from reverse_rl.agents.policy import PolicySpec, world_shape
-from reverse_rl.agents.replay import ReplayBuffer, Transitions, add, empty, sample
+from reverse_rl.agents.replay import ReplayBuffer, Transitions, add, empty, sample, sample_mixed
 from reverse_rl.agents.rollout import EpisodeWindow, episode_metrics, greedy_policy, reset_envs
 from reverse_rl.agents.squashed import SquashedActor, TanhGaussianHead, TwinQ
 from reverse_rl.agents.trainer import LearnerInit, RunnerBase, TrainerBase
@@ -301,6 +301,10 @@ class SACRunner(RunnerBase):
 
     learner: SACState
     buffer: ReplayBuffer
+    prior: ReplayBuffer | None = None
+    """Transitions the learner did not collect (Reverse RL's reversed disassemblies), of
+    which every batch takes ``prior_fraction`` (:func:`~reverse_rl.agents.replay.sample_mixed`);
+    None: batches come from ``buffer`` alone."""
 
 
 @struct.dataclass
@@ -318,6 +322,11 @@ class SACTrainer(TrainerBase):
     env: Any = struct.field(pytree_node=False)
     env_params: Any
     """Traced: trainers of one shape share a compiled program and can be vmapped."""
+    task_reward: bool = struct.field(pytree_node=False, default=False)
+    """Store the task's reward (``TimeStep.task_reward``) rather than the world's (shaping
+    included): Reverse RL's assembly learner sees what its reversed transitions carry."""
+    period_episodes: int | None = struct.field(pytree_node=False, default=None)
+    """Greedy episodes of each update's evaluation (``config.eval_episodes`` when None)."""
 
     @property
     def learner(self) -> SACLearner:
@@ -357,8 +366,9 @@ class SACTrainer(TrainerBase):
         steps of every environment with their trainings (one seed)."""
         cfg, learner = self.config, self.learner
         key, eval_key, steps_key = jax.random.split(runner.key, 3)
+        episodes = cfg.eval_episodes if self.period_episodes is None else self.period_episodes
         stats = learner.evaluate(runner.learner.actor, self.env, self.env_params, eval_key,
-                                 cfg.eval_episodes)  # fmt: skip
+                                 episodes)  # fmt: skip
         step_env = jax.vmap(AutoReset(self.env).step, in_axes=(0, 0, None))
         envs, size = cfg.num_envs, learner.action_size
 
@@ -370,8 +380,9 @@ class SACTrainer(TrainerBase):
             action = jnp.where(t * envs < cfg.learning_starts, random,
                                learner.act(state, obs.features, act_key))  # fmt: skip
             env_state, ts = step_env(env_state, action, self.env_params)
+            reward = ts.task_reward if self.task_reward else ts.reward
             buffer = add(buffer, Transitions(
-                obs.features, action, ts.reward, ts.extras["final_observation"].features,
+                obs.features, action, reward, ts.extras["final_observation"].features,
                 ts.terminated, ts.truncated,
             ))  # fmt: skip
             returns = normalized(ts.extras["episode_return"], self.env_params)
@@ -381,6 +392,10 @@ class SACTrainer(TrainerBase):
 
             def trained(state: SACState, sums: dict[str, jax.Array]) -> tuple[Any, Any]:
                 draw = functools.partial(sample, buffer, n=cfg.batch_size)
+                if runner.prior is not None:
+                    draw = functools.partial(sample_mixed, buffer, runner.prior,
+                                             n=cfg.batch_size,
+                                             prior_fraction=cfg.prior_fraction)  # fmt: skip
                 state, losses = learner.train(state, draw, train_key)
                 return state, jax.tree.map(jnp.add, sums, losses)
 

@@ -19,7 +19,7 @@ from typing import Annotated, Any, Literal
 
 from tyro.conf import OmitArgPrefixes, Positional, arg
 
-from reverse_rl.agents.config import PPOConfig, RRLSettings, SACConfig
+from reverse_rl.agents.config import PPOConfig, RRLSettings, SACConfig, assembly_sac
 from reverse_rl.world import Mask, Rules, World, WorldKind
 
 __all__ = [
@@ -115,8 +115,9 @@ class TrainConfig:
     """Reverse RL's settings (algo rrl only); the preset's for the reversal, with every
     --rrl.* option given laid over them."""
     sac: SACConfig | None = None
-    """SAC hyper-parameters (algo sac only, which has no PPO config); the preset's, with
-    every --sac.* option given laid over them."""
+    """SAC hyper-parameters (algo sac, which has no PPO config, or Reverse RL's assembly
+    learner with --rrl.assembly-update sac); the preset's, with every --sac.* option
+    given laid over them."""
 
     @property
     def seed_values(self) -> tuple[int, ...]:
@@ -127,9 +128,12 @@ class TrainConfig:
     def steps_per_update(self) -> int:
         """Environment steps of one seed in one update: a PPO rollout of every environment,
         or a SAC evaluation period (resolved)."""
-        if self.sac is not None:
+        if self.sac is not None and self.ppo is None:
             return self.sac.steps_per_update
         assert self.ppo is not None  # resolved
+        if self.sac is not None:  # Reverse RL's SAC assembly learner acts beside PPO
+            own = assembly_sac(self.sac, self.ppo.num_updates)
+            return self.ppo.batch_size + own.steps_per_update
         return self.ppo.batch_size
 
     @property
@@ -163,6 +167,7 @@ ADDED_LATER: dict[str, Any] = {
     "world.reach_shaping": 0.0,
     "world.carry_shaping": 0.0,
     "sac": None,
+    "sac.prior_fraction": 0.5,
 }
 """Fields, by path, that runs and studies saved before them lack, with the value that leaves
 a run as it was. :func:`computed` leaves them out at that value, so a run saved before them

@@ -43,7 +43,8 @@ def build_trainer(cfg: TrainConfig, max_bricks: int | None = None) -> Any:
     if learner is None or cfg.world.rules is None or (cfg.algo == "rrl" and cfg.rrl is None):
         raise ValueError("build_trainer needs a resolved config (resolve.train_config)")
     try:
-        if cfg.sac is not None:
+        if cfg.algo == "sac":
+            assert cfg.sac is not None
             from reverse_rl.agents.sac import make_sac_train
 
             return make_sac_train(cfg.sac, *make_env(cfg.trained_on, cfg.world, max_bricks))
@@ -52,6 +53,11 @@ def build_trainer(cfg: TrainConfig, max_bricks: int | None = None) -> Any:
                                    goal_in_obs=cfg.ppo.network != "mlp")  # fmt: skip
         if cfg.rrl is not None:
             rrl = RRLConfig.of(cfg.rrl, cfg.ppo)
+            if rrl.assembly_update == "sac":
+                assert cfg.sac is not None
+                from reverse_rl.agents.rrl.offpolicy import make_offpolicy_rrl_train
+
+                return make_offpolicy_rrl_train(rrl, cfg.sac, env, env_params)
             if rrl.finetune:
                 from reverse_rl.agents.rrl.finetune import make_finetune_train
 

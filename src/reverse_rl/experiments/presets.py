@@ -163,6 +163,22 @@ def gripper_sac(world: World) -> SACConfig:
                      eval_episodes=GRIPPER_EVAL_EPISODES)  # fmt: skip
 
 
+GRIPPER_RRL_SAC = SACConfig(total_timesteps=100_000, num_envs=4, buffer_size=50_000,
+                            learning_starts=1_000, ent_coef="auto_0.01",
+                            eval_episodes=GRIPPER_EVAL_EPISODES)  # fmt: skip
+"""Reverse RL's SAC assembly learner in the gripper world (``--rrl.assembly-update sac``),
+under every preset: SB3's SAC with 100k steps of its own acting over the run, four
+assembly environments, rings of 50k transitions (its own, and as many reversed ones: the
+two are a run's largest memory, 8 seeds of 50k each take about 0.4 GB), and a temperature
+starting at 0.01: the assembly learner sees the task's reward alone, 0.1 a slot, which
+SB3's starting temperature of 1 would swamp."""
+
+
+def gripper_rrl_sac(world: World) -> SACConfig:
+    """Reverse RL's SAC assembly learner in ``world``: :data:`GRIPPER_RRL_SAC`."""
+    return GRIPPER_RRL_SAC
+
+
 def _gripper_ppo(base: PPOConfig, algo: str) -> PPOConfig:
     """A preset's PPO config in the gripper world: its budget, the Gaussian head, the
     gripper world's evaluation episodes."""
@@ -203,6 +219,9 @@ class Preset:
     sac: Callable[[World], SACConfig] = gripper_sac
     """``sac(world)``: the SAC config in ``world`` (resolved; one with continuous actions),
     budget included."""
+    rrl_sac: Callable[[World], SACConfig] = gripper_rrl_sac
+    """``rrl_sac(world)``: Reverse RL's SAC assembly learner in ``world``
+    (``--rrl.assembly-update sac``), its own acting budget included."""
 
     def ppo_config(self, world: World, algo: str = "ppo") -> PPOConfig:
         """The PPO config of ``algo`` in ``world``; a random world (slips, drag) is evaluated

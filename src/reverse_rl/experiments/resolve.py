@@ -182,12 +182,13 @@ def train_config(values: Mapping[str, Any]) -> TrainConfig:
         raise UsageError(
             f"{option_name('rrl.' + first)}: an option of Reverse RL; needs --algo rrl"
         )
+    sac = _assembly_sac(rrl, preset, world, saved, learners)
     _check_heads(world, ppo, rrl)
     if world.structures is not None and ppo.network == "mlp":
         raise UsageError(
             "--structures: the mlp network is built for one size; use --ppo.network entity"
         )
-    return _finished(dataclasses.replace(cfg, world=world, ppo=ppo, rrl=rrl))
+    return _finished(dataclasses.replace(cfg, world=world, ppo=ppo, rrl=rrl, sac=sac))
 
 
 def _finished(cfg: TrainConfig) -> TrainConfig:
@@ -208,9 +209,12 @@ def _sac(
     refuses ``--sac.*`` options. ``--total-timesteps`` (``ppo.total_timesteps`` by its
     alias) is SAC's budget; any other ``--ppo.*`` or ``--rrl.*`` option is refused."""
     if cfg.algo != "sac":
-        if learners["sac"]:
+        wants = learners["rrl"].get("assembly_update") == "sac" or (
+            saved is not None and saved.sac is not None)  # fmt: skip
+        if learners["sac"] and not (cfg.algo == "rrl" and wants):
             first = next(iter(learners["sac"]))
-            raise UsageError(f"{option_name('sac.' + first)}: an option of SAC; needs --algo sac")
+            raise UsageError(f"{option_name('sac.' + first)}: an option of SAC; needs --algo "
+                             "sac (or --algo rrl --rrl.assembly-update sac)")  # fmt: skip
         return None
     if world.kind != "gripper":
         raise UsageError(f"--algo sac: SAC acts on continuous actions (--world gripper); the "
@@ -224,6 +228,24 @@ def _sac(
             raise UsageError(f"{option_name(group + '.' + first)}: an option of {what}; not "
                              "with --algo sac (its options are --sac.*)")  # fmt: skip
     base = saved.sac if saved is not None and saved.sac else preset.sac(world)
+    sac: SACConfig = from_dict(SACConfig, learners["sac"], base=base, prefix="sac.")
+    _validate(sac.validate, (("sac", SACConfig),))
+    return sac
+
+
+def _assembly_sac(
+    rrl: RRLSettings | None, preset: presets.Preset, world: World, saved: TrainConfig | None,
+    learners: dict[str, Any],
+) -> SACConfig | None:  # fmt: skip
+    """Reverse RL's assembly SAC config (``--rrl.assembly-update sac``: the preset's for the
+    world, or the saved run's, with every ``--sac.*`` option laid over it); None for any
+    other assembly update."""
+    if rrl is None or rrl.assembly_update != "sac":
+        return None
+    if world.kind != "gripper":
+        raise UsageError(f"--rrl.assembly-update sac: SAC acts on continuous actions (--world "
+                         f"gripper); the {world.kind} world's actions are discrete")  # fmt: skip
+    base = saved.sac if saved is not None and saved.sac else preset.rrl_sac(world)
     sac: SACConfig = from_dict(SACConfig, learners["sac"], base=base, prefix="sac.")
     _validate(sac.validate, (("sac", SACConfig),))
     return sac

@@ -135,15 +135,19 @@ GRIPPER_FAST_FIELDS: dict[str, Any] = {
     "num_steps": 64,
     "minibatch_size": 1024,
     "update_epochs": 4,
-    "learning_rate": 3e-4,
+    "learning_rate": 1e-3,
     "head": "gaussian",
 }
 """The ``fast`` preset's :class:`PPOConfig` fields in the gripper world: many environments
 (a step of the gripper world is cheap, an episode long) and the Gaussian head over its
-continuous actions."""
+continuous actions. The step size: taking the 5-brick preset apart with shaping (reach 1,
+carry 1), 1.5M steps, seeds 100 and 200, 3e-4 left both seeds at 2 and 3 bricks of 4
+(approximate KL about 0.005 an update), 1e-3 solved seed 200 (seed 100 none); at 2M
+steps 1e-3 solved 4 of 8 seeds (``docs/results/motion.md``)."""
 
-GRIPPER_BUDGETS = {"ppo": 200_000, "rrl": 200_000, "sac": 100_000}
-"""Environment steps per run in the gripper world, under every preset."""
+GRIPPER_BUDGETS = {"ppo": 2_000_000, "rrl": 2_000_000, "sac": 100_000}
+"""Environment steps per run in the gripper world, under every preset: PPO took about
+1M steps to take the 5-brick preset apart where it did (with shaping; 2M at 8 seeds)."""
 
 GRIPPER_EVAL_EPISODES = 20
 """Final evaluation episodes per seed in the gripper world: its episodes start from drawn

@@ -80,7 +80,7 @@ SIZES = (Size(2, seed=1), Size(3, seed=1), Size(5, seed=None))
 first, so the 3-brick structure is a stack of two layers, and the order of removals
 matters) and the 5-brick preset."""
 
-PPO_BUDGETS = {2: 300_000, 3: 600_000, 5: 1_500_000}
+PPO_BUDGETS = {2: 300_000, 3: 600_000, 5: 2_000_000}
 """Environment steps by size of the on-policy learners: PPO, and Reverse RL, which counts
 its disassembly learner's steps (the assembly learner takes none)."""
 SAC_BUDGETS = {2: 100_000, 3: 200_000, 5: 300_000}

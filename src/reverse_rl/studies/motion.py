@@ -23,11 +23,12 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from reverse_rl.experiments.config import Algo, Preset, TrainConfig
+from reverse_rl.experiments.config import Preset, TrainConfig
 from reverse_rl.experiments.resolve import study_config
 from reverse_rl.io import atomic_write_text
 from reverse_rl.studies.job import Job, smoke
-from reverse_rl.studies.scaling import structure_file
+from reverse_rl.studies.motion_cells import PPO_BUDGETS, SAC_BUDGETS, SHAPING, Method, Size
+from reverse_rl.studies.motion_report import figure, job_name, rows_of, write_table
 
 __all__ = [
     "EVAL_EPISODES",
@@ -47,83 +48,14 @@ __all__ = [
 EVAL_EPISODES = 20
 """Final evaluation episodes per seed: the tip starts at a drawn place."""
 
-SHAPING = 1.0
-"""The weight of both shaping terms (``reach_shaping`` and ``carry_shaping``) where a
-method shapes its world."""
-
-
-@dataclasses.dataclass(frozen=True)
-class Size:
-    """One structure of the study."""
-
-    bricks: int
-    """Its bricks, the base included."""
-    seed: int | None
-    """The seed of :func:`~reverse_rl.structures.random_structure` (physical rules); None:
-    the preset structure named by :attr:`bricks`."""
-
-    def structure(self, out: Path) -> str:
-        """What ``--structure`` names: the preset, or the random structure's file under
-        ``OUT/structures/`` (written there if it is not)."""
-        if self.seed is None:
-            return str(self.bricks)
-        return str(structure_file(out, self.bricks, self.seed))
-
-    @property
-    def label(self) -> str:
-        """How tables name it: ``random-3-1`` (seed 1) or the preset's name."""
-        return str(self.bricks) if self.seed is None else f"random-{self.bricks}-{self.seed}"
-
-
 SIZES = (Size(2, seed=1), Size(3, seed=1), Size(5, seed=None))
 """The structures: random ones of 2 and 3 bricks (seed 1: its second brick stands on the
 first, so the 3-brick structure is a stack of two layers, and the order of removals
 matters) and the 5-brick preset."""
 
-PPO_BUDGETS = {2: 300_000, 3: 600_000, 5: 2_000_000}
-"""Environment steps by size of the on-policy learners: PPO, and Reverse RL, which counts
-its disassembly learner's steps (the assembly learner takes none)."""
-SAC_BUDGETS = {2: 100_000, 3: 200_000, 5: 300_000}
-"""Environment steps by size of SAC (its replay buffer holds all of them)."""
-
 SMOKE_PAD = 5
 """With ``--smoke`` every size is padded to this many bricks, so that the sizes of one
 method share one compiled program (their tiny budgets are equal)."""
-
-
-@dataclasses.dataclass(frozen=True)
-class Method:
-    """One row of :data:`METHODS`: how its jobs are configured and how its rows read."""
-
-    name: str
-    """Its name in tables, figures and job folders."""
-    description: str
-    """What it is, in one line."""
-    learner: str
-    """The learner column: what acts in the assembly world."""
-    reward: str
-    """The reward column: what each of its learners was paid."""
-    update: str
-    """The update column: how the assembly policy is trained."""
-    algo: Algo = "ppo"
-    """``rrl train --algo``."""
-    shaping: float = 0.0
-    """``reach_shaping`` and ``carry_shaping`` of the world it trains in (for Reverse RL
-    the disassembly learner's: its assembly learner is paid the reversed task reward)."""
-    rrl: tuple[tuple[str, Any], ...] = ()
-    """``--rrl.*`` options (field, value)."""
-    derived_from: str | None = None
-    """A derived method (the inverted plan): the method whose program computes it."""
-
-    @property
-    def sparse(self) -> bool:
-        """Whether no learner of it saw a shaped reward."""
-        return self.shaping == 0
-
-    @property
-    def budgets(self) -> dict[int, int]:
-        """Its environment steps by size."""
-        return SAC_BUDGETS if self.algo == "sac" else PPO_BUDGETS
 
 
 SHAPED = f"shaped (reach {SHAPING:g}, carry {SHAPING:g})"
@@ -165,11 +97,6 @@ def methods() -> tuple[Method, ...]:
         return all(v in ASSEMBLY_UPDATES for k, v in m.rrl if k == "assembly_update")
 
     return tuple(sorted((m for m in METHODS if available(m)), key=lambda m: not m.sparse))
-
-
-def job_name(method: str, size: Size) -> str:
-    """A job's folder: ``rrl-3`` (the plan's, derived, ``plan-3``)."""
-    return f"{method}-{size.bricks}"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -219,8 +146,6 @@ class Motion:
     def report(
         self, jobs: Sequence[Job], out: Path, meta: dict[str, Any], log: Callable[[str], None]
     ) -> None:
-        from reverse_rl.studies.motion_report import figure, rows_of, write_table
-
         rows = rows_of(methods(), self.sizes, jobs, out)
         csv_path, md_path = write_table(rows, out)
         fig_path = figure(rows, self.sizes, out)

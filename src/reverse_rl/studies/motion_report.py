@@ -12,7 +12,7 @@ import numpy as np
 
 from reverse_rl.io import atomic_write_bytes
 from reverse_rl.studies.job import Job
-from reverse_rl.studies.motion import Method, Size, job_name
+from reverse_rl.studies.motion_cells import Method, Size
 from reverse_rl.studies.store import folder, read_csv, read_metrics
 from reverse_rl.studies.tables import write_rows
 
@@ -31,6 +31,11 @@ evaluation first succeeded (mean over the seeds that ever did); the fraction of 
 effective disassembly steps the reversal kept (mean over the run; Reverse RL only); the
 reward each learner saw; the learner (update, head, network, preset). A row's
 ``derived`` (not written) says it trained nothing itself (the inverted plan)."""
+
+
+def job_name(method: str, size: Size) -> str:
+    """A job's folder: ``rrl-3`` (the plan's, derived, ``plan-3``)."""
+    return f"{method}-{size.bricks}"
 
 
 def learner_columns(method: Method, job: Job) -> dict[str, str]:

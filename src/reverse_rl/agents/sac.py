@@ -354,11 +354,6 @@ class SACTrainer(TrainerBase):
         """:meth:`update_at` the runner's own update count."""
         return self.update_at(runner, runner.update)
 
-    def run(self, runner: SACRunner, num_updates: int) -> tuple[SACRunner, dict[str, jax.Array]]:
-        """``num_updates`` updates by ``lax.scan``, each given its index (one seed)."""
-        indices = jnp.arange(num_updates, dtype=jnp.int32)
-        return jax.lax.scan(self.update_at, runner, indices)
-
     def update_at(
         self, runner: SACRunner, index: jax.Array
     ) -> tuple[SACRunner, dict[str, jax.Array]]:

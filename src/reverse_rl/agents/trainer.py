@@ -187,8 +187,9 @@ class TrainerBase(abc.ABC):
         return self.update(runner)
 
     def run(self, runner: Any, num_updates: int) -> tuple[Any, dict[str, jax.Array]]:
-        """``num_updates`` updates by ``lax.scan`` (one seed); metrics stacked ``[U]``."""
-        return jax.lax.scan(lambda r, _: self.update(r), runner, None, length=num_updates)
+        """``num_updates`` updates by ``lax.scan``, each :meth:`update_at` its index (one
+        seed); metrics stacked ``[U]``."""
+        return jax.lax.scan(self.update_at, runner, jnp.arange(num_updates, dtype=jnp.int32))
 
     def __call__(self, key: jax.Array) -> tuple[Any, dict[str, jax.Array], dict[str, EpisodeStats]]:
         """Train from scratch: seeds ``[S]`` (or one key), all updates in one jitted call.

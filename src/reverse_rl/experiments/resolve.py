@@ -227,7 +227,13 @@ def _sac(
             first = next(iter(learners[group]))
             raise UsageError(f"{option_name(group + '.' + first)}: an option of {what}; not "
                              "with --algo sac (its options are --sac.*)")  # fmt: skip
-    base = saved.sac if saved is not None and saved.sac else preset.sac(world)
+    return _sac_options(
+        learners, saved.sac if saved is not None and saved.sac else preset.sac(world)
+    )
+
+
+def _sac_options(learners: dict[str, Any], base: SACConfig) -> SACConfig:
+    """``base`` with every ``--sac.*`` option laid over it, checked."""
     sac: SACConfig = from_dict(SACConfig, learners["sac"], base=base, prefix="sac.")
     _validate(sac.validate, (("sac", SACConfig),))
     return sac
@@ -246,9 +252,7 @@ def _assembly_sac(
         raise UsageError(f"--rrl.assembly-update sac: SAC acts on continuous actions (--world "
                          f"gripper); the {world.kind} world's actions are discrete")  # fmt: skip
     base = saved.sac if saved is not None and saved.sac else preset.rrl_sac(world)
-    sac: SACConfig = from_dict(SACConfig, learners["sac"], base=base, prefix="sac.")
-    _validate(sac.validate, (("sac", SACConfig),))
-    return sac
+    return _sac_options(learners, base)
 
 
 def resolve(cfg: TrainConfig) -> TrainConfig:

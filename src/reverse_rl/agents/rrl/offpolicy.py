@@ -139,12 +139,6 @@ class OffPolicyRRLTrainer(TrainerBase):
                                      update=runner.update + 1)  # fmt: skip
         return runner, metrics
 
-    def run(
-        self, runner: OffPolicyRRLRunner, num_updates: int
-    ) -> tuple[OffPolicyRRLRunner, dict[str, Any]]:
-        """``num_updates`` updates by ``lax.scan``, each given its index (one seed)."""
-        return jax.lax.scan(self.update_at, runner, jnp.arange(num_updates, dtype=jnp.int32))
-
     def final_evaluations(self, runner: OffPolicyRRLRunner) -> dict[str, EpisodeStats]:
         """Deterministic final evaluation of both policies on their own tasks (one seed)."""
         episodes = self.config.eval_episodes

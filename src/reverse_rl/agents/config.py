@@ -227,6 +227,13 @@ class RRLSettings:
     """During fine-tuning, follow each PPO update of assembly by an update on the last
     disassembly rollout, reversed again under the current assembly critic, with the loss
     ``assembly_update`` names (the reversed data kept as an auxiliary loss)."""
+    own_repairs: bool = False
+    """During fine-tuning (with ``finetune_reversed``), learn, beside the reversed data, the
+    repair ``(b, b, 0)`` of every placement of the learner's own rollout that did not land
+    where the world's rules without effects put it
+    (:func:`~reverse_rl.agents.rrl.corrected.observed_repairs`). It is told nothing about
+    the world's effects: it sees where its placements really landed. The effect-blind
+    counterpart of ``repairs``, which makes the slips from the effect model instead."""
 
     def validate_settings(self) -> None:
         """Raise ``ValueError`` naming the first field whose value cannot work."""
@@ -252,6 +259,9 @@ class RRLSettings:
             raise ValueError("repairs need the corrected reversal")
         if self.finetune and self.reversal != "corrected":
             raise ValueError("finetune needs the corrected reversal")
+        if self.own_repairs and not (self.finetune and self.finetune_reversed):
+            raise ValueError("own_repairs learns from fine-tuning's rollouts: it needs "
+                             "finetune > 0 and finetune_reversed")  # fmt: skip
 
 
 @dataclasses.dataclass(frozen=True)

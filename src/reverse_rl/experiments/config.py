@@ -168,6 +168,7 @@ ADDED_LATER: dict[str, Any] = {
     "world.carry_shaping": 0.0,
     "sac": None,
     "sac.prior_fraction": 0.5,
+    "rrl.own_repairs": False,
 }
 """Fields, by path, that runs and studies saved before them lack, with the value that leaves
 a run as it was. :func:`computed` leaves them out at that value, so a run saved before them

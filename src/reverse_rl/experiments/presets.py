@@ -107,6 +107,21 @@ def fast_slip_rrl_budget(bricks: int) -> int:
     return max(2 * FAST_BUDGETS["rrl"], FAST_SLIP_RRL_STEPS_PER_BRICK * bricks)
 
 
+EFFECT_BLIND_FINETUNE = 20_000
+"""Steps of fine-tuning of the effect-blind learner (``--no-repairs`` in a world with
+slips): Reverse RL's reversed updates, then the assembly learner acting in the assembly
+world and learning, beside the reversed data, the repair of every own placement that did
+not land as the rules without effects say (``RRLSettings.own_repairs``)."""
+
+
+def effect_blind(settings: RRLSettings) -> RRLSettings:
+    """``settings`` told nothing about the world's effects: no repairs made from the effect
+    model; fine-tuning (:data:`EFFECT_BLIND_FINETUNE` steps) with the repairs the learner
+    sees its own placements need."""
+    return dataclasses.replace(settings, repairs=False, own_repairs=True,
+                               finetune=EFFECT_BLIND_FINETUNE, finetune_reversed=True)  # fmt: skip
+
+
 RANDOM_WORLD_EVAL_EPISODES = 20
 """Final evaluation episodes per seed of every preset where slips or drag make the world
 random (``--slip``, ``--drag``); a deterministic world needs one."""

@@ -173,7 +173,7 @@ def train_config(values: Mapping[str, Any]) -> TrainConfig:
     rrl = None
     if cfg.algo == "rrl":
         base = saved.rrl if saved is not None and saved.rrl else _preset_rrl(
-            preset, learners["rrl"].get("reversal", "corrected"), ppo, world)  # fmt: skip
+            preset, learners["rrl"], ppo, world)  # fmt: skip
         rrl = from_dict(RRLSettings, learners["rrl"], base=base, prefix="rrl.")
         _check_rrl(rrl, world)
         _validate(RRLConfig.of(rrl, ppo).validate)
@@ -276,15 +276,23 @@ def flat_values(cfg: TrainConfig) -> dict[str, Any]:
     return {k: v for k, v in out.items() if v is not None}
 
 
-def _preset_rrl(preset: presets.Preset, reversal: str, ppo: PPOConfig, world: World) -> RRLSettings:
+def _preset_rrl(
+    preset: presets.Preset, given: Mapping[str, Any], ppo: PPOConfig, world: World
+) -> RRLSettings:
+    """The preset's Reverse RL settings for the world and the ``--rrl.*`` options ``given``
+    (before they are laid over them)."""
+    reversal = given.get("reversal", "corrected")
     if reversal not in REVERSALS:
         raise UsageError(
             f"--rrl.reversal: invalid choice {reversal!r} (choose from {', '.join(REVERSALS)})"
         )
     settings = preset.rrl_settings(reversal, ppo)
     # Repairs teach what a slip does; the reversal can only make them where the world slips.
-    repairs = reversal == "corrected" and world.slip > 0
-    return dataclasses.replace(settings, repairs=repairs)
+    slips = reversal == "corrected" and world.slip > 0
+    if slips and given.get("repairs") is False:
+        # Told nothing about the slips: the learner that sees what its placements did.
+        return presets.effect_blind(settings)
+    return dataclasses.replace(settings, repairs=slips)
 
 
 def _check_run(cfg: TrainConfig, paths: Mapping[str, Any]) -> None:

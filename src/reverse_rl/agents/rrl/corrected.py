@@ -37,11 +37,12 @@ from reverse_rl.reversal.bricks import (
     replays,
     reverse_rollout,
 )
+from reverse_rl.reversal.protocol import step_tasks
 
 __all__ = [
-    "ReversedSteps", "corrected_batch", "first_allowed", "kept_fraction", "placeholders",
-    "repair_rollout", "replays", "reverse_rollout", "reversed_batch", "segment_permutation",
-    "slipped_repair",
+    "ReversedSteps", "corrected_batch", "first_allowed", "kept_fraction", "observed_repairs",
+    "placeholders", "repair_rollout", "repair_steps", "replays", "reverse_rollout",
+    "reversed_batch", "segment_permutation", "slipped_repair",
 ]  # fmt: skip
 
 # --------------------------------------------------------------------------------------------
@@ -81,30 +82,65 @@ def repair_rollout(
     """For one column ``[T]``: the repair of every kept placement of the reversed steps
     ``rev`` (of the rollout column ``traj``), slipped (:func:`slipped_repair`).
 
-    Each repair is a one-step segment ``slipped -> before`` with the repair's reward (0:
-    the brick was not at its goal), bootstrapped from ``before`` (``cut``), so its
-    advantage is ``gamma V(before) - V(slipped)``; a placement whose slip would leave
-    the brick loose, or one that was not kept, gives a step of weight 0."""
+    Each repair is a one-step segment ``slipped -> before`` (:func:`repair_steps`); a
+    placement whose slip would leave the brick loose, or one that was not kept, gives a
+    step of weight 0."""
     task: Any = params if traj.task is None else jax.tree.map(lambda x: x[rev.source], traj.task)
     axis = None if traj.task is None else 0
     draws = jax.random.uniform(key, rev.weight.shape)
     check = jax.vmap(slipped_repair, in_axes=(0, 0, 0, None, axis, 0))
     slipped, repair, ok = check(rev.state, rev.action, rev.weight > 0, assembly_env, task, draws)
-    obs = jax.vmap(assembly_env.observe, in_axes=(0, axis))(slipped, task)
-    no_gain = jnp.zeros_like(rev.source)
+    return repair_steps(slipped, repair, ok, rev.state, rev.obs.features, rev.source,
+                        rev.weight > 0, assembly_env, task, axis)  # fmt: skip
+
+
+def observed_repairs(traj: Transition, assembly_env: AssemblyEnv, params: Tasks) -> ReversedSteps:
+    """For one column ``[T]`` of the assembly learner's own rollout: the repair of every
+    placement that did not land where the world's deterministic rules put it.
+
+    Nothing here knows why a placement landed elsewhere: the step's start state, action
+    and the state it really led to are compared with the rules without effects
+    (:func:`replays`). Where they disagree and taking the placed brick off again,
+    ``(b, b, 0)``, leads back to the start state by those rules, that repair is a
+    one-step segment ``landed -> before`` (:func:`repair_steps`); every other step has
+    weight 0. The effects' own rules (:mod:`reverse_rl.env.effects`) are never read."""
+    task, axis = step_tasks(traj, params)
+    check = jax.vmap(replays, in_axes=(0, 0, 0, None, axis))
+    nominal = check(traj.state, traj.action, traj.next_state, assembly_env, task)
+    brick = traj.action[:, 0]
+    repair = jnp.stack([brick, brick, jnp.zeros_like(brick)], axis=-1).astype(jnp.int32)
+    undoes = check(traj.next_state, repair, traj.state, assembly_env, task)
+    ok = traj.effective & ~nominal & undoes
+    source = jnp.arange(ok.shape[0], dtype=jnp.int32)
+    return repair_steps(traj.next_state, repair, ok, traj.state, traj.features, source,
+                        traj.effective, assembly_env, task, axis)  # fmt: skip
+
+
+def repair_steps(
+    landed: State, repair: jax.Array, ok: jax.Array, before: State, before_features: jax.Array,
+    source: jax.Array, effective: jax.Array, assembly_env: AssemblyEnv, task: Any,
+    axis: int | None,
+) -> ReversedSteps:  # fmt: skip
+    """Repairs ``[T]`` as assembly steps: each a one-step segment from the state a
+    placement ``landed`` in back to ``before`` (whose observation's features are
+    ``before_features``) with the repair's reward (0: the brick was not at its goal),
+    bootstrapped from ``before`` (``cut``), so its advantage is ``gamma V(before) -
+    V(landed)``. Steps not ``ok`` carry weight 0 and an allowed placeholder action."""
+    obs = jax.vmap(assembly_env.observe, in_axes=(0, axis))(landed, task)
+    no_gain = jnp.zeros_like(source)
     reward = jax.vmap(R.step_reward, in_axes=(0, 0, axis, 0))(ok, jnp.zeros_like(ok), task, no_gain)
     return ReversedSteps(
-        state=slipped,
+        state=landed,
         obs=obs,
         action=jnp.where(ok[:, None], repair, placeholders(obs, assembly_env)),
         reward=reward,
-        next_state=rev.state,
-        next_features=rev.obs.features,  # the reversed step's own observation of ``before``
+        next_state=before,
+        next_features=before_features,
         terminated=jnp.zeros_like(ok),
         cut=jnp.ones_like(ok),
         weight=ok.astype(jnp.float32),
-        source=rev.source,
-        effective=rev.weight > 0,  # a repair is tried for every kept placement
+        source=source,
+        effective=effective,  # a repair is tried for every candidate placement
     )
 
 
@@ -115,7 +151,7 @@ def repair_rollout(
 
 def corrected_batch(
     traj: Transition, learner: Learner, params: Any, reversal: Reversal, env_params: Any,
-    repair_key: jax.Array | None = None,
+    repair_key: jax.Array | None = None, extra: ReversedSteps | None = None,
 ) -> tuple[Batch, ReversedSteps, jax.Array]:  # fmt: skip
     """The assembly batch of a disassembly rollout ``[T, E]``, reversed per episode by the
     world's ``reversal`` (:meth:`~reverse_rl.reversal.Reversal.reverse`, per column), with
@@ -124,7 +160,8 @@ def corrected_batch(
     bootstraps from its open end). Given a ``repair_key`` (brick world only), the repair of
     every kept placement slipped (:func:`repair_rollout`) follows the reversed steps in
     time: ``[2 T, E]`` (each repair is a segment of its own, and every reversed segment
-    ends terminated or cut, so GAE never crosses between them).
+    ends terminated or cut, so GAE never crosses between them). Steps ``extra`` (``[T', E]``,
+    each segment ending terminated or cut, such as :func:`observed_repairs`) follow them.
 
     Returns the batch ``[T, E]`` (or ``[2 T, E]``, not flattened), the reversed steps
     ``[T, E]`` (their weights and :attr:`~reverse_rl.reversal.ReversedSteps.kept_fraction`)
@@ -143,6 +180,8 @@ def corrected_batch(
         )
         fixed = fix.weight
         rev = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), rev, fix)
+    if extra is not None:
+        rev = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), rev, extra)
     # Only the log-probabilities are kept: the logits along each stored action suffice.
     log_prob, _, values = jax.vmap(
         lambda f, m, a: action_terms(network, head, params, f, m, a, exact_entropy=False)

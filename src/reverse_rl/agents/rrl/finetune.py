@@ -14,7 +14,10 @@ environment steps, so ``charts/global_step`` counts the steps of both worlds:
    (:meth:`~reverse_rl.agents.ppo.Learner.learn`); with
    ``finetune_reversed`` it then takes one more update on the last disassembly rollout,
    reversed again under its current critic, with the reversed update's loss (the
-   reversed data as an auxiliary loss). The disassembly learner rests.
+   reversed data as an auxiliary loss), and with ``own_repairs`` that update also learns
+   the repair of every own placement that did not land as the rules without effects say
+   (:func:`~reverse_rl.agents.rrl.corrected.observed_repairs`: what the learner saw
+   happen, never the effect model). The disassembly learner rests.
 
 Every update reports the same metrics (what a phase does not measure is NaN), so the
 two phases share one scan: :meth:`FinetuneTrainer.run` scans each phase on its own
@@ -32,6 +35,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from reverse_rl.agents.rollout import EpisodeWindow, Transition, collect_rollout, reset_envs
+from reverse_rl.agents.rrl.corrected import observed_repairs
 from reverse_rl.agents.rrl.trainer import RRLRunner, RRLTrainer, assembly_loss, make_rrl_train
 from reverse_rl.agents.trainer import RunnerBase
 from reverse_rl.env.bank import StructureBank
@@ -40,6 +44,20 @@ from reverse_rl.evaluation import eval_metrics, run_episode
 
 PREFIX = "finetune"
 """Metric prefix of the assembly learner's own rollouts and PPO losses."""
+
+
+def repair_metrics(own: Transition, landed_elsewhere: jax.Array) -> dict[str, jax.Array]:
+    """What the assembly learner's own rollout ``[T, E]`` shows of slips and repairs: the
+    fraction of its effective steps that were placements landed elsewhere
+    (``landed_elsewhere``: :func:`~reverse_rl.agents.rrl.corrected.observed_repairs`'s
+    weights) and the fraction that were repairs ``(b, b, 0)`` it took itself."""
+    effective = jnp.maximum(jnp.sum(own.effective), 1)
+    action = own.action
+    repair = (action[..., 0] == action[..., 1]) & (action[..., 2] == 0) & own.effective
+    return {
+        f"{PREFIX}/rollout/landed_elsewhere": jnp.sum(landed_elsewhere) / effective,
+        f"{PREFIX}/rollout/repairs_taken": jnp.sum(repair) / effective,
+    }
 
 
 @struct.dataclass
@@ -112,15 +130,20 @@ class FinetuneTrainer(RRLTrainer):
             "charts/finetuning": jnp.float32(1.0),
             **eval_metrics(stats, prefix="assembly/eval"),
         }
-        assembly, acting, _, own = learner.learn(
+        assembly, acting, mine, own = learner.learn(
             runner.assembly, runner.acting, AutoReset(self.assembly_env), self.training_params,
             rollout_key, ppo_key,
         )  # fmt: skip
         metrics.update({f"{PREFIX}/{k}": v for k, v in own.items()})
+        repairs = jax.vmap(observed_repairs, in_axes=(1, None, None), out_axes=1)(
+            mine, self.assembly_env, self.training_params
+        )
+        metrics.update(repair_metrics(mine, repairs.weight))
         if cfg.finetune_reversed:
             view = dataclasses.replace(runner, assembly=assembly)
             batch, used, _ = self.assembly_batch(runner.last, view, rev_key,
-                                                 jnp.zeros(3, jnp.int32))  # fmt: skip
+                                                 jnp.zeros(3, jnp.int32),
+                                                 repairs if cfg.own_repairs else None)  # fmt: skip
             assembly, aux = learner.update(assembly, batch, aux_key, assembly_loss(cfg))
             metrics.update({f"assembly/{k}": v for k, v in aux.items()})
             metrics["assembly/rollout/weighted_fraction"] = used

@@ -39,7 +39,7 @@ from reverse_rl.env.bank import StructureBank
 from reverse_rl.env.types import EnvParams
 from reverse_rl.env.wrappers import AutoReset
 from reverse_rl.evaluation import EpisodeStats, bucket_metrics, eval_metrics, run_episode
-from reverse_rl.reversal import Reversal, reversal_for
+from reverse_rl.reversal import Reversal, ReversedSteps, reversal_for
 from reverse_rl.reversal.bricks import BrickReversal
 
 
@@ -128,14 +128,15 @@ class RRLTrainer(TrainerBase):
         return {d: state.params for d, state in self.states(runner).items()}
 
     def assembly_batch(
-        self, traj: Transition, runner: RRLRunner, key: jax.Array, evaluation: jax.Array
-    ) -> tuple[Batch, jax.Array, dict[str, jax.Array]]:
+        self, traj: Transition, runner: RRLRunner, key: jax.Array, evaluation: jax.Array,
+        extra: ReversedSteps | None = None,
+    ) -> tuple[Batch, jax.Array, dict[str, jax.Array]]:  # fmt: skip
         """The assembly learner's batch from a disassembly rollout ``[T, E]`` collected
         by ``runner`` (as it was before the rollout), by the configured reversal; ``key``
         draws the sides of the repairs' slips (``config.repairs``) and the published
         reversal's own actions; ``evaluation`` (the last removal of the disassembly
         policy's evaluation, see :func:`stale_augmentation`) is only used by the published
-        one.
+        one. Steps ``extra`` (corrected reversal only) join the batch after the reversed ones.
 
         Returns the flattened batch, the fraction of reversed steps that carry weight,
         and the reversal's metrics (``reversal/*``, corrected reversal only)."""
@@ -144,7 +145,7 @@ class RRLTrainer(TrainerBase):
         if self.config.reversal == "corrected":
             repair_key = key if self.config.repairs else None
             batch, steps, fixed = corrected_batch(traj, learner, params, self.reversal,
-                                                  self.env_params, repair_key)  # fmt: skip
+                                                  self.env_params, repair_key, extra)  # fmt: skip
             used = jnp.mean(steps.weight)
             stats = {"reversal/kept_fraction": steps.kept_fraction}
             if self.config.repairs:

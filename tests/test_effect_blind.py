@@ -162,3 +162,30 @@ def test_the_effect_blind_data_path_never_reads_the_effect_model(effect_blind_tr
     with pytest.raises(AssertionError, match="slip_outcome"):
         jax.eval_shape(lambda r: told.assembly_batch(r.last, r, jax.random.key(0),
                                                      jnp.zeros(3, jnp.int32)), runner)  # fmt: skip
+
+
+def test_the_checked_reversal_under_drag_never_reads_the_effect_model(monkeypatch):
+    """Drag is an effect of disassembly: the disassembly world drags, and the reversal of
+    its rollouts, checking each step by the rules without effects, drops what dragged."""
+    from reverse_rl.experiments import driver
+    from reverse_rl.experiments.factory import build_trainer
+    from reverse_rl.experiments.resolve import train_config
+
+    cfg = train_config({"structure": "5", "algo": "rrl", "rules": "physical", "drag": 0.5,
+                        "rrl.repairs": False, "preset": "fast", "seeds": 1})  # fmt: skip
+    trainer = build_trainer(cfg)
+    assert not trainer.config.repairs and not trainer.config.own_repairs
+    _, runner = driver.start_runs([trainer], cfg.seed_values)
+    runner = jax.tree.map(lambda x: x[0], runner)
+    learner = trainer.learner("disassembly")
+    traj = learner.collect(runner.disassembly, runner, AutoReset(trainer.disassembly_env),
+                           trainer.env_params, jax.random.key(3))[1]  # fmt: skip
+    for name in EFFECT_MODEL:
+        monkeypatch.setattr(effects, name, _refuse(name))
+    _, used, stats = jax.jit(trainer.assembly_batch)(traj, runner, jax.random.key(0),
+                                                         jnp.zeros(3, jnp.int32))  # fmt: skip
+    assert 0.0 < float(used) <= 1.0 and 0.0 < float(stats["reversal/kept_fraction"]) <= 1.0
+    # The check can fail: the disassembly world's own step reads the drag model.
+    with pytest.raises(AssertionError, match=r"can_drag|sub_assembly"):
+        jax.eval_shape(lambda r: learner.collect(r.disassembly, r, AutoReset(
+            trainer.disassembly_env), trainer.env_params, jax.random.key(4)), runner)  # fmt: skip

@@ -16,8 +16,10 @@ from reverse_rl.studies.irreversible import CELLS, COLUMNS, MAX_STEPS, METHODS, 
 def test_the_sweep_is_every_method_at_every_cell(tmp_path):
     study = Irreversible("fast", (100, 200))
     jobs = study.jobs(tmp_path)
-    # Every trained method at every cell; the inverted plan is derived from rrl's jobs.
-    assert len(jobs) == (len(METHODS) - 1) * len(CELLS) == 28
+    # Every trained method at every cell; the inverted plan is derived from rrl's jobs, and
+    # the effect-blind learner trains only where the world slips (elsewhere it is rrl).
+    slips = [c for c in CELLS if c[0] > 0]
+    assert len(jobs) == (len(METHODS) - 2) * len(CELLS) + len(slips) == 32
     assert {j.name for j in jobs if j.derived} == {f"rrl-slip{s:g}-drag{d:g}" for s, d in CELLS}
     assert {j.derived_name("plan") for j in jobs if j.derived} == {
         f"plan-slip{s:g}-drag{d:g}" for s, d in CELLS
@@ -32,6 +34,8 @@ def test_the_sweep_is_every_method_at_every_cell(tmp_path):
     assert bc.rrl is not None and (bc.rrl.assembly_update, bc.world.drag, bc.rrl.finetune) == (
         "bc", 0.5, 0)  # fmt: skip
     assert study.job("ppo", 0.1, 0.0).config.algo == "ppo"
+    blind = study.job("rrl-blind", 0.2, 0.0).config.rrl
+    assert blind is not None and not blind.repairs and blind.own_repairs and blind.finetune
     # The cells of one program train one learner: with slips the entity network (and
     # repairs, for Reverse RL's), without them the exact world's; every episode is cut at
     # MAX_STEPS.
@@ -47,7 +51,7 @@ def test_the_sweep_is_every_method_at_every_cell(tmp_path):
             assert {bool(c.rrl and c.rrl.repairs) for c in configs} == {
                 slips and method != "ppo"}  # fmt: skip
             assert {c.world.max_steps for c in configs} == {MAX_STEPS}
-    assert len(groups) == 8
+    assert len(groups) == 9
 
 
 @pytest.mark.slow
@@ -74,9 +78,9 @@ def test_smoke_sweep_writes_the_table_and_the_figure_and_reuses_cells(tmp_path, 
     capsys.readouterr()
     # A rerun trains nothing.
     marks = {p: p.stat().st_mtime_ns for p in out.glob("runs/*/summary.json")}
-    assert len(marks) == 35
+    assert len(marks) == 39
     assert main(args) == 0
-    assert "reusing 28 finished job(s)" in capsys.readouterr().out
+    assert "reusing 32 finished job(s)" in capsys.readouterr().out
     assert marks == {p: p.stat().st_mtime_ns for p in out.glob("runs/*/summary.json")}
     meta = json.loads((out / "irreversible.json").read_text())
-    assert meta["reused"] == 28 and meta["trained"] == []
+    assert meta["reused"] == 32 and meta["trained"] == []

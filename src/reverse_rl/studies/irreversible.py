@@ -52,24 +52,49 @@ limit in sequential steps: at 1000 it took longer than the update's rollout."""
 FINETUNE = 50_000
 """Fine-tuning steps of ``rrl-finetune``."""
 
-METHODS = ("ppo", "bc", "rrl", "rrl-finetune", "plan")
+METHODS = ("ppo", "bc", "rrl", "rrl-finetune", "rrl-blind", "plan")
 """``ppo``: direct PPO on the noisy assembly world; ``bc``: Reverse RL whose assembly
 learner clones the reversed disassemblies; ``rrl``: Reverse RL (checked reversal, the
 preset's AWR update); ``rrl-finetune``: the same, then :data:`FINETUNE` steps of forward
-fine-tuning; ``plan``: one successful disassembly of ``rrl``'s policy, reversed and
-replayed open-loop."""
+fine-tuning; ``rrl-blind``: Reverse RL told nothing about the effects (``--no-repairs``):
+with slips, the reversed updates and then fine-tuning that learns the repair of each own
+placement that landed elsewhere (``rrl.own_repairs``); ``plan``: one successful
+disassembly of ``rrl``'s policy, reversed and replayed open-loop.
+
+``bc``, ``rrl`` and ``rrl-finetune`` know the effect model where the world slips (their
+repairs are made from it); ``ppo``, ``rrl-blind`` and ``plan`` do not. Without slips
+(the exact world and drag, which is an effect of disassembly only) the assembly world has
+no effects and the checked reversal reads only the rules without them: ``rrl`` knows
+nothing of the effects there, and ``rrl-blind``'s row at those cells is ``rrl``'s."""
+
+KNOWS_EFFECTS = {"ppo": False, "bc": True, "rrl": True, "rrl-finetune": True,
+                 "rrl-blind": False, "plan": False}  # fmt: skip
+"""Whether a method's learner is told the effect model, in a world with slips."""
+
+
+def trains(method: str, slip: float) -> bool:
+    """Whether a method has a training job of its own at a cell (``plan`` is derived from
+    ``rrl``; ``rrl-blind`` without slips is ``rrl``)."""
+    return method != "plan" and not (method == "rrl-blind" and slip == 0)
+
+
+def trained_by(method: str, slip: float) -> str:
+    """The method whose job trained a method's cell."""
+    return method if trains(method, slip) else "rrl"
+
 
 COLUMNS = (
     "method", "slip", "drag", "bricks", "seeds", "env_steps", "success_mean", "success_std",
     "return_mean", "steps_to_first_success", "steps_to_best", "seeds_solved",
-    "update", "head", "network", "mask", "preset",
+    "knows_effect_model", "update", "head", "network", "mask", "preset",
 )  # fmt: skip
 """Columns of ``irreversible.csv``: the method and its cell; per seed env steps; the mean
 and spread over seeds of the per-seed success rate (over :data:`EVAL_EPISODES`
 episodes); the mean normalized return; the env steps at which a seed's per-update
 evaluation first succeeded (mean over the seeds that ever did) and at which the mean of
 the seeds' evaluations first reached its best; the seeds that succeeded in every
-episode; and the learner (update, head, network, mask, preset)."""
+episode; whether the learner was told the effect model (``yes`` only where the world
+slips: :data:`KNOWS_EFFECTS`); and the learner (update, head, network, mask, preset)."""
 
 
 def cell_name(method: str, slip: float, drag: float) -> str:
@@ -101,6 +126,8 @@ class Irreversible:
         }
         if method == "bc":
             values["rrl.assembly_update"] = "bc"
+        if method == "rrl-blind":
+            values["rrl.repairs"] = False  # with slips: the effect-blind learner
         if method == "rrl-finetune":
             values["rrl.finetune"] = FINETUNE
         algo: Algo = "ppo" if method == "ppo" else "rrl"
@@ -112,7 +139,7 @@ class Irreversible:
         return Job(cell_name(method, slip, drag), config, derived=derived, labels=labels)
 
     def jobs(self, out: Path) -> list[Job]:
-        return [self.job(m, s, d) for m in METHODS if m != "plan" for s, d in CELLS]
+        return [self.job(m, s, d) for m in METHODS for s, d in CELLS if trains(m, s)]
 
     def report(
         self, jobs: Sequence[Job], out: Path, meta: dict[str, Any], log: Callable[[str], None]
@@ -121,7 +148,7 @@ class Irreversible:
         rows = []
         for method in METHODS:
             for slip, drag in CELLS:
-                source = by_name.get(cell_name("rrl" if method == "plan" else method, slip, drag))
+                source = by_name.get(cell_name(trained_by(method, slip), slip, drag))
                 if source is not None:
                     rows.append(cell_row(method, slip, drag, source, out))
         csv_path, md_path = write_table(rows, out)
@@ -138,9 +165,12 @@ def learner(method: str, job: Job) -> dict[str, str]:
     assert cfg.ppo is not None
     repairs = cfg.rrl is not None and cfg.rrl.repairs
     data = "reversed data + repairs" if repairs else "reversed data"
+    own = cfg.rrl is not None and cfg.rrl.own_repairs
+    blind = ("awr (reversed data), then ppo (own rollouts) + awr (reversed data + own "
+             "repairs)") if own else f"awr ({data}): as rrl, no effects to repair"  # fmt: skip
     update = {"ppo": "ppo", "bc": f"bc ({data})", "rrl": f"awr ({data})",
               "rrl-finetune": f"awr ({data}), then ppo (own rollouts)",
-              "plan": "open-loop inverted plan"}[method]  # fmt: skip
+              "rrl-blind": blind, "plan": "open-loop inverted plan"}[method]  # fmt: skip
     head = "none (disassembly: brick head)" if method == "plan" else cfg.ppo.head
     return {"update": update, "head": head, "network": cfg.ppo.network,
             "mask": str(cfg.world.mask), "preset": cfg.preset}  # fmt: skip
@@ -154,7 +184,7 @@ def learner(method: str, job: Job) -> dict[str, str]:
 def cell_row(method: str, slip: float, drag: float, job: Job, out: Path) -> dict[str, Any]:
     """The table row of a method at one cell, read from its folder (``job``: the job that
     trained it; ``plan``'s is ``rrl``'s)."""
-    name = cell_name(method, slip, drag)
+    name = cell_name(method, slip, drag) if method == "plan" else job.name
     evaluation = [r for r in read_csv(folder(out, name) / "evaluation.csv")
                   if r["evaluated_on"] == "assembly"]  # fmt: skip
     success = np.array([float(r["success_rate"]) for r in evaluation])
@@ -163,6 +193,7 @@ def cell_row(method: str, slip: float, drag: float, job: Job, out: Path) -> dict
         "method": method, "slip": slip, "drag": drag, "bricks": int(BRICKS),
         "seeds": len(job.seeds), "success_mean": success.mean(), "success_std": success.std(),
         "return_mean": ret.mean(), "seeds_solved": int((success == 1.0).sum()),
+        "knows_effect_model": "yes" if KNOWS_EFFECTS[method] and slip > 0 else "no",
         **learner(method, job),
     }  # fmt: skip
     metrics = read_metrics(out, job.name)
@@ -183,8 +214,9 @@ def cell_row(method: str, slip: float, drag: float, job: Job, out: Path) -> dict
 
 def write_table(rows: Sequence[dict[str, Any]], out: Path) -> tuple[Path, Path]:
     """``irreversible.csv`` and ``irreversible.md`` in ``out``."""
-    shown = ("method", "update", "slip", "drag", "env_steps", "success_mean", "success_std",
-             "seeds_solved", "return_mean", "steps_to_first_success", "steps_to_best")  # fmt: skip
+    shown = ("method", "knows_effect_model", "update", "slip", "drag", "env_steps",
+             "success_mean", "success_std", "seeds_solved", "return_mean",
+             "steps_to_first_success", "steps_to_best")  # fmt: skip
     return write_rows(rows, out, "irreversible", COLUMNS, shown)
 
 
@@ -198,7 +230,7 @@ def figure(rows: Sequence[dict[str, Any]], out: Path) -> Path:
     fig, ax = plt.subplots(figsize=(6, 4))
     # Methods that all succeed lie on one line: distinct markers, dashes and a small
     # sideways offset keep each visible.
-    styles = dict(zip(METHODS, ("o-", "s--", "^-.", "D:", "v-"), strict=True))
+    styles = dict(zip(METHODS, ("o-", "s--", "^-.", "D:", "P-", "v-"), strict=True))
     for k, method in enumerate(METHODS):
         mine = sorted((r for r in rows if r["method"] == method and r["drag"] == 0),
                       key=lambda r: r["slip"])  # fmt: skip

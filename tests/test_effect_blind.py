@@ -19,6 +19,10 @@ from reverse_rl.structures import load
 FIVE = load("5")
 
 
+# Compiled once per environment: eagerly, the vmapped checks run op by op for a minute.
+repairs_of = jax.jit(observed_repairs, static_argnums=1)
+
+
 def goal_action(params, brick):
     return jnp.array([brick, params.goal_parent[brick], params.goal_position[brick]], jnp.int32)
 
@@ -44,8 +48,8 @@ def own_rollout(slip):
 def slipped_at(traj, i, env, params):
     """``traj`` with step ``i``'s placement landed one position off, as a slip lands it."""
     before = jax.tree.map(lambda x: x[i], traj.state)
-    landed, _, ok = slipped_repair(before, traj.action[i], jnp.bool_(True), env, params,
-                                   jnp.float32(0.0))  # fmt: skip
+    slip = jax.jit(slipped_repair, static_argnums=3)
+    landed, _, ok = slip(before, traj.action[i], jnp.bool_(True), env, params, jnp.float32(0.0))
     assert bool(ok)
     next_state = jax.tree.map(lambda all_, one: all_.at[i].set(one), traj.next_state, landed)
     return traj.replace(next_state=next_state)
@@ -57,13 +61,13 @@ RARELY = 1e-6
 
 def test_observed_repairs_take_off_only_the_placements_that_landed_elsewhere():
     env, params, traj = own_rollout(slip=RARELY)
-    clean = observed_repairs(traj, env, params)
+    clean = repairs_of(traj, env, params)
     # Every placement landed at its goal: nothing to repair.
     assert bool(traj.effective.all())
     assert not np.asarray(clean.weight).any()
 
     slipped = slipped_at(traj, 2, env, params)
-    fix = observed_repairs(slipped, env, params)
+    fix = repairs_of(slipped, env, params)
     np.testing.assert_array_equal(fix.weight, [0, 0, 1, 0])
     np.testing.assert_array_equal(fix.action[2], [3, 3, 0])
     assert bool(fix.obs.action_mask[2][3, 3, 0])
@@ -83,7 +87,7 @@ def test_the_world_s_own_slips_are_repaired():
     placed = jax.vmap(lambda s, b: R.at_goal(s, params)[b])(traj.next_state, traj.action[:, 0])
     np.testing.assert_array_equal(traj.effective, [1, 0, 1, 0])
     np.testing.assert_array_equal(placed, [0, 0, 1, 0])
-    fix = observed_repairs(traj, env, params)
+    fix = repairs_of(traj, env, params)
     np.testing.assert_array_equal(fix.weight, [1, 0, 0, 0])
     np.testing.assert_array_equal(fix.action[0], [1, 1, 0])
 
@@ -100,7 +104,7 @@ def test_a_repair_the_learner_took_itself_is_no_slip():
                               after_repair)  # fmt: skip
     taken = slipped.replace(state=state, next_state=next_state,
                             action=slipped.action.at[3].set(repair))  # fmt: skip
-    fix = observed_repairs(taken, env, params)
+    fix = repairs_of(taken, env, params)
     np.testing.assert_array_equal(fix.weight, [0, 0, 1, 0])
 
 
@@ -114,7 +118,7 @@ def _refuse(name):
 EFFECT_MODEL = ("slip_outcome", "sub_assembly", "can_drag")
 
 
-@pytest.fixture
+@pytest.fixture(scope="module")
 def effect_blind_trainer():
     """The done-command's learner on five bricks, its first runner and one own rollout."""
     from reverse_rl.experiments import driver
@@ -124,8 +128,10 @@ def effect_blind_trainer():
     argv = ["--algo", "rrl", "--structure", "5", "--rules", "physical", "--slip", "0.2",
             "--no-repairs", "--preset", "fast", "--seeds", "1"]  # fmt: skip
     assert "rrl.repairs" in given_paths(argv)
+    # The small exact world's network: what is read on the way does not depend on it.
     cfg = train_config({"structure": "5", "algo": "rrl", "rules": "physical", "slip": 0.2,
-                        "rrl.repairs": False, "preset": "fast", "seeds": 1})  # fmt: skip
+                        "rrl.repairs": False, "preset": "fast", "seeds": 1,
+                        "ppo.network": "mlp", "rrl.assembly_head": "joint"})  # fmt: skip
     trainer = build_trainer(cfg)
     _, runner = driver.start_runs([trainer], cfg.seed_values)
     runner = jax.tree.map(lambda x: x[0], runner)

@@ -38,7 +38,9 @@ from reverse_rl.agents.rollout import EpisodeWindow, Transition, collect_rollout
 from reverse_rl.agents.rrl.corrected import observed_repairs
 from reverse_rl.agents.rrl.trainer import RRLRunner, RRLTrainer, assembly_loss, make_rrl_train
 from reverse_rl.agents.trainer import RunnerBase
+from reverse_rl.env import rules as R
 from reverse_rl.env.bank import StructureBank
+from reverse_rl.env.types import EnvParams
 from reverse_rl.env.wrappers import AutoReset
 from reverse_rl.evaluation import eval_metrics, run_episode
 
@@ -46,17 +48,22 @@ PREFIX = "finetune"
 """Metric prefix of the assembly learner's own rollouts and PPO losses."""
 
 
-def repair_metrics(own: Transition, landed_elsewhere: jax.Array) -> dict[str, jax.Array]:
-    """What the assembly learner's own rollout ``[T, E]`` shows of slips and repairs: the
-    fraction of its effective steps that were placements landed elsewhere
+def repair_metrics(
+    own: Transition, landed_elsewhere: jax.Array, params: EnvParams
+) -> dict[str, jax.Array]:  # fmt: skip
+    """What the assembly learner's own rollout ``[T, E]`` shows of slips and repairs, as
+    fractions of its effective steps: placements that landed elsewhere
     (``landed_elsewhere``: :func:`~reverse_rl.agents.rrl.corrected.observed_repairs`'s
-    weights) and the fraction that were repairs ``(b, b, 0)`` it took itself."""
+    weights), repairs ``(b, b, 0)`` it took of a brick off its goal, and repairs of a brick
+    at its goal (progress undone)."""
     effective = jnp.maximum(jnp.sum(own.effective), 1)
     action = own.action
     repair = (action[..., 0] == action[..., 1]) & (action[..., 2] == 0) & own.effective
+    at_goal = jax.vmap(jax.vmap(lambda s, b: R.at_goal(s, params)[b]))(own.state, action[..., 0])
     return {
         f"{PREFIX}/rollout/landed_elsewhere": jnp.sum(landed_elsewhere) / effective,
-        f"{PREFIX}/rollout/repairs_taken": jnp.sum(repair) / effective,
+        f"{PREFIX}/rollout/repairs_taken": jnp.sum(repair & ~at_goal) / effective,
+        f"{PREFIX}/rollout/goal_bricks_taken_off": jnp.sum(repair & at_goal) / effective,
     }
 
 
@@ -138,7 +145,7 @@ class FinetuneTrainer(RRLTrainer):
         repairs = jax.vmap(observed_repairs, in_axes=(1, None, None), out_axes=1)(
             mine, self.assembly_env, self.training_params
         )
-        metrics.update(repair_metrics(mine, repairs.weight))
+        metrics.update(repair_metrics(mine, repairs.weight, self.training_params))
         if cfg.finetune_reversed:
             view = dataclasses.replace(runner, assembly=assembly)
             batch, used, _ = self.assembly_batch(runner.last, view, rev_key,

@@ -1,0 +1,57 @@
+"""The sweep's table with cells trained after it: ``irreversible.csv``/``.md``/``.png`` of
+``sweep/`` rebuilt from its own rows and the rows ``cell.py`` printed for the new cells.
+
+    python merge.py CELLS.jsonl [CELLS.jsonl ...]
+
+The sweep's rows keep their numbers; each gets the columns added since, computed as the
+study computes them (``knows_effect_model``). A method whose row at a cell is another
+method's (``rrl-blind`` where nothing slips is ``rrl``) gets that row, relabelled with
+the study's ``learner`` columns for it. Rows are ordered as the study orders them.
+"""
+
+import csv
+import json
+import sys
+from pathlib import Path
+
+from reverse_rl.studies.irreversible import (
+    CELLS,
+    KNOWS_EFFECTS,
+    METHODS,
+    Irreversible,
+    figure,
+    learner,
+    trained_by,
+    write_table,
+)
+
+SWEEP = Path(__file__).parent / "sweep"
+NUMBERS = ("slip", "drag", "success_mean", "success_std", "return_mean",
+           "steps_to_first_success", "steps_to_best")  # fmt: skip
+COUNTS = ("bricks", "seeds", "env_steps", "seeds_solved")
+
+study = Irreversible("fast", tuple(range(100, 900, 100)))
+rows = {}
+with (SWEEP / "irreversible.csv").open() as f:
+    for row in csv.DictReader(f):
+        rows[(row["method"], float(row["slip"]), float(row["drag"]))] = dict(row)
+for path in sys.argv[1:]:
+    for line in Path(path).read_text().splitlines():
+        row = json.loads(line)
+        rows[(row["method"], float(row["slip"]), float(row["drag"]))] = row
+table = []
+for method in METHODS:
+    for slip, drag in CELLS:
+        source = rows.get((trained_by(method, slip), slip, drag))
+        if source is None:
+            continue
+        row = {**source, "method": method}
+        if trained_by(method, slip) != method:
+            row.update(learner(method, study.job(trained_by(method, slip), slip, drag)))
+        row["knows_effect_model"] = "yes" if KNOWS_EFFECTS[method] and slip > 0 else "no"
+        row.update({k: float(row[k]) for k in NUMBERS})
+        row.update({k: int(row[k]) for k in COUNTS})
+        table.append(row)
+csv_path, md_path = write_table(table, SWEEP)
+print(md_path.read_text())
+print(csv_path, md_path, figure(table, SWEEP))

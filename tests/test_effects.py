@@ -161,9 +161,10 @@ def test_a_slipped_brick_is_never_in_its_goal_slot(rules, structure, seed):
 def test_slip_lands_on_a_free_neighbour_or_stays_loose():
     # Brick 1 goes to (0, 2), brick 2 to (0, 6): side by side, touching.
     env, step, params = task("assembly", "5", "physical", slip=1.0)
+    reset = jax.jit(env.reset)  # ten resets: eagerly, each dispatches op by op
     sides = set()
     for seed in range(10):
-        state, _ = env.reset(jax.random.key(seed), params)
+        state, _ = reset(jax.random.key(seed), params)
         state, ts = step(state, jnp.array([1, 0, 2]), params)
         one = int(state.position[1])
         sides.add(one)

@@ -4,6 +4,7 @@ goal-conditioned Reverse RL that learns on a structure distribution."""
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import Any
 
 import jax
@@ -176,6 +177,8 @@ def test_logits_along_an_action_give_its_log_probability(network: str) -> None:
     tiled = (jnp.broadcast_to(features, (16, *features.shape)),
              jnp.broadcast_to(masks, (16, *masks.shape)))  # fmt: skip
 
+    # Compiled: run eagerly, the vmapped chain of pointer heads dispatches op by op.
+    @functools.partial(jax.jit, static_argnums=0)
     def terms(exact: bool) -> tuple[jax.Array, ...]:
         return jax.vmap(lambda f, m, a: action_terms(net, head, params, f, m, a, exact))(
             *tiled, actions

@@ -30,6 +30,13 @@ from reverse_rl.structures import load, random_structure
 FIVE = load("5")
 
 
+# The reversal's pieces compiled once per environment (environments are hashable config):
+# run eagerly, their vmaps dispatch op by op for a minute and more.
+reverse_jit = jax.jit(reverse_rollout, static_argnums=1)
+repair_jit = jax.jit(repair_rollout, static_argnums=2)
+replays_jit = jax.jit(replays, static_argnums=3)
+
+
 @functools.cache
 def jitted_step(env):
     """One compiled step per environment (environments are hashable config)."""
@@ -72,7 +79,7 @@ def test_hand_built_reference_rollout(mask):
     # Episode 2: a removal, a failed one, a removal; the rollout ends mid-episode.
     traj = scripted_rollout(env, params, [1, 3, 4, 1, 2, 0, 4, 1, 3])
     assert traj.terminated.tolist() == [False] * 5 + [True] + [False] * 3
-    rev = reverse_rollout(traj, assembly_env_for(env), params)
+    rev = reverse_jit(traj, assembly_env_for(env), params)
 
     np.testing.assert_array_equal(rev.source, [5, 4, 3, 2, 1, 0, 8, 7, 6])
     np.testing.assert_array_equal(rev.weight, [0, 1, 1, 1, 1, 0, 1, 0, 1])
@@ -94,7 +101,7 @@ def test_segment_cut_by_the_rollout_start_is_bootstrapped():
     # Keep only the steps after the first removal: the column opens mid-episode.
     traj = scripted_rollout(env, params, [3, 4, 1, 2, 4, 2], skip=1)
     assert traj.terminated.tolist() == [False, False, True, False, False]
-    rev = reverse_rollout(traj, assembly_env_for(env), params)
+    rev = reverse_jit(traj, assembly_env_for(env), params)
     np.testing.assert_array_equal(rev.source, [2, 1, 0, 4, 3])
     # The first segment's assembly never reaches the full structure (brick 3 was
     # removed before the rollout began): open end, bootstrap from its last state.
@@ -125,7 +132,7 @@ def test_reversal_drops_exactly_the_steps_that_do_not_replay():
     asm_env = assembly_env_for(env)
     # Removing 3, then 1 (which carried 3), then 4 and 2: every step replays.
     exact = scripted_rollout(env, params, [3, 1, 4, 2])
-    rev = reverse_rollout(exact, asm_env, params)
+    rev = reverse_jit(exact, asm_env, params)
     np.testing.assert_array_equal(rev.weight, [1, 1, 1, 1])
     assert float(kept_fraction(exact, jnp.mean(rev.weight))) == 1.0
     # The same episode with 1 dragged off together with 3 on top of it, then 4 and 2.
@@ -133,7 +140,7 @@ def test_reversal_drops_exactly_the_steps_that_do_not_replay():
     assert traj.effective.tolist() == [True, True, True]
     assert (np.asarray(traj.state.parent[0]) >= 0).sum() == 4  # full, then two bricks fewer
     assert (np.asarray(traj.next_state.parent[0]) >= 0).sum() == 2
-    rev = reverse_rollout(traj, asm_env, params)
+    rev = reverse_jit(traj, asm_env, params)
     np.testing.assert_array_equal(rev.source, [2, 1, 0])
     # Placing 1 back does not put 3 back: that step alone is dropped, with no reward
     # and an allowed placeholder; the segment still ends at the full structure.
@@ -145,10 +152,10 @@ def test_reversal_drops_exactly_the_steps_that_do_not_replay():
     np.testing.assert_allclose(float(kept_fraction(traj, jnp.mean(rev.weight))), 2 / 3, rtol=1e-6)
     # The check itself, step by step.
     start = jax.tree.map(lambda x: x[0], traj)
-    assert not bool(replays(start.next_state, start.augmented_action, start.state, asm_env,
+    assert not bool(replays_jit(start.next_state, start.augmented_action, start.state, asm_env,
                             params))  # fmt: skip
     one = jax.tree.map(lambda x: x[1], exact)
-    assert bool(replays(one.next_state, one.augmented_action, one.state, asm_env, params))
+    assert bool(replays_jit(one.next_state, one.augmented_action, one.state, asm_env, params))
 
 
 @pytest.mark.parametrize("slip", [0.0, 0.2])
@@ -157,8 +164,8 @@ def test_repairs_are_the_reversed_placements_slipped_and_taken_off_again(slip):
     asm_env = assembly_env_for(env)
     # Episode 1 whole (3, 1, 4, 2), then 3 of episode 2; the rollout ends mid-episode.
     traj = scripted_rollout(env, params, [3, 1, 4, 2, 3])
-    rev = reverse_rollout(traj, asm_env, params)
-    fix = repair_rollout(traj, rev, asm_env, params, jax.random.key(1))
+    rev = reverse_jit(traj, asm_env, params)
+    fix = repair_jit(traj, rev, asm_env, params, jax.random.key(1))
     np.testing.assert_array_equal(fix.source, rev.source)
     if slip == 0:
         # No slips, no repair action: nothing to learn, every step weighs 0.
@@ -198,7 +205,7 @@ def test_completion_reward_stays_at_the_completion_of_the_assembly():
     traj = scripted_rollout(env, params, [3, 4, 1, 2, 0])
     # The disassembly's reward comes with its last removal...
     np.testing.assert_allclose(traj.reward, [0, 0, 0, 0.4, 0], atol=1e-6)
-    rev = reverse_rollout(traj, assembly_env_for(env), params)
+    rev = reverse_jit(traj, assembly_env_for(env), params)
     # ...and the assembly's with the placement that completes the structure.
     np.testing.assert_array_equal(rev.source, [4, 3, 2, 1, 0])
     np.testing.assert_allclose(rev.reward, [0, 0, 0, 0, 0.4], atol=1e-6)
@@ -300,7 +307,7 @@ def test_weighted_reversed_transitions_replay_in_the_assembly_env(n, seed, rules
     structure = random_structure(n, seed)
     _, params, traj = random_column(structure, rules, seed, length=24)
     asm_env = AssemblyEnv(max_bricks=PADDED, rules=rules, mask="feasible")
-    rev = reverse_rollout(traj, asm_env, params)
+    rev = reverse_jit(traj, asm_env, params)
     weighted = np.flatnonzero(np.asarray(rev.weight))
     effective = np.flatnonzero(np.asarray(traj.effective))
     # Exactly the effective disassembly steps, with their two states swapped.
@@ -338,7 +345,7 @@ def test_reversal_is_vmappable_over_columns():
     both = jax.tree.map(lambda x, y: jnp.stack([x, y], axis=1), a, b)
     rev = jax.jit(jax.vmap(reverse_rollout, in_axes=(1, None, None), out_axes=1),
                   static_argnums=1)(both, assembly_env_for(env), params)  # fmt: skip
-    single = reverse_rollout(b, assembly_env_for(env), params)
+    single = reverse_jit(b, assembly_env_for(env), params)
     np.testing.assert_array_equal(rev.action[:, 1], single.action)
     np.testing.assert_array_equal(rev.weight[:, 1], single.weight)
 

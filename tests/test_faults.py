@@ -76,6 +76,9 @@ def reference(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     return out, cache
 
 
+# Five processes in turn, each loading JAX and its programs: minutes on a loaded 2-core
+# machine. The default suite keeps resuming after Ctrl-C (test_runs) and the refusals here.
+@pytest.mark.slow
 def test_killed_anywhere_resumes_to_the_same_bytes_with_one_writer(
     reference: tuple[Path, Path], tmp_path: Path
 ) -> None:

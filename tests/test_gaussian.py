@@ -90,8 +90,12 @@ TINY = [
 def test_ppo_trains_in_the_gripper_world_and_its_policy_is_evaluated(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
+    # Two bricks (one to move): the world compiles several times faster than the 5 preset.
+    structure = tmp_path / "two.json"
+    structure.write_text(json.dumps({"name": "2 bricks", "goal": [None, [0, 3]]}))
     run = tmp_path / "run"
-    argv = ["train", "--world", "gripper", "--structure", "5", "--preset", "fast", *TINY]
+    argv = ["train", "--world", "gripper", "--structure", str(structure), "--preset", "fast",
+            *TINY]  # fmt: skip
     assert cli.main([*argv, "--out", str(run)]) == 0
     config = json.loads((run / "config.json").read_text())["config"]
     assert config["world"]["kind"] == "gripper" and config["world"]["rules"] == "physical"

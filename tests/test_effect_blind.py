@@ -195,3 +195,25 @@ def test_the_checked_reversal_under_drag_never_reads_the_effect_model(monkeypatc
     with pytest.raises(AssertionError, match=r"can_drag|sub_assembly"):
         jax.eval_shape(lambda r: learner.collect(r.disassembly, r, AutoReset(
             trainer.disassembly_env), trainer.env_params, jax.random.key(4)), runner)  # fmt: skip
+
+
+def test_which_runs_get_the_effect_blind_learner():
+    from reverse_rl.experiments.resolve import UsageError, train_config
+
+    base = {"structure": "10", "algo": "rrl", "rules": "physical", "slip": 0.2, "preset": "fast"}
+
+    def rrl(**values):
+        r = train_config({**base, **values}).rrl
+        return r.repairs, r.own_repairs, r.finetune
+
+    # Slips and nothing said: the repairs made from the effect model, no fine-tuning.
+    assert rrl() == (True, False, 0)
+    # Slips with --no-repairs: the effect-blind learner, its fine-tuning options laid over it.
+    assert rrl(**{"rrl.repairs": False}) == (False, True, 20_000)
+    assert rrl(**{"rrl.repairs": False, "rrl.finetune": 5000}) == (False, True, 5000)
+    assert rrl(**{"rrl.repairs": False, "rrl.finetune": 0}) == (False, False, 0)
+    assert rrl(**{"rrl.repairs": False, "rrl.own_repairs": False}) == (False, False, 20_000)
+    # Nothing slips: nothing to be told.
+    assert rrl(slip=0.0, **{"rrl.repairs": False}) == (False, False, 0)
+    with pytest.raises(UsageError, match=r"--rrl.own-repairs: .* needs finetune > 0"):
+        train_config({**base, "rrl.finetune": 0, "rrl.own_repairs": True})

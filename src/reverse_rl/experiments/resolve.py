@@ -175,6 +175,13 @@ def train_config(values: Mapping[str, Any]) -> TrainConfig:
         base = saved.rrl if saved is not None and saved.rrl else _preset_rrl(
             preset, learners["rrl"], ppo, world)  # fmt: skip
         rrl = from_dict(RRLSettings, learners["rrl"], base=base, prefix="rrl.")
+        if (
+            rrl.own_repairs
+            and not (rrl.finetune and rrl.finetune_reversed)
+            and ("own_repairs" not in learners["rrl"])
+        ):
+            # The effect-blind default, with its fine-tuning switched off: nothing to learn from.
+            rrl = dataclasses.replace(rrl, own_repairs=False)
         _check_rrl(rrl, world)
         _validate(RRLConfig.of(rrl, ppo).validate)
     elif learners["rrl"]:

@@ -4,9 +4,10 @@
     python merge.py CELLS.jsonl [CELLS.jsonl ...]
 
 The sweep's rows keep their numbers; each gets the columns added since, computed as the
-study computes them (``knows_effect_model``). A method whose row at a cell is another
-method's (``rrl-blind`` where nothing slips is ``rrl``) gets that row, relabelled with
-the study's ``learner`` columns for it. Rows are ordered as the study orders them.
+study computes them (``knows_effect_model``). A method without a row of its own at a cell
+whose row is another method's (``rrl-blind`` where nothing slips is ``rrl``) gets that
+row, relabelled with the study's ``learner`` columns for it. Rows are ordered as the
+study orders them.
 """
 
 import csv
@@ -42,14 +43,15 @@ for path in sys.argv[1:]:
 table = []
 for method in METHODS:
     for slip, drag in CELLS:
-        source = rows.get((trained_by(method, slip), slip, drag))
+        own = rows.get((method, slip, drag))  # plan's rows are its own, derived from rrl's
+        source = own if own is not None else rows.get((trained_by(method, slip), slip, drag))
         if source is None:
             continue
         row = {**source, "method": method}
-        if trained_by(method, slip) != method:
+        if own is None:
             row.update(learner(method, study.job(trained_by(method, slip), slip, drag)))
         row["knows_effect_model"] = "yes" if KNOWS_EFFECTS[method] and slip > 0 else "no"
-        row.update({k: float(row[k]) for k in NUMBERS})
+        row.update({k: float(row[k]) if row[k] != "" else float("nan") for k in NUMBERS})
         row.update({k: int(row[k]) for k in COUNTS})
         table.append(row)
 csv_path, md_path = write_table(table, SWEEP)

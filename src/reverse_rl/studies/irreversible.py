@@ -244,7 +244,7 @@ def figure(rows: Sequence[dict[str, Any]], out: Path) -> Path:
     ax.set_ylabel(f"assembly success ({EVAL_EPISODES} episodes per seed)")
     ax.set_title(f"{BRICKS} bricks, {RULES} rules, mean ± std over seeds\n"
                  "slip 0: the exact world's learner (MLP); slip > 0: entity network, "
-                 "repairs", fontsize=9)  # fmt: skip
+                 "repairs (rrl-blind: from its own placements)", fontsize=9)  # fmt: skip
     ax.set_ylim(-0.05, 1.05)
     ax.legend()
     fig.tight_layout()

@@ -181,6 +181,7 @@ SETTABLE: dict[str, tuple[object, dict[str, object]]] = {
     "rrl.finetune": (4096, {}),
     "rrl.finetune_episode_steps": (20, {}),
     "rrl.finetune_reversed": (False, {}),
+    "rrl.own_repairs": (True, {"rrl.finetune": 4096}),
 }
 """A value for every PPOConfig and RRLSettings field that the base run's preset would not
 give it (and the options it needs beside it)."""

@@ -125,6 +125,9 @@ def test_a_short_name_is_its_nested_option() -> None:
         *rrl, "--rrl.no-finetune-reversed"
     )
     assert train_cfg(*rrl, "--no-finetune-reversed").rrl.finetune_reversed is False
+    blind = [*rrl, "--rules", "physical", "--slip", "0.2", "--no-repairs"]
+    assert train_cfg(*blind, "--no-own-repairs") == train_cfg(*blind, "--rrl.no-own-repairs")
+    assert train_cfg(*blind, "--no-own-repairs").rrl.own_repairs is False
     # ... so both given are one option given twice: the later wins, as tyro parses it.
     assert train_cfg("--head", "joint", "--ppo.head", "brick").ppo.head == "brick"
     assert train_cfg("--ppo.head", "brick", "--head", "joint").ppo.head == "joint"

@@ -65,7 +65,8 @@ class TrainConfig:
     and the rest for the world). Shortcuts: --head and --total-timesteps for --ppo.head and
     --ppo.total-timesteps (with --algo sac, --total-timesteps is --sac.total-timesteps);
     --reversal, --assembly-update, --assembly-head, --side-channel, --finetune,
-    --[no-]finetune-reversed and --[no-]repairs for the --rrl.* options.
+    --[no-]finetune-reversed, --[no-]repairs and --[no-]own-repairs for the --rrl.* options
+    (--no-repairs in a world with slips: Reverse RL told nothing about the effects).
     Interrupt with Ctrl-C (a checkpoint is written; exit 130) and continue with --resume."""
 
     world: Annotated[World, OmitArgPrefixes] = dataclasses.field(default_factory=World)

@@ -46,6 +46,7 @@ ALIASES = {
     "finetune": "rrl.finetune",
     "finetune_reversed": "rrl.finetune_reversed",
     "repairs": "rrl.repairs",
+    "own_repairs": "rrl.own_repairs",
 }
 """Short names of nested fields, for the command line and sweep specs: ``--head`` is
 ``--ppo.head``, ``--reversal`` is ``--rrl.reversal``."""

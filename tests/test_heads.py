@@ -147,7 +147,9 @@ def cases(draw: st.DrawFn, kinds: tuple[str, ...] = KINDS) -> tuple[str, np.ndar
     forced = draw(st.tuples(*(st.integers(0, s - 1) for s in (n, n, P))))
     mask[forced] = True
     num_logits = make_head(kind, n).num_logits
-    elements = st.floats(-8.0, 8.0, width=32)
+    # No subnormals: XLA on the CPU flushes them to zero, so -1e-45 ties with 0 in the
+    # program while numpy, which keeps them, ranks it below.
+    elements = st.floats(-8.0, 8.0, width=32, allow_subnormal=False)
     logits = draw(hnp.arrays(np.float32, (num_logits,), elements=elements))
     return kind, logits, mask
 

@@ -79,23 +79,14 @@ def add(buffer: ReplayBuffer, batch: Transitions) -> ReplayBuffer:
     """``buffer`` with the ``[E]`` transitions of ``batch`` written at its position, in
     order, wrapping around; ``E`` must not exceed the capacity (no two writes may share
     a slot: XLA leaves the winner of colliding scatter writes unspecified)."""
-    count = batch.rewards.shape[0]
-    capacity = buffer.capacity
-    if count > capacity:
-        raise ValueError(f"a batch of {count} transitions does not fit a buffer of {capacity}")
-    slots = (buffer.position + jnp.arange(count)) % capacity
-    data = jax.tree.map(lambda store, new: store.at[slots].set(new), buffer.data, batch)
-    return ReplayBuffer(
-        data=data,
-        position=((buffer.position + count) % capacity).astype(jnp.int32),
-        size=jnp.minimum(buffer.size + count, capacity).astype(jnp.int32),
-    )
+    return add_where(buffer, batch, jnp.ones(batch.rewards.shape[0], jnp.bool_))
 
 
 def add_where(buffer: ReplayBuffer, batch: Transitions, keep: jax.Array) -> ReplayBuffer:
     """``buffer`` with the transitions of ``batch`` (``[E]``) where ``keep`` (bool ``[E]``)
-    written at its position, in order, wrapping around: :func:`add` of a batch whose size
-    is only known at run time (the others are scattered out of bounds, which drops them)."""
+    written at its position, in order, wrapping around: a batch whose size is only known at
+    run time (the others are scattered out of bounds, which drops them). ``E`` must not
+    exceed the capacity."""
     count = batch.rewards.shape[0]
     capacity = buffer.capacity
     if count > capacity:

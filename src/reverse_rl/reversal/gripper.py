@@ -85,13 +85,6 @@ class GripperReversal:
     where the grasp began (and it exceeds ``snap_tolerance``, how far a snap moves a
     brick)."""
 
-    drop_undoing: bool = False
-    """Also drop every reversed step that empties a goal slot (its assembly reward is
-    negative: a grasp of a brick sitting in its slot). In an assembly those steps are
-    never needed; in reversed disassemblies they come from a brick released back in its
-    slot and grasped again, and, though their advantage is negative, an advantage-weighted
-    update still imitates them with a positive weight."""
-
     def __post_init__(self) -> None:
         if self.tolerance is not None and not self.tolerance >= 0:
             raise ValueError(f"tolerance must be a number >= 0, got {self.tolerance!r}")
@@ -137,8 +130,6 @@ class GripperReversal:
         kept = candidate & check(before, action, after, task)
         progress = jax.vmap(env.progress, in_axes=(0, axis))
         gain = (progress(after, task) - progress(before, task)).astype(jnp.float32)
-        if self.drop_undoing:
-            kept &= gain >= 0
         reward = jnp.where(kept, task.reward * gain, 0.0)
         return reverse_episodes(
             traj,

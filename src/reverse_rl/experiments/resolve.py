@@ -176,13 +176,6 @@ def train_config(values: Mapping[str, Any]) -> TrainConfig:
         base = saved.rrl if saved is not None and saved.rrl else _preset_rrl(
             preset, learners["rrl"], ppo, world)  # fmt: skip
         rrl = from_dict(RRLSettings, learners["rrl"], base=base, prefix="rrl.")
-        if (
-            rrl.own_repairs
-            and not (rrl.finetune and rrl.finetune_reversed)
-            and ("own_repairs" not in learners["rrl"])
-        ):
-            # The effect-blind default, with its fine-tuning switched off: nothing to learn from.
-            rrl = dataclasses.replace(rrl, own_repairs=False)
         _check_rrl(rrl, world)
         _validate(RRLConfig.of(rrl, ppo).validate)
     elif learners["rrl"]:
@@ -298,8 +291,11 @@ def _preset_rrl(
     # Repairs teach what a slip does; the reversal can only make them where the world slips.
     slips = reversal == "corrected" and world.slip > 0
     if slips and given.get("repairs") is False:
-        # Told nothing about the slips: the learner that sees what its placements did.
-        return presets.effect_blind(settings)
+        # Told nothing about the slips: the learner that sees what its placements did. Its
+        # own repairs are learned in fine-tuning's reversed update, so they go with it.
+        blind = presets.effect_blind(settings)
+        learns = given.get("finetune", blind.finetune) and given.get("finetune_reversed", True)
+        return dataclasses.replace(blind, own_repairs=bool(learns))
     return dataclasses.replace(settings, repairs=slips)
 
 

@@ -60,7 +60,7 @@ class AssemblyEnv(BrickEnv):
         """Attach the brick, where it lands; or, for a repair, take it off."""
         xp = R.array_namespace(state.parent)
         brick, target, position = action[0], action[1], action[2]
-        repair = (brick == target) & (position == 0)
+        repair = R.is_repair(brick, target, position)
         if draws is None:
             lands, where = xp.asarray(True), position
         else:

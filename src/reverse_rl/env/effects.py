@@ -19,6 +19,7 @@ from reverse_rl.env.rules import (
     can_remove,
     carried,
     carries,
+    is_repair,
     movable,
     repeat,
     resting,
@@ -77,12 +78,8 @@ def can_repair(state: State, params: EnvParams, action: Array, rules: RuleSet) -
     off (:func:`~reverse_rl.env.rules.can_remove`), in a world with slips, where a brick
     may need taking off again. Never a placement: a brick is never its own target."""
     brick, target, position = action[0], action[1], action[2]
-    return (
-        (params.slip > 0)
-        & (brick == target)
-        & (position == 0)
-        & can_remove(state, params, brick, rules)
-    )
+    repair = is_repair(brick, target, position)
+    return (params.slip > 0) & repair & can_remove(state, params, brick, rules)
 
 
 def sub_assembly(state: State, params: EnvParams, brick: Array, rules: RuleSet) -> Array:

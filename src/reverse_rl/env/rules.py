@@ -38,8 +38,9 @@ __all__ = [
     "array_namespace",
     "at_goal", "brick_rows", "brick_x", "can_place", "can_remove", "carried", "carries",
     "features", "goal_features", "has_children", "in_structure", "is_complete",
-    "is_disassembled", "movable", "movable_bricks", "never_empty", "occupied_slots", "place",
-    "placement_mask", "real_bricks", "removal_mask", "remove", "remove_all", "repeat",
+    "is_disassembled", "is_repair", "movable", "movable_bricks", "never_empty",
+    "occupied_slots", "place", "placement_mask", "real_bricks", "removal_mask", "remove",
+    "remove_all", "repair_action", "repeat",
     "resting", "rule_set", "slot_free", "state_from_features", "step_reward", "when"
 ]  # fmt: skip
 
@@ -254,6 +255,19 @@ def slot_free(
         new_x = stud_x(brick_x(state, params)[target], position)
         ok = ok & ~_in_the_way(state, params, params.goal_layer[target] + 1, new_x, rules)
     return ok
+
+
+def repair_action(brick: Array) -> Array:
+    """int32 [..., 3]: the assembly's repair ``(b, b, 0)`` of ``brick``: take it off again.
+    A brick is never its own target, so no placement reads so."""
+    xp = array_namespace(brick)
+    return xp.stack([brick, brick, xp.zeros_like(brick)], axis=-1).astype(xp.int32)
+
+
+def is_repair(brick: Array, target: Array, position: Array) -> Array:
+    """bool [...]: the assembly action ``(brick, target, position)`` is a repair
+    (:func:`repair_action`)."""
+    return (brick == target) & (position == 0)
 
 
 def can_place(

@@ -70,7 +70,7 @@ def slipped_repair(
         before, params, target, position, forced, assembly_env.rules
     )
     slipped = R.place(before, brick, target, where)
-    repair = jnp.stack([brick, brick, jnp.zeros_like(brick)]).astype(jnp.int32)
+    repair = R.repair_action(brick)
     ok = kept & lands & replays(slipped, repair, before, assembly_env, params)
     return slipped, repair, ok
 
@@ -107,8 +107,7 @@ def observed_repairs(traj: Transition, assembly_env: AssemblyEnv, params: Tasks)
     task, axis = step_tasks(traj, params)
     check = jax.vmap(replays, in_axes=(0, 0, 0, None, axis))
     nominal = check(traj.state, traj.action, traj.next_state, assembly_env, task)
-    brick = traj.action[:, 0]
-    repair = jnp.stack([brick, brick, jnp.zeros_like(brick)], axis=-1).astype(jnp.int32)
+    repair = R.repair_action(traj.action[:, 0])
     undoes = check(traj.next_state, repair, traj.state, assembly_env, task)
     ok = traj.effective & ~nominal & undoes
     source = jnp.arange(ok.shape[0], dtype=jnp.int32)

@@ -57,9 +57,9 @@ def repair_metrics(
     weights), repairs ``(b, b, 0)`` it took of a brick off its goal, and repairs of a brick
     at its goal (progress undone)."""
     effective = jnp.maximum(jnp.sum(own.effective), 1)
-    action = own.action
-    repair = (action[..., 0] == action[..., 1]) & (action[..., 2] == 0) & own.effective
-    at_goal = jax.vmap(jax.vmap(lambda s, b: R.at_goal(s, params)[b]))(own.state, action[..., 0])
+    brick, target, position = own.action[..., 0], own.action[..., 1], own.action[..., 2]
+    repair = R.is_repair(brick, target, position) & own.effective
+    at_goal = jax.vmap(jax.vmap(lambda s, b: R.at_goal(s, params)[b]))(own.state, brick)
     return {
         f"{PREFIX}/rollout/landed_elsewhere": jnp.sum(landed_elsewhere) / effective,
         f"{PREFIX}/rollout/repairs_taken": jnp.sum(repair & ~at_goal) / effective,

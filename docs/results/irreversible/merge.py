@@ -17,10 +17,10 @@ from pathlib import Path
 
 from reverse_rl.studies.irreversible import (
     CELLS,
-    KNOWS_EFFECTS,
     METHODS,
     Irreversible,
     figure,
+    knows_effect_model,
     learner,
     trained_by,
     write_table,
@@ -50,7 +50,7 @@ for method in METHODS:
         row = {**source, "method": method}
         if own is None:
             row.update(learner(method, study.job(trained_by(method, slip), slip, drag)))
-        row["knows_effect_model"] = "yes" if KNOWS_EFFECTS[method] and slip > 0 else "no"
+        row["knows_effect_model"] = knows_effect_model(method, slip)
         row.update({k: float(row[k]) if row[k] != "" else float("nan") for k in NUMBERS})
         row.update({k: int(row[k]) for k in COUNTS})
         table.append(row)

@@ -72,6 +72,12 @@ KNOWS_EFFECTS = {"ppo": False, "bc": True, "rrl": True, "rrl-finetune": True,
 """Whether a method's learner is told the effect model, in a world with slips."""
 
 
+def knows_effect_model(method: str, slip: float) -> str:
+    """A row's ``knows_effect_model``: ``yes`` where the world slips and the method's
+    learner is told how (:data:`KNOWS_EFFECTS`), else ``no``."""
+    return "yes" if KNOWS_EFFECTS[method] and slip > 0 else "no"
+
+
 def trains(method: str, slip: float) -> bool:
     """Whether a method has a training job of its own at a cell (``plan`` is derived from
     ``rrl``; ``rrl-blind`` without slips is ``rrl``)."""
@@ -193,7 +199,7 @@ def cell_row(method: str, slip: float, drag: float, job: Job, out: Path) -> dict
         "method": method, "slip": slip, "drag": drag, "bricks": int(BRICKS),
         "seeds": len(job.seeds), "success_mean": success.mean(), "success_std": success.std(),
         "return_mean": ret.mean(), "seeds_solved": int((success == 1.0).sum()),
-        "knows_effect_model": "yes" if KNOWS_EFFECTS[method] and slip > 0 else "no",
+        "knows_effect_model": knows_effect_model(method, slip),
         **learner(method, job),
     }  # fmt: skip
     metrics = read_metrics(out, job.name)

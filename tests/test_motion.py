@@ -44,15 +44,20 @@ def test_the_study_is_every_method_on_every_structure(tmp_path):
         assert rrl.rrl is not None and bc.rrl is not None
         assert (rrl.rrl.assembly_update, bc.rrl.assembly_update) == ("awr", "bc")
         assert {c.world.kind for c in (ppo, sac, rrl, bc)} == {"gripper"}
+        # Fine-tuning shares the direct learners' budget, at the world's episode limit.
+        ft = by[f"rrl-ft-{n}"]
+        assert ft.ppo is not None and ft.rrl is not None and rrl.rrl.finetune == 0
+        assert ft.ppo.total_timesteps + ft.rrl.finetune == PPO_BUDGETS[n]
+        assert 0 < ft.rrl.finetune < PPO_BUDGETS[n] and ft.rrl.finetune_episode_steps == 0
         # Sparse: no shaping; shaped and Reverse RL's disassembly world: both terms.
         for name, weight in (("ppo", 0), ("sac", 0), ("ppo-shaped", 1), ("sac-shaped", 1),
-                             ("rrl", 1), ("bc", 1)):  # fmt: skip
+                             ("rrl", 1), ("rrl-ft", 1), ("bc", 1)):  # fmt: skip
             world = by[f"{name}-{n}"].world
             assert (world.reach_shaping, world.carry_shaping) == (weight, weight)
     # Only rrl's programs derive the inverted plan.
     assert {j.name for j in jobs if j.derived} == {f"rrl-{s.bricks}" for s in SIZES}
     # Shaping is a traced number: a learner's sparse and shaped jobs share a program.
-    learners = {(m.algo, m.rrl) for m in trained}
+    learners = {(m.algo, m.rrl, m.finetune_share) for m in trained}
     assert len(group_jobs(jobs)) == len(learners) * len(SIZES)
 
 
@@ -89,11 +94,11 @@ def check_report(out, seeds):
     for r in rows:
         assert 0.0 <= float(r["success_mean"]) <= 1.0 and r["seeds"] == str(seeds)
         assert int(r["env_steps"]) > 0 and r["preset"] == "fast"
-        reversed_data = r["method"] in ("rrl", "bc", "rrl-sac")
+        reversed_data = r["method"] in ("rrl", "rrl-ft", "bc", "rrl-sac")
         assert (r["kept_fraction"] != "") == reversed_data
         if reversed_data:
             assert 0.0 <= float(r["kept_fraction"]) <= 1.0
-            assert "assembly: sparse (reversed task reward)" in r["reward"]
+            assert "assembly: sparse (reversed task reward" in r["reward"]
         assert (r["steps_to_first_success"] == "") or r["method"] != "plan"
     assert (out / "motion.png").stat().st_size > 0
     assert (out / "motion.md").read_text().count("\n") == len(rows) + 2

@@ -17,7 +17,7 @@ from reverse_rl import gripper
 from reverse_rl.agents.config import PPOConfig, RRLConfig
 from reverse_rl.agents.ppo import Learner
 from reverse_rl.agents.rollout import make_transition
-from reverse_rl.agents.rrl import corrected, make_rrl_train
+from reverse_rl.agents.rrl import corrected, make_finetune_train, make_rrl_train
 from reverse_rl.env import make
 from reverse_rl.env.wrappers import AutoReset
 from reverse_rl.gripper import HELD, LOOSE, TRAY
@@ -320,6 +320,27 @@ def test_make_rrl_train_takes_a_gripper_disassembly_env_and_refuses_the_brick_wo
         make_rrl_train(gaussian_rrl(repairs=True), env, params)
     with pytest.raises(ValueError, match="needs the gaussian head"):
         make_rrl_train(RRLConfig(ppo=GAUSSIAN), env, params)
+
+
+def test_gripper_fine_tuning_acts_on_the_task_reward_alone_and_has_no_repairs():
+    """Fine-tuning in the gripper world: its rollouts pay the task's reward without the
+    disassembly learner's shaping, its metrics hold no brick repairs, and the brick
+    world's own repairs are refused in one line. Traced, not compiled."""
+    env, params = gripper.make("disassembly", "5", reach_shaping=1.0, carry_shaping=0.5)
+    trainer = make_finetune_train(gaussian_rrl(finetune=64, finetune_episode_steps=0), env,
+                                  params)  # fmt: skip
+    assert isinstance(trainer.reversal, GripperReversal)
+    training = trainer.training_params
+    assert (float(training.reach_shaping), float(training.carry_shaping)) == (0.0, 0.0)
+    assert (float(params.reach_shaping), float(params.carry_shaping)) == (1.0, 0.5)
+    assert int(training.max_steps) == int(params.max_steps)
+    runner = jax.tree.map(lambda x: x[0], trainer.init(jax.random.key(0)[None]))
+    shapes = jax.eval_shape(trainer.metric_shapes, runner)
+    assert {"finetune/losses/policy_loss", "assembly/eval/success_rate"} <= set(shapes)
+    assert not [k for k in shapes if k.startswith("finetune/rollout/") and "repair" in k]
+    assert "finetune/rollout/landed_elsewhere" not in shapes
+    with pytest.raises(ValueError, match="own repairs are the brick world's"):
+        make_finetune_train(gaussian_rrl(finetune=64, own_repairs=True), env, params)
 
 
 @pytest.mark.slow  # about 2 minutes of CPU: the gripper world's two learners compile

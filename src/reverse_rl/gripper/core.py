@@ -157,6 +157,11 @@ class GripperEnv:
             lambda: jnp.float32(0.0),
         )
 
+    def unshaped(self, params: GripperParams) -> GripperParams:
+        """``params`` paying the task's reward alone: both shaping weights 0."""
+        zero = jnp.zeros_like(params.reach_shaping)
+        return dataclasses.replace(params, reach_shaping=zero, carry_shaping=zero)
+
     def reset(self, key: Array, params: GripperParams) -> tuple[GripperState, TimeStep]:
         """Start an episode; its start state is drawn with ``key``."""
         state = self.start(params, key)

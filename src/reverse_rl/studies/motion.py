@@ -3,7 +3,8 @@
 Structures of :data:`SIZES` (random ones of 2 and 3 bricks with fixed seeds, and preset
 ``5``) in the gripper world (``docs/gripper.md``), 8 seeds, every method of
 :data:`METHODS` (direct PPO and SAC on assembly, with and without shaping; Reverse RL with
-the AWR and BC updates; the inverted plan), :data:`EVAL_EPISODES` final evaluation
+the AWR and BC updates, and AWR followed by fine-tuning on the assembly learner's own
+rollouts in the same budget; the inverted plan), :data:`EVAL_EPISODES` final evaluation
 episodes per seed. Each method at one size is a job of the study core
 (:mod:`reverse_rl.studies.execute`), so a rerun reuses every finished one; the inverted
 plan is derived in the program of Reverse RL (``awr``), from its trained disassembly
@@ -60,6 +61,10 @@ method share one compiled program (their tiny budgets are equal)."""
 
 SHAPED = f"shaped (reach {SHAPING:g}, carry {SHAPING:g})"
 REVERSED = f"disassembly: {SHAPED}; assembly: sparse (reversed task reward)"
+FINETUNED = (f"disassembly: {SHAPED}; assembly: sparse (reversed task reward, then its own "
+             "rollouts' task reward)")  # fmt: skip
+FINETUNE_SHARE = 0.4
+"""``rrl-ft``: the share of the budget its assembly learner fine-tunes on its own rollouts."""
 
 METHODS: tuple[Method, ...] = (
     Method("ppo", "direct PPO on assembly, the task's reward", "PPO", "sparse", "ppo"),
@@ -72,6 +77,11 @@ METHODS: tuple[Method, ...] = (
     Method("rrl", "Reverse RL: a shaped disassembly learner's rollouts, reversed, train "
            "assembly by AWR", "Reverse RL", REVERSED, "awr (reversed data)", algo="rrl",
            shaping=SHAPING, rrl=(("assembly_update", "awr"),)),
+    Method("rrl-ft", "Reverse RL (AWR), then its assembly learner fine-tuned by PPO on its "
+           "own rollouts with the task's reward, the reversed data kept as an auxiliary "
+           "loss", "Reverse RL", FINETUNED, "awr (reversed data), then ppo + awr (own "
+           "rollouts, reversed data)", algo="rrl", shaping=SHAPING,
+           rrl=(("assembly_update", "awr"),), finetune_share=FINETUNE_SHARE),
     Method("bc", "Reverse RL whose assembly learner clones the reversed disassemblies",
            "Reverse RL", REVERSED, "bc (reversed data)", algo="rrl", shaping=SHAPING,
            rrl=(("assembly_update", "bc"),)),
@@ -124,7 +134,11 @@ class Motion:
             values.update({"sac.total_timesteps": budget, "sac.buffer_size": budget,
                            "sac.eval_episodes": EVAL_EPISODES})  # fmt: skip
         else:
-            values.update({"ppo.total_timesteps": budget, "ppo.eval_episodes": EVAL_EPISODES})
+            reversed_steps, finetune = method.split(budget)
+            values.update({"ppo.total_timesteps": reversed_steps,
+                           "ppo.eval_episodes": EVAL_EPISODES})  # fmt: skip
+            if finetune:
+                values["rrl.finetune"] = finetune
         config = study_config(size.structure(out), method.algo, self.preset, self.seeds,
                               **values)  # fmt: skip
         return smoke(config) if self.smoke else config

@@ -44,7 +44,8 @@ class Size:
 
 PPO_BUDGETS = {2: 300_000, 3: 600_000, 5: 2_000_000}
 """Environment steps by size of the on-policy learners: PPO, and Reverse RL, which counts
-its disassembly learner's steps (the assembly learner takes none)."""
+its disassembly learner's steps and, where it fine-tunes, its assembly learner's own (they
+share the budget: :attr:`Method.finetune_share`)."""
 SAC_BUDGETS = {2: 100_000, 3: 200_000, 5: 300_000}
 """Environment steps by size of SAC (its replay buffer holds all of them)."""
 
@@ -72,6 +73,15 @@ class Method:
     """``--rrl.*`` options (field, value)."""
     derived_from: str | None = None
     """A derived method (the inverted plan): the method whose program computes it."""
+    finetune_share: float = 0.0
+    """Reverse RL: the share of its budget spent fine-tuning the assembly learner on its
+    own rollouts in the assembly world (``--rrl.finetune``), the rest on the reversed
+    updates; the budget is the same as the direct learners'."""
+
+    def split(self, budget: int) -> tuple[int, int]:
+        """``(reversed, finetune)`` environment steps of ``budget``."""
+        finetune = round(budget * self.finetune_share)
+        return budget - finetune, finetune
 
     @property
     def sparse(self) -> bool:

@@ -24,7 +24,8 @@ COLUMNS = (
     "update", "head", "network", "preset",
 )  # fmt: skip
 """Columns of ``motion.csv``: the method, what acts in the assembly world and the
-structure; per seed env steps (Reverse RL: its disassembly learner's); the mean and spread
+structure; per seed env steps (Reverse RL: its disassembly learner's, and where it
+fine-tunes its assembly learner's own); the mean and spread
 over seeds of the per-seed success rate (over the final evaluation's episodes) and the
 mean normalized return (the task's reward); the env steps at which a seed's per-update
 evaluation first succeeded (mean over the seeds that ever did); the fraction of the
@@ -129,7 +130,7 @@ def figure(rows: Sequence[dict[str, Any]], sizes: Sequence[Size], out: Path) -> 
             ax.plot(x, y, color=colors[name], ls="--" if "shaped" in r["reward"] else "-",
                     label=name)  # fmt: skip
         ax.set_title(f"{size.label} ({size.bricks} bricks)", fontsize=10)
-        _steps_axis(ax, "environment steps (Reverse RL: disassembly's)")
+        _steps_axis(ax, "environment steps (Reverse RL: disassembly's, then its own)")
         ax.set_ylabel("assembly success (greedy, seeds' mean)")
         ax.set_ylim(-0.05, 1.05)
         ax.grid(alpha=0.3)

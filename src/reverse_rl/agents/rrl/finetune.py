@@ -43,6 +43,7 @@ from reverse_rl.env.bank import StructureBank
 from reverse_rl.env.types import EnvParams
 from reverse_rl.env.wrappers import AutoReset
 from reverse_rl.evaluation import eval_metrics, run_episode
+from reverse_rl.reversal.bricks import BrickReversal
 
 PREFIX = "finetune"
 """Metric prefix of the assembly learner's own rollouts and PPO losses."""
@@ -105,12 +106,17 @@ class FinetuneTrainer(RRLTrainer):
 
     @property
     def training_params(self) -> Any:
-        """The assembly world of the fine-tuning rollouts: the same, with episodes cut at
+        """The assembly world of the fine-tuning rollouts: the task's reward without the
+        shaping the disassembly learner may be given (the assembly environment's
+        ``unshaped``, where it has one: Reverse RL's assembly learner is told only the
+        task), with episodes cut at
         ``finetune_episode_steps`` where that is shorter than the world's own limit."""
-        params = self.env_params
-        if isinstance(params, StructureBank):
+        if isinstance(self.env_params, StructureBank):
             # Fine-tuning acts in one structure's world; a bank is refused by the config.
             raise TypeError("fine-tuning needs one structure's params, not a structure bank")
+        # A world that shapes its reward says how to pay the task's alone (``unshaped``).
+        unshaped = getattr(self.assembly_env, "unshaped", None)
+        params = self.env_params if unshaped is None else unshaped(self.env_params)
         limit = self.config.finetune_episode_steps
         if not limit:
             return params
@@ -142,10 +148,12 @@ class FinetuneTrainer(RRLTrainer):
             rollout_key, ppo_key,
         )  # fmt: skip
         metrics.update({f"{PREFIX}/{k}": v for k, v in own.items()})
-        repairs = jax.vmap(observed_repairs, in_axes=(1, None, None), out_axes=1)(
-            mine, self.assembly_env, self.training_params
-        )
-        metrics.update(repair_metrics(mine, repairs.weight, self.training_params))
+        repairs = None
+        if isinstance(self.reversal, BrickReversal):  # a placement and its repair action
+            repairs = jax.vmap(observed_repairs, in_axes=(1, None, None), out_axes=1)(
+                mine, self.assembly_env, self.training_params
+            )
+            metrics.update(repair_metrics(mine, repairs.weight, self.training_params))
         if cfg.finetune_reversed:
             view = dataclasses.replace(runner, assembly=assembly)
             batch, used, _ = self.assembly_batch(runner.last, view, rev_key,
@@ -219,5 +227,9 @@ def make_finetune_train(config: Any, env: Any, env_params: Any) -> FinetuneTrain
     ``env`` (an environment or a world's :class:`~reverse_rl.reversal.Reversal`); built as
     :func:`~reverse_rl.agents.rrl.trainer.make_rrl_train` builds RRL's."""
     rrl = make_rrl_train(config, env, env_params)
+    if config.own_repairs and not isinstance(rrl.reversal, BrickReversal):
+        world = type(rrl.reversal.disassembly).__name__
+        raise ValueError(f"own repairs are the brick world's (its repair action); a {world} "
+                         "has none")  # fmt: skip
     fields = {f.name: getattr(rrl, f.name) for f in dataclasses.fields(rrl)}
     return FinetuneTrainer(**fields)

@@ -1,4 +1,5 @@
-"""Shared test setup: the package (and with it the safe XLA flag) before JAX.
+"""Shared test setup: the package (and with it the safe XLA flag) before JAX, and one
+compilation cache for the session.
 
 The suite compiles far more than it runs, so it asks LLVM for its level 1 (XLA's CPU
 default is 3) unless ``XLA_FLAGS`` already names a level: on two cores the default suite
@@ -6,8 +7,32 @@ took 9 min 26 s instead of 13 min 15 s, every test passing at both levels. The t
 check behaviour and tolerances, not bits; results pages are made at the default level
 (``reverse_rl._xla`` says why it stays the default). Subprocesses the tests start
 inherit the setting.
+
+Many tests build the same small programs again (a fresh trainer is a fresh closure, so
+``jax.jit`` traces and compiles it anew), in this process, in the other test process
+and in the command lines they start. A persistent compilation cache in a folder made
+for the session, which every one of them inherits through ``JAX_COMPILATION_CACHE_DIR``
+(unless it is set already), compiles each only once; the folder goes when the session
+ends.
 """
+
+import os
+import shutil
+import tempfile
 
 from reverse_rl import _xla  # the package sets its own flags; it imports no JAX
 
 _xla.ensure_safe_xla_flags(flags={_xla.OPT_LEVEL_FLAG: "1"})
+
+if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
+    # Set in the first process (pytest itself); its test processes inherit it.
+    _CACHE = tempfile.mkdtemp(prefix="reverse-rl-tests-jax-cache-")
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = _CACHE
+    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.2")
+else:
+    _CACHE = None
+
+
+def pytest_unconfigure(config):
+    if _CACHE is not None:
+        shutil.rmtree(_CACHE, ignore_errors=True)

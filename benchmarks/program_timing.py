@@ -108,8 +108,6 @@ def main(argv: list[str] | None = None) -> int:
     if args.core >= 0 and hasattr(os, "sched_setaffinity"):
         cores = sorted(os.sched_getaffinity(0))
         os.sched_setaffinity(0, {cores[args.core % len(cores)]})
-    from reverse_rl.studies.store import versions
-
     rows = []
     for group in groups:
         row = time_group(group)
@@ -121,18 +119,25 @@ def main(argv: list[str] | None = None) -> int:
               f"{row['stablehlo_lines']} StableHLO lines; results {row['digest']}",
               flush=True)  # fmt: skip
     if args.out:
-        from reverse_rl.io import atomic_write_text
-
-        load = os.getloadavg()[0] if hasattr(os, "getloadavg") else None
-        summary = {
-            "command": "python benchmarks/program_timing.py " + " ".join(
-                sys.argv[1:] if argv is None else argv),
-            "load_average_at_end": load,
-            "programs": rows,
-            "versions": versions(),
-        }  # fmt: skip
-        atomic_write_text(Path(args.out), json.dumps(summary, indent=1) + "\n")
+        write_summary(args.out, "program_timing.py", argv, programs=rows)
     return 0
+
+
+def write_summary(out: str, script: str, argv: list[str] | None, **fields: Any) -> None:
+    """``fields`` as one JSON file at ``out`` (atomically), after the command that made
+    it and the load average at its end, before the versions."""
+    from reverse_rl.io import atomic_write_text
+    from reverse_rl.studies.store import versions
+
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else None
+    args = " ".join(sys.argv[1:] if argv is None else argv)
+    summary = {
+        "command": f"python benchmarks/{script} {args}",
+        "load_average_at_end": load,
+        **fields,
+        "versions": versions(),
+    }
+    atomic_write_text(Path(out), json.dumps(summary, indent=1) + "\n")
 
 
 if __name__ == "__main__":

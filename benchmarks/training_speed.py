@@ -19,14 +19,12 @@ joint head and feasible mask) on the same number of environment steps.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
-from pathlib import Path
 from typing import Any
 
 import reverse_rl  # noqa: F401  (the safe XLA flag before any JAX import)
-from program_timing import time_group
+from program_timing import time_group, write_summary
 
 TARGET_STEPS_PER_S = 100_000
 """The gripper world's target for continuous PPO training, aggregate over seeds."""
@@ -63,8 +61,6 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.seeds < 1 or args.steps < 1:
         parser.error("--seeds and --steps must be at least 1")
-    from reverse_rl.studies.store import versions
-
     rows = []
     for name, algo, values in LEARNERS:
         group = [job(name, algo, values, args.seeds, args.steps)]
@@ -78,19 +74,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{name}: {env_steps} env steps in {run:.1f} s: {env_steps / run / 1e3:.1f}k "
               f"steps/s (compile {row['wall_seconds']['compile']:.1f} s)", flush=True)  # fmt: skip
     if args.out:
-        from reverse_rl.io import atomic_write_text
-
-        load = os.getloadavg()[0] if hasattr(os, "getloadavg") else None
-        summary = {
-            "command": "python benchmarks/training_speed.py " + " ".join(
-                sys.argv[1:] if argv is None else argv),
-            "cpu_count": os.cpu_count(),
-            "load_average_at_end": load,
-            "target_steps_per_s": TARGET_STEPS_PER_S,
-            "rows": rows,
-            "versions": versions(),
-        }  # fmt: skip
-        atomic_write_text(Path(args.out), json.dumps(summary, indent=1) + "\n")
+        write_summary(args.out, "training_speed.py", argv, cpu_count=os.cpu_count(),
+                      target_steps_per_s=TARGET_STEPS_PER_S, rows=rows)  # fmt: skip
     return 0
 
 

@@ -1,12 +1,13 @@
 """Shared test setup: the package (and with it the safe XLA flag) before JAX, and one
 compilation cache for the session.
 
-The suite compiles far more than it runs, so it asks LLVM for its level 1 (XLA's CPU
+The suite compiles far more than it runs, so it asks LLVM for its level 0 (XLA's CPU
 default is 3) unless ``XLA_FLAGS`` already names a level: on two cores the default suite
-took 9 min 26 s instead of 13 min 15 s, every test passing at both levels. The tests
-check behaviour and tolerances, not bits; results pages are made at the default level
-(``reverse_rl._xla`` says why it stays the default). Subprocesses the tests start
-inherit the setting.
+took 13 min 15 s at level 3, 9 min 26 s at level 1 and, with the cache below, 8 min 54 s
+at level 1 and 8 min 10 s at level 0 (user CPU 16 min 39 s and 13 min 44 s), every test
+passing at each level. The tests check behaviour and tolerances, not bits; results pages
+are made at the default level (``reverse_rl._xla`` says why it stays the default).
+Subprocesses the tests start inherit the setting.
 
 Many tests build the same small programs again (a fresh trainer is a fresh closure, so
 ``jax.jit`` traces and compiles it anew), in this process, in the other test process
@@ -22,7 +23,7 @@ import tempfile
 
 from reverse_rl import _xla  # the package sets its own flags; it imports no JAX
 
-_xla.ensure_safe_xla_flags(flags={_xla.OPT_LEVEL_FLAG: "1"})
+_xla.ensure_safe_xla_flags(flags={_xla.OPT_LEVEL_FLAG: "0"})
 
 if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
     # Set in the first process (pytest itself); its test processes inherit it.

@@ -23,7 +23,7 @@ DEFAULT_FLAGS = {SAFE_FLAG: "false"}
 """The flags set unless the user set them, with their values.
 
 Not among them, though it cuts compilation by a third to a half: :data:`OPT_LEVEL_FLAG`
-at 1 (the test suite sets it, ``tests/conftest.py``). It computed the same bits as level
+at 1 (the test suite sets 0, ``tests/conftest.py``). It computed the same bits as level
 3 on the fast preset's four programs and the paper preset's 5-brick PPO, but not on the
 paper preset's 10-brick programs, whose results then differ from the published tables'
 (docs/results/README.md, "Speed"). Set it in ``XLA_FLAGS`` for quicker exploratory runs."""

@@ -1,0 +1,33 @@
+"""``rrl train`` with every reversed gripper step that empties a goal slot dropped (its
+assembly reward is negative): a patch of ``GripperReversal.reverse`` for one experiment,
+not an option of the package (it changed nothing measured).
+
+    python docs/results/motion/drop_undoing.py train --world gripper --algo rrl ...
+"""
+
+import dataclasses
+import sys
+
+import jax.numpy as jnp
+
+from reverse_rl.reversal import gripper as G
+
+orig = G.GripperReversal.reverse
+
+
+def reverse(self, traj, params):
+    steps = orig(self, traj, params)
+    undo = steps.reward < 0
+    return dataclasses.replace(
+        steps,
+        weight=jnp.where(undo, 0.0, steps.weight),
+        reward=jnp.where(undo, 0.0, steps.reward),
+        action=jnp.where(undo[:, None], 0.0, steps.action),
+    )
+
+
+G.GripperReversal.reverse = reverse
+# imported after the patch above on purpose, so the CLI sees the patched reverse
+from reverse_rl.cli import main  # noqa: E402
+
+sys.exit(main(sys.argv[1:]))

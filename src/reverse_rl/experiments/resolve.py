@@ -288,9 +288,10 @@ def _preset_rrl(
             f"--rrl.reversal: invalid choice {reversal!r} (choose from {', '.join(REVERSALS)})"
         )
     settings = preset.rrl_settings(reversal, ppo)
-    if world.kind == "gripper":
+    if world.kind == "gripper" and given.get("finetune"):
         # A gripper episode is hundreds of small moves: the brick world's cut of fine-tuning's
-        # episodes would end most before a placement, so they keep the world's limit.
+        # episodes would end most before a placement, so they keep the world's limit (only
+        # where it fine-tunes: runs saved without fine-tuning keep their fingerprint).
         settings = dataclasses.replace(settings, finetune_episode_steps=0)
     # Repairs teach what a slip does; the reversal can only make them where the world slips.
     slips = reversal == "corrected" and world.slip > 0

@@ -8,16 +8,14 @@ import sys
 
 import jax
 import numpy as np
+from seed_policy import seed_policy
 
 from reverse_rl import gripper
 from reverse_rl.agents.rollout import greedy_policy
-from reverse_rl.experiments.checkpoint import load_policy
 
 run, seed_i = sys.argv[1], int(sys.argv[2])
 asm_env, params = gripper.make("assembly", "5")
-aspec, aparams, info = load_policy(f"{run}/models/last/assembly.msgpack")
-ap = jax.tree.map(lambda x: x[seed_i], aparams)
-net, head = aspec.build()
+_, ap, net, head = seed_policy(run, "assembly", seed_i)
 act = jax.jit(greedy_policy(net, head, ap))
 step = jax.jit(lambda s, a: asm_env.step(s, a, params))
 s, t = asm_env.reset(jax.random.key(3), params)

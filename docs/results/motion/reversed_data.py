@@ -12,6 +12,7 @@ import sys
 import jax
 import jax.numpy as jnp
 import numpy as np
+from seed_policy import seed_policy
 
 from reverse_rl import gripper
 from reverse_rl.agents.config import PPOConfig
@@ -20,14 +21,11 @@ from reverse_rl.agents.ppo import Learner
 from reverse_rl.agents.rollout import collect_rollout, greedy_policy, reset_envs
 from reverse_rl.agents.rrl import corrected
 from reverse_rl.env.wrappers import AutoReset
-from reverse_rl.experiments.checkpoint import load_policy
 from reverse_rl.reversal.gripper import GripperReversal
 
 run, seed_i = sys.argv[1], int(sys.argv[2])
 env, params = gripper.make("disassembly", "5")
-spec, P, info = load_policy(f"{run}/models/last/disassembly.msgpack")
-p = jax.tree.map(lambda x: x[seed_i], P)
-net, head = spec.build()
+_, p, net, head = seed_policy(run, "disassembly", seed_i)
 rev = GripperReversal.of(env)
 
 
@@ -66,8 +64,7 @@ closed_empty = traj.state.closed & (traj.state.held < 0)
 print("disassembly steps with closed empty fingers:", closed_empty.mean())
 
 # AWR weights of these steps under the final assembly learner
-aspec, AP, _ = load_policy(f"{run}/models/last/assembly.msgpack")
-ap = jax.tree.map(lambda x: x[seed_i], AP)
+aspec, ap, anet, ahead = seed_policy(run, "assembly", seed_i)
 cfg = PPOConfig(
     head="gaussian",
     hidden=tuple(aspec.hidden),
@@ -101,7 +98,6 @@ for k, m in cat.items():
         f"share of all weight {coef[m].sum() / coef[wt].sum():.4f}"
     )
 
-anet, _ = aspec.build()
 obs_f = np.asarray(steps.obs.features)
 m = w & open_empty & (dmin < 0.05) & ~intray
 mean = np.asarray(jax.vmap(lambda f: forward(anet, ap, f)[0])(jnp.asarray(obs_f[m])))
@@ -125,7 +121,7 @@ print(
 
 # the loop state of a greedy assembly episode (step 28: open at (1, 2) after a release)
 asm_env = rev.assembly
-act = jax.jit(greedy_policy(anet, aspec.build()[1], ap))
+act = jax.jit(greedy_policy(anet, ahead, ap))
 st, t = asm_env.reset(jax.random.key(3), params)
 stepf = jax.jit(lambda s_, a_: asm_env.step(s_, a_, params))
 for _k in range(29):

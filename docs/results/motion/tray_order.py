@@ -54,9 +54,6 @@ def one_seed(dp, ap, keys):
         a0, at0 = asm_env.reset(k2, params)
         a_end = episode(asm_env, aact, a0, at0)
         # assembly from the same reset with the disassembly's tray order
-        b0 = dataclasses.replace(
-            a0, tray_rank=jnp.where(end.status == a0.status, end.tray_rank, a0.tray_rank)
-        )
         b0 = dataclasses.replace(a0, tray_rank=jnp.where(a0.tray_rank >= 0, end.tray_rank, -1))
         bt0 = dataclasses.replace(at0, observation=asm_env.observe(b0, params))
         b_end = episode(asm_env, aact, b0, bt0)

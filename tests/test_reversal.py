@@ -21,6 +21,7 @@ from reverse_rl.agents.rrl import corrected, make_finetune_train, make_rrl_train
 from reverse_rl.env import make
 from reverse_rl.env.wrappers import AutoReset
 from reverse_rl.gripper import HELD, LOOSE, TRAY
+from reverse_rl.gripper.core import GripperAssemblyEnv
 from reverse_rl.reversal import (
     BrickReversal,
     GripperReversal,
@@ -28,7 +29,7 @@ from reverse_rl.reversal import (
     bricks,
     reversal_for,
 )
-from reverse_rl.reversal.gripper import close_to
+from reverse_rl.reversal.gripper import centring_grasps, close_to
 
 EXAMPLE = Path(__file__).parents[1] / "examples" / "drawer_world.py"
 
@@ -122,17 +123,17 @@ AIR_X = -3.7
 off whole studs (so it stays loose)."""
 
 
-def scripted(params, drop=None, pause=False):
-    """The legs of a scripted disassembly of ``ORDER``: up, across, down to the grasp point,
-    grasp, up, across to the tray, release. Brick ``drop`` is released in the air on the
-    way (it falls to the table) and grasped again; ``pause`` waits one step (a no-op)
-    after the first grasp."""
+def scripted(params, drop=None, pause=False, offset=0.0):
+    """The legs of a scripted disassembly of ``ORDER``: up, across, down to the grasp point
+    (``offset`` studs right of it), grasp, up, across to the tray, release. Brick ``drop``
+    is released in the air on the way (it falls to the table) and grasped again; ``pause``
+    waits one step (a no-op) after the first grasp."""
     p = jax.tree.map(np.asarray, params)
     top, tray = float(p.z_hi), float(p.tray_x0) + 2.0
     legs = []
     for b in ORDER:
         x, z = float(p.goal_x[b]), float(p.goal_z[b])
-        legs += [("z", top), ("x", x + 2.0), ("z", z + 1.0), ("grip", 1.0)]
+        legs += [("z", top), ("x", x + 2.0 + offset), ("z", z + 1.0), ("grip", 1.0)]
         if pause and b == ORDER[0]:
             legs += [("wait", 0.0)]
         legs += [("z", top)]
@@ -269,6 +270,42 @@ def test_a_release_that_made_a_brick_fall_is_dropped():
     # Every other step, the grasp of the loose brick from the table included, is kept.
     candidates = int(np.asarray(rev.effective).sum())
     assert float(rev.kept_fraction) == pytest.approx((candidates - 1) / candidates)
+
+
+def test_a_reversed_release_ends_where_the_assembly_world_leaves_the_tip():
+    """Grasps 0.3 studs off the grasp point centre the tip. Reversed, each release ends on
+    the grasp point, as the assembly world's release leaves it, and the reversed approach
+    starts there: every kept step then replays exactly. Without following the releases,
+    the reversed releases end 0.3 studs off."""
+    env, params = gripper.make("disassembly", "5")
+    traj = record(env, params, controller(scripted(params, offset=0.3), float(params.max_move)))
+    assert int(centring_grasps(traj).sum()) == len(ORDER)
+    assembly = GripperAssemblyEnv(max_bricks=env.max_bricks)
+    exact = jax.vmap(close_to, in_axes=(0, 0, None))
+
+    def misses(rev):
+        kept = np.asarray(rev.weight) > 0
+        nxt = jax.vmap(assembly.dynamics, in_axes=(0, 0, None))(rev.state, rev.action, params)
+        return int((~np.asarray(exact(nxt, rev.next_state, jnp.float32(1e-4))))[kept].sum())
+
+    followed = jax.jit(GripperReversal.of(env).reverse)(traj, params)
+    kept = int(np.asarray(followed.weight).sum())
+    assert kept == int(np.asarray(followed.effective).sum())  # all kept...
+    assert misses(followed) == 0  # ...and each lands where the next starts, exactly
+    for field in ("x", "z", "status", "gripper", "closed", "held"):
+        np.testing.assert_array_equal(getattr(followed.next_state, field)[:-1],
+                                      getattr(followed.state, field)[1:])  # fmt: skip
+    old = jax.jit(GripperReversal.of(env, follow_releases=False).reverse)(traj, params)
+    assert int(np.asarray(old.weight).sum()) == kept  # kept within the tolerance...
+    assert misses(old) == len(ORDER)  # ...but each reversed release lands elsewhere
+    # The kept actions, played open loop from the disassembly's end, build the structure.
+    start = jax.tree.map(lambda x: x[0], followed.state)
+
+    def play(state, action):
+        return assembly.dynamics(state, action, params), None
+
+    end, _ = jax.lax.scan(play, start, followed.action[np.asarray(followed.weight) > 0])
+    assert bool(assembly.is_done_state(end, params))
 
 
 def test_the_tolerance_is_never_below_the_grasp_tolerance():

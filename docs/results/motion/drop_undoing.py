@@ -1,6 +1,8 @@
 """``rrl train`` with every reversed gripper step that empties a goal slot dropped (its
 assembly reward is negative): a patch of ``GripperReversal.reverse`` for one experiment,
-not an option of the package (it changed nothing measured).
+not an option of the package (it changed nothing measured). It patches the reversal
+the page measured it on, which took the disassembly's states for reversed releases
+(``follow_releases=False``).
 
     python docs/results/motion/drop_undoing.py train --world gripper --algo rrl ...
 """
@@ -16,7 +18,7 @@ orig = G.GripperReversal.reverse
 
 
 def reverse(self, traj, params):
-    steps = orig(self, traj, params)
+    steps = orig(dataclasses.replace(self, follow_releases=False), traj, params)
     undo = steps.reward < 0
     return dataclasses.replace(
         steps,

@@ -26,7 +26,8 @@ from reverse_rl.reversal.gripper import GripperReversal
 run, seed_i = sys.argv[1], int(sys.argv[2])
 env, params = gripper.make("disassembly", "5")
 _, p, net, head = seed_policy(run, "disassembly", seed_i)
-rev = GripperReversal.of(env)
+# The reversal the page measured this on, before reversed releases were followed.
+rev = GripperReversal.of(env, follow_releases=False)
 
 
 @jax.jit

@@ -31,7 +31,14 @@ from reverse_rl.gripper.core import GripperAssemblyEnv, GripperDisassemblyEnv, G
 from reverse_rl.gripper.types import GripperParams, GripperState
 from reverse_rl.reversal.protocol import ReversedSteps, Trajectory, reverse_episodes, step_tasks
 
-__all__ = ["GripperReversal", "close_to", "replays", "reversed_actions"]
+__all__ = [
+    "GripperReversal",
+    "centring_grasps",
+    "close_to",
+    "follow_releases",
+    "replays",
+    "reversed_actions",
+]
 
 
 def reversed_actions(traj: Trajectory) -> jax.Array:
@@ -69,6 +76,48 @@ def replays(
     return close_to(assembly_env.dynamics(before, action, params), after, tolerance)
 
 
+def centring_grasps(traj: Trajectory) -> jax.Array:
+    """bool [T]: the disassembly steps of the column ``traj`` that closed the fingers on a
+    brick and centred the tip on its grasp point (a tray grasp does not move the tip)."""
+    closes = traj.effective & ~traj.state.closed & traj.next_state.closed
+    return closes & (traj.state.gripper != traj.next_state.gripper).any(axis=-1)
+
+
+def follow_releases(
+    traj: Trajectory, action: jax.Array, env: GripperEnv, task: Any, axis: int | None
+) -> tuple[GripperState, GripperState, jax.Array]:
+    """``(landed, before, action)`` of the column ``traj`` ``[T]`` with the reversed grasps
+    followed: where each reversed step ends, where it starts, and its action.
+
+    A grasp centres the tip on the brick's grasp point, up to ``grasp_tolerance`` from
+    where it began; the release that reverses it leaves the tip on that point (a grip
+    event does not move the tip). Taken as the disassembly's states, the reversed release
+    ends where the grasp began instead, so the assembly world never shows the learner the
+    state the reversed data goes on from, and the only reversed steps that start where a
+    release really leaves the tip are reversed releases in place: grasps that take the
+    brick out of its slot again. So a reversed grasp ends where the assembly world's own
+    rule (``dynamics``) takes it (``landed``), and the reversed step before it in
+    disassembly time, the reversed approach of the same episode, starts there
+    (``before``): its action is the move from there to where the approach began, at most
+    ``max_move`` along each axis (a longer one stops short, within the reversal's
+    tolerance). ``action`` is :func:`reversed_actions`'s; every other step is as it was."""
+    before, after = traj.next_state, traj.state
+    dynamics = jax.vmap(env.dynamics, in_axes=(0, 0, axis))
+    release = centring_grasps(traj)
+    real = dynamics(before, action, task)
+    tip = jnp.where(release[:, None], real.gripper, after.gripper)
+    landed = dataclasses.replace(after, gripper=tip)
+    # Step t + 1 a centring grasp in the same episode: step t (reversed) starts from its
+    # reversed release's landing.
+    ends = traj.terminated | traj.truncated
+    follows = jnp.concatenate([release[1:], jnp.zeros((1,), bool)]) & ~ends
+    start = jnp.where(follows[:, None], jnp.concatenate([tip[1:], tip[-1:]]), before.gripper)
+    max_move = jnp.broadcast_to(task.max_move, follows.shape)[:, None]
+    move = jnp.clip((after.gripper - start) / max_move, -1.0, 1.0)
+    action = jnp.where(follows[:, None], jnp.concatenate([move, action[:, 2:]], 1), action)
+    return landed, dataclasses.replace(before, gripper=start), action
+
+
 @dataclasses.dataclass(frozen=True)
 class GripperReversal:
     """The gripper world's :class:`~reverse_rl.reversal.Reversal` (hashable config)."""
@@ -84,19 +133,28 @@ class GripperReversal:
     that reverses a grasp leaves the tip where the grasp centred it, up to that far from
     where the grasp began (and it exceeds ``snap_tolerance``, how far a snap moves a
     brick)."""
+    follow_releases: bool = True
+    """A reversed grasp (a release) ends where the assembly world's release leaves the
+    tip, and the reversed step before it (the reversed approach) starts there and moves
+    to where that approach began (:func:`follow_releases`). False: both keep the
+    disassembly's states, the reversal of releases 0.1.x had, in which the tip after a
+    reversed release sits up to ``grasp_tolerance`` from where the assembly world's
+    release leaves it."""
 
     def __post_init__(self) -> None:
         if self.tolerance is not None and not self.tolerance >= 0:
             raise ValueError(f"tolerance must be a number >= 0, got {self.tolerance!r}")
 
     @classmethod
-    def of(cls, env: GripperEnv, tolerance: float | None = None) -> GripperReversal:
+    def of(
+        cls, env: GripperEnv, tolerance: float | None = None, follow_releases: bool = True
+    ) -> GripperReversal:
         """The reversal of the disassembly environment ``env``: its assembly environment
         has the same size."""
         if not isinstance(env, GripperDisassemblyEnv):
             raise ValueError(f"Reverse RL learns from disassembly; got a {env.direction} "
                              "environment")  # fmt: skip
-        return cls(GripperAssemblyEnv(max_bricks=env.max_bricks), env, tolerance)
+        return cls(GripperAssemblyEnv(max_bricks=env.max_bricks), env, tolerance, follow_releases)
 
     def tolerance_in(self, params: GripperParams) -> jax.Array:
         """float32 []: the tolerance under ``params`` (never below its grasp tolerance)."""
@@ -118,26 +176,36 @@ class GripperReversal:
         :attr:`~reverse_rl.reversal.ReversedSteps.kept_fraction`): the assembly episode
         ended there, and the steps of a disassembly before its first grasp all start
         from the built structure. Dropped steps and no-ops carry weight 0, reward 0 and
-        the action 0; the step that completes the assembly terminates its segment."""
+        the action 0; the step that completes the assembly terminates its segment.
+
+        With :attr:`follow_releases`, a reversed grasp (a release) ends where the assembly
+        world's release really leaves the tip, and the reversed step before it starts
+        there (:func:`follow_releases`)."""
         before, after = traj.next_state, traj.state
         task, axis = step_tasks(traj, params)
         env = self.assembly
-        obs = jax.vmap(env.observe, in_axes=(0, axis))(before, task)
+        observe = jax.vmap(env.observe, in_axes=(0, axis))
         done = jax.vmap(env.is_done_state, in_axes=(0, axis))
         candidate = traj.effective & ~done(before, task)
         action = reversed_actions(traj)
         check = jax.vmap(self.replays, in_axes=(0, 0, 0, axis))
+        landed, next_features = after, traj.features
+        if self.follow_releases:
+            landed, before, action = follow_releases(traj, action, env, task, axis)
+            next_features = observe(landed, task).features
         kept = candidate & check(before, action, after, task)
         progress = jax.vmap(env.progress, in_axes=(0, axis))
         gain = (progress(after, task) - progress(before, task)).astype(jnp.float32)
         reward = jnp.where(kept, task.reward * gain, 0.0)
         return reverse_episodes(
             traj,
-            obs=obs,
+            obs=observe(before, task),
             action=jnp.where(kept[:, None], action, 0.0),
             reward=reward,
-            next_features=traj.features,
+            next_features=next_features,
             terminated=candidate & done(after, task),
             weight=kept.astype(jnp.float32),
             effective=candidate,
+            state=before,
+            next_state=landed,
         )

@@ -81,7 +81,8 @@ class ReversedSteps:
     """
 
     state: Any
-    """[T]: the assembly state before the step (the disassembly step's next state)."""
+    """[T]: the assembly state before the step (the disassembly step's next state, or
+    where the world's own rule really leaves the assembly step before it)."""
     obs: Any
     """[T]: its assembly observation (an ``Observation``, with the assembly mask)."""
     action: jax.Array
@@ -90,7 +91,8 @@ class ReversedSteps:
     reward: jax.Array
     """float32 [T]: the assembly reward of the transition."""
     next_state: Any
-    """[T]: the state the step leads to (the disassembly step's state)."""
+    """[T]: the state the step leads to (the disassembly step's state, or where the
+    world's own rule really leads it)."""
     next_features: jax.Array
     """float32 [T, F]: its observation's features."""
     terminated: jax.Array
@@ -163,6 +165,8 @@ def reverse_episodes(
     terminated: jax.Array,
     weight: jax.Array,
     effective: jax.Array | None = None,
+    state: Any = None,
+    next_state: Any = None,
 ) -> ReversedSteps:
     """A world's per-step assembly transitions of the column ``traj`` ``[T]``, reversed in
     time within each episode: the one reversal in time that every world's
@@ -173,16 +177,18 @@ def reverse_episodes(
     ``obs``) to ``traj.state[t]`` (``next_features``) by ``action`` and pays ``reward``;
     ``terminated`` where it completes the assembly; ``weight`` 1 where the world keeps
     it; ``effective`` the candidates of its check (:attr:`ReversedSteps.effective`;
-    by default ``traj.effective``). The segment of an episode that began before the column
-    (its reversed end is the column's first step) ends ``cut`` unless it terminates
-    there, so it is bootstrapped from its open end."""
+    by default ``traj.effective``); ``state`` and ``next_state`` where a world's assembly
+    transition starts or ends elsewhere than where the disassembly step it reverses ended
+    and began (by default ``traj.next_state`` and ``traj.state``). The segment of an
+    episode that began before the column (its reversed end is the column's first step)
+    ends ``cut`` unless it terminates there, so it is bootstrapped from its open end."""
     perm, starts = segment_permutation(traj.terminated | traj.truncated)
     steps = ReversedSteps(
-        state=traj.next_state,
+        state=traj.next_state if state is None else state,
         obs=obs,
         action=action,
         reward=reward,
-        next_state=traj.state,
+        next_state=traj.state if next_state is None else next_state,
         next_features=next_features,
         terminated=terminated,
         cut=starts & ~terminated,

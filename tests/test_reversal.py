@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import importlib.util
 import sys
@@ -27,6 +28,7 @@ from reverse_rl.reversal import (
     GripperReversal,
     Reversal,
     bricks,
+    loop_steps,
     reversal_for,
 )
 from reverse_rl.reversal.gripper import centring_grasps, close_to
@@ -123,11 +125,12 @@ AIR_X = -3.7
 off whole studs (so it stays loose)."""
 
 
-def scripted(params, drop=None, pause=False, offset=0.0):
+def scripted(params, drop=None, pause=False, offset=0.0, regrasp=False):
     """The legs of a scripted disassembly of ``ORDER``: up, across, down to the grasp point
     (``offset`` studs right of it), grasp, up, across to the tray, release. Brick ``drop``
     is released in the air on the way (it falls to the table) and grasped again; ``pause``
-    waits one step (a no-op) after the first grasp."""
+    waits one step (a no-op) after the first grasp; ``regrasp`` releases the first brick
+    in its slot after the grasp and grasps it again."""
     p = jax.tree.map(np.asarray, params)
     top, tray = float(p.z_hi), float(p.tray_x0) + 2.0
     legs = []
@@ -136,6 +139,8 @@ def scripted(params, drop=None, pause=False, offset=0.0):
         legs += [("z", top), ("x", x + 2.0 + offset), ("z", z + 1.0), ("grip", 1.0)]
         if pause and b == ORDER[0]:
             legs += [("wait", 0.0)]
+        if regrasp and b == ORDER[0]:
+            legs += [("grip", -1.0), ("grip", 1.0)]
         legs += [("z", top)]
         if b == drop:
             legs += [("x", AIR_X), ("grip", -1.0), ("z", 1.0), ("grip", 1.0), ("z", top)]
@@ -249,7 +254,10 @@ def test_the_reversed_disassembly_played_open_loop_builds_the_structure():
 
 
 def test_a_release_that_made_a_brick_fall_is_dropped():
-    reversal, params, traj, rev = gripper_rollout(drop=ORDER[0])
+    reversal, params, traj, looped = gripper_rollout(drop=ORDER[0])
+    # The check alone, without dropping loops (below).
+    reversal = dataclasses.replace(reversal, drop_loops=False)
+    rev = jax.jit(reversal.reverse)(traj, params)
     dropped = np.flatnonzero(np.asarray(rev.effective) & (np.asarray(rev.weight) == 0))
     assert len(dropped) == 1
     t = int(rev.source[dropped[0]])
@@ -270,6 +278,21 @@ def test_a_release_that_made_a_brick_fall_is_dropped():
     # Every other step, the grasp of the loose brick from the table included, is kept.
     candidates = int(np.asarray(rev.effective).sum())
     assert float(rev.kept_fraction) == pytest.approx((candidates - 1) / candidates)
+    # The detour is a loop: holding the brick up in the air, the release, the way down,
+    # the grasp from the table and the way up end in the state they began in, so with
+    # loops dropped all of it goes (the release the check dropped among them).
+    kept = set(np.asarray(rev.source)[np.asarray(rev.weight) > 0].tolist())
+    still = set(np.asarray(looped.source)[np.asarray(looped.weight) > 0].tolist())
+    out = np.array(sorted(kept - still | {t}))
+    assert still <= kept and len(out) > 2
+    np.testing.assert_array_equal(np.diff(out), 1)  # one run of disassembly steps
+    np.testing.assert_array_equal(sorted(np.asarray(looped.source)[spliced(looped, len(out))]),
+                                  out)  # fmt: skip
+    begin = jax.tree.map(lambda x: x[int(out[0])], traj.state)
+    end = jax.tree.map(lambda x: x[int(out[-1])], traj.next_state)
+    assert bool(close_to(begin, end, jnp.float32(1e-4)))  # up to the moves' float sums
+    assert int(begin.status[brick]) == HELD
+    assert float(looped.kept_fraction) == pytest.approx((candidates - len(out)) / candidates)
 
 
 def test_a_reversed_release_ends_where_the_assembly_world_leaves_the_tip():
@@ -308,6 +331,62 @@ def test_a_reversed_release_ends_where_the_assembly_world_leaves_the_tip():
     assert bool(assembly.is_done_state(end, params))
 
 
+def spliced(rev, steps):
+    """The last ``steps`` positions of ``rev`` (where spliced loops go) and the chain
+    before them: each step starts where the one before it ended."""
+    head = len(rev.weight) - steps
+    tail = np.arange(head, len(rev.weight))
+    assert not np.asarray(rev.weight)[tail].any() and np.asarray(rev.cut)[tail].all()
+    ends = np.asarray(rev.terminated | rev.cut)[: head - 1]
+    for field in ("x", "z", "status", "gripper", "closed", "held"):
+        a = np.asarray(getattr(rev.next_state, field))[: head - 1][~ends]
+        b = np.asarray(getattr(rev.state, field))[1:head][~ends]
+        np.testing.assert_allclose(a, b, atol=1e-4)
+    return tail
+
+
+def test_a_grasp_released_in_place_and_grasped_again_is_a_loop_spliced_out():
+    """Released in its slot and grasped again, the first brick makes a loop: reversed, the
+    release that completes the assembly, then a grasp of the placed brick, back to the
+    state before. Both are spliced out, and the release before them completes the
+    assembly instead; the kept actions still build the structure."""
+    env, params = gripper.make("disassembly", "5")
+    traj = record(env, params, controller(scripted(params, regrasp=True), float(params.max_move)))
+    rev = jax.jit(GripperReversal.of(env).reverse)(traj, params)
+    grips = np.flatnonzero(np.asarray(traj.state.closed != traj.next_state.closed))
+    grasp, release, regrasp = grips[:3]
+    np.testing.assert_array_equal(sorted(np.asarray(rev.source)[spliced(rev, 2)]),
+                                  [release, regrasp])  # fmt: skip
+    kept = np.asarray(rev.weight) > 0
+    # The release that completes it is the first grasp's, and it pays the last slot.
+    done = np.flatnonzero(np.asarray(rev.terminated))
+    assert len(done) == 1 and int(rev.source[done[0]]) == grasp and kept[done[0]]
+    assert float(rev.reward[kept].sum()) == pytest.approx(0.1 * len(ORDER))
+    every = jax.jit(GripperReversal.of(env, drop_loops=False).reverse)(traj, params)
+    assert int((np.asarray(every.weight) > 0).sum()) == int(kept.sum()) + 1
+    assembly = GripperAssemblyEnv(max_bricks=env.max_bricks)
+
+    def play(state, action):
+        return assembly.dynamics(state, action, params), None
+
+    start = jax.tree.map(lambda x: x[0], rev.state)
+    final, _ = jax.lax.scan(play, start, rev.action[kept])
+    assert bool(assembly.is_done_state(final, params))
+
+
+def test_loop_steps_drops_nested_and_chained_loops_from_the_first_visit():
+    key = jnp.array([0, 1, 2, 1, 0, 3, 4, 3, 5, 5], jnp.uint32)
+    same, effective = jnp.zeros(10, jnp.int32), jnp.ones(10, bool)
+    np.testing.assert_array_equal(loop_steps(key, same, effective),
+                                  [1, 1, 1, 1, 0, 1, 1, 0, 1, 0])  # fmt: skip
+    # A state seen again in another episode is no loop, nor is a no-op alone.
+    segment = jnp.array([0, 0, 0, 0, 1, 1, 1, 1, 1, 1], jnp.int32)
+    np.testing.assert_array_equal(loop_steps(key, segment, effective),
+                                  [0, 1, 1, 0, 0, 1, 1, 0, 1, 0])  # fmt: skip
+    np.testing.assert_array_equal(loop_steps(key, segment, effective.at[8].set(False)),
+                                  [0, 1, 1, 0, 0, 1, 1, 0, 0, 0])  # fmt: skip
+
+
 def test_the_tolerance_is_never_below_the_grasp_tolerance():
     env, params = gripper.make("disassembly", "5", grasp_tolerance=0.4)
     assert float(GripperReversal.of(env).tolerance_in(params)) == pytest.approx(0.4)
@@ -328,7 +407,7 @@ def gaussian_rrl(**settings):
 
 
 def test_the_assembly_batch_of_a_gripper_rollout():
-    reversal, params, traj, _ = gripper_rollout(drop=ORDER[0])
+    reversal, params, traj, rev = gripper_rollout(drop=ORDER[0])
     env = reversal.assembly
     learner = Learner.of(GAUSSIAN, env)
     state = learner.init(jax.random.key(0)[None])
@@ -341,8 +420,9 @@ def test_the_assembly_batch_of_a_gripper_rollout():
     np.testing.assert_array_equal(batch.weight, steps.weight)
     assert np.isfinite(np.asarray(batch.log_prob)).all()
     assert np.isfinite(np.asarray(batch.advantage)).all()
-    candidates = int(np.asarray(steps.effective).sum())
-    assert float(steps.kept_fraction) == pytest.approx((candidates - 1) / candidates)
+    # The batch's reversal is the column's: the air detour is a loop, spliced out.
+    assert float(steps.kept_fraction) == pytest.approx(float(rev.kept_fraction))
+    assert float(steps.kept_fraction) < 0.95
 
 
 def test_make_rrl_train_takes_a_gripper_disassembly_env_and_refuses_the_brick_world_s_parts():

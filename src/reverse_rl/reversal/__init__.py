@@ -28,8 +28,10 @@ from reverse_rl.reversal.protocol import (
     ReversedSteps,
     Trajectory,
     fraction_kept,
+    loop_steps,
     reverse_episodes,
     segment_permutation,
+    splice_loops,
     step_tasks,
 )
 
@@ -40,9 +42,11 @@ __all__ = [
     "ReversedSteps",
     "Trajectory",
     "fraction_kept",
+    "loop_steps",
     "reversal_for",
     "reverse_episodes",
     "segment_permutation",
+    "splice_loops",
     "step_tasks",
 ]
 

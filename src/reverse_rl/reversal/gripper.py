@@ -15,7 +15,14 @@ brick, every brick's status and tray rank exactly; the tip and every brick's pos
 within a tolerance, since a grasp centres the tip on the brick (so the release that
 undoes it leaves the tip up to ``grasp_tolerance`` from where the grasp began), a
 snapped release moves the brick by up to ``snap_tolerance``, and a move and its mirror
-are sums of floats. :class:`GripperReversal` is the world's
+are sums of floats.
+
+Nor is a grasp one-to-one: every tip within ``grasp_tolerance`` of a brick's grasp
+point grasps it onto that point, and the release that reverses it cannot know where it
+came from. The reversed release therefore ends where the assembly world's release
+leaves the tip, and the reversed approach before it starts there
+(:func:`follow_releases`): the reversed data goes on from the state the assembly learner
+will be in. :class:`GripperReversal` is the world's
 :class:`~reverse_rl.reversal.Reversal`.
 """
 
@@ -29,15 +36,26 @@ import jax.numpy as jnp
 
 from reverse_rl.gripper.core import GripperAssemblyEnv, GripperDisassemblyEnv, GripperEnv
 from reverse_rl.gripper.types import GripperParams, GripperState
-from reverse_rl.reversal.protocol import ReversedSteps, Trajectory, reverse_episodes, step_tasks
+from reverse_rl.reversal.protocol import (
+    ReversedSteps,
+    Trajectory,
+    loop_steps,
+    reverse_episodes,
+    segment_permutation,
+    splice_loops,
+    step_tasks,
+)
 
 __all__ = [
+    "KEY_GRID",
     "GripperReversal",
     "centring_grasps",
     "close_to",
     "follow_releases",
     "replays",
     "reversed_actions",
+    "state_key",
+    "without_loops",
 ]
 
 
@@ -118,6 +136,35 @@ def follow_releases(
     return landed, dataclasses.replace(before, gripper=start), action
 
 
+KEY_GRID = 1024
+"""Positions are compared for loops on a grid of ``1 / KEY_GRID`` studs: a move and its
+mirror are sums of floats, and the grid absorbs their rounding."""
+
+
+def state_key(state: GripperState) -> jax.Array:
+    """uint32 [T]: one number per state of ``state`` ``[T]``, equal for states equal on a
+    grid of ``1 / KEY_GRID`` studs in every brick's and the tip's position and exactly in
+    every brick's status and tray rank, the fingers and the held brick: a 32-bit FNV-1a
+    hash of them, so two different states share it by chance with odds of 2^-32."""
+    fields = (state.x, state.z, state.gripper, state.status, state.tray_rank,
+              state.closed[:, None], state.held[:, None])  # fmt: skip
+    flat = jnp.concatenate([f.reshape(f.shape[0], -1).astype(jnp.float32) for f in fields], 1)
+    grid = jnp.round(flat * KEY_GRID).astype(jnp.int32).astype(jnp.uint32)
+    key = jnp.full(flat.shape[:1], 2166136261, jnp.uint32)
+    for i in range(flat.shape[1]):
+        key = (key ^ grid[:, i]) * jnp.uint32(16777619)
+    return key
+
+
+def without_loops(rev: ReversedSteps, traj: Trajectory) -> ReversedSteps:
+    """``rev`` (the reversal of the column ``traj``) with every loop, from a state back to
+    it later in its segment (:func:`~reverse_rl.reversal.protocol.loop_steps`), spliced
+    out (:func:`~reverse_rl.reversal.protocol.splice_loops`)."""
+    _, starts = segment_permutation(traj.terminated | traj.truncated)
+    segment = jnp.cumsum(starts)[rev.source]
+    return splice_loops(rev, loop_steps(state_key(rev.state), segment, rev.effective))
+
+
 @dataclasses.dataclass(frozen=True)
 class GripperReversal:
     """The gripper world's :class:`~reverse_rl.reversal.Reversal` (hashable config)."""
@@ -137,9 +184,15 @@ class GripperReversal:
     """A reversed grasp (a release) ends where the assembly world's release leaves the
     tip, and the reversed step before it (the reversed approach) starts there and moves
     to where that approach began (:func:`follow_releases`). False: both keep the
-    disassembly's states, the reversal of releases 0.1.x had, in which the tip after a
-    reversed release sits up to ``grasp_tolerance`` from where the assembly world's
-    release leaves it."""
+    disassembly's states, so the tip after a reversed release sits up to
+    ``grasp_tolerance`` from where the assembly world's release leaves it (the reversal
+    that docs/results/motion.md's earlier rows were measured with)."""
+    drop_loops: bool = True
+    """Splice out the reversed steps that lie on a loop, from a state back to the same
+    state later in their episode (:func:`without_loops`): a disassembly's grasp of a brick and
+    its release in place, reversed, takes a placed brick out of its slot and puts it
+    back, which costs the assembly nothing but discounting, so an advantage-weighted
+    update learns it as often as the data shows it."""
 
     def __post_init__(self) -> None:
         if self.tolerance is not None and not self.tolerance >= 0:
@@ -147,14 +200,15 @@ class GripperReversal:
 
     @classmethod
     def of(
-        cls, env: GripperEnv, tolerance: float | None = None, follow_releases: bool = True
+        cls, env: GripperEnv, tolerance: float | None = None, **options: bool
     ) -> GripperReversal:
         """The reversal of the disassembly environment ``env``: its assembly environment
-        has the same size."""
+        has the same size; ``options`` are the boolean fields (``follow_releases``,
+        ``drop_loops``)."""
         if not isinstance(env, GripperDisassemblyEnv):
             raise ValueError(f"Reverse RL learns from disassembly; got a {env.direction} "
                              "environment")  # fmt: skip
-        return cls(GripperAssemblyEnv(max_bricks=env.max_bricks), env, tolerance, follow_releases)
+        return cls(GripperAssemblyEnv(max_bricks=env.max_bricks), env, tolerance, **options)
 
     def tolerance_in(self, params: GripperParams) -> jax.Array:
         """float32 []: the tolerance under ``params`` (never below its grasp tolerance)."""
@@ -180,7 +234,8 @@ class GripperReversal:
 
         With :attr:`follow_releases`, a reversed grasp (a release) ends where the assembly
         world's release really leaves the tip, and the reversed step before it starts
-        there (:func:`follow_releases`)."""
+        there (:func:`follow_releases`); with :attr:`drop_loops`, the steps of a loop
+        back to an earlier state of the episode are spliced out (:func:`without_loops`)."""
         before, after = traj.next_state, traj.state
         task, axis = step_tasks(traj, params)
         env = self.assembly
@@ -197,7 +252,7 @@ class GripperReversal:
         progress = jax.vmap(env.progress, in_axes=(0, axis))
         gain = (progress(after, task) - progress(before, task)).astype(jnp.float32)
         reward = jnp.where(kept, task.reward * gain, 0.0)
-        return reverse_episodes(
+        rev = reverse_episodes(
             traj,
             obs=observe(before, task),
             action=jnp.where(kept[:, None], action, 0.0),
@@ -209,3 +264,4 @@ class GripperReversal:
             state=before,
             next_state=landed,
         )
+        return without_loops(rev, traj) if self.drop_loops else rev

@@ -6,6 +6,7 @@ worlds' reversals import them from here.
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any, Protocol, runtime_checkable
 
 import jax
@@ -17,8 +18,10 @@ __all__ = [
     "ReversedSteps",
     "Trajectory",
     "fraction_kept",
+    "loop_steps",
     "reverse_episodes",
     "segment_permutation",
+    "splice_loops",
     "step_tasks",
 ]
 
@@ -144,6 +147,48 @@ def segment_permutation(done: jax.Array) -> tuple[jax.Array, jax.Array]:
     first = jax.lax.cummax(jnp.where(starts, idx, 0))
     last = jax.lax.cummin(jnp.where(ends, idx, size - 1), reverse=True)
     return first + last - idx, starts
+
+
+def loop_steps(key: jax.Array, segment: jax.Array, effective: jax.Array) -> jax.Array:
+    """bool [T]: the steps of a reversed column that lie on a loop: from a state to the
+    same state again later in its segment (``key`` [T] equal, ``segment`` [T] the same),
+    beginning with a step that changed the state (``effective``; a no-op alone is no loop).
+
+    A loop makes no progress and ends where it began, so the steps around it make a
+    trajectory by the same rules without it; as data it says only that a detour is
+    almost free, where the detour costs nothing but discounting (a grasp of a placed
+    brick and its release, each the other's undoing). From every state the furthest
+    later visit is taken, in time order, so nested and chained loops go at once."""
+    idx = jnp.arange(key.shape[0])
+    later = (key[:, None] == key[None, :]) & (segment[:, None] == segment[None, :])
+    later &= (idx[None, :] > idx[:, None]) & effective[:, None]
+    last = jnp.max(jnp.where(later, idx[None, :], -1), axis=1)
+
+    def visit(until: jax.Array, k: jax.Array) -> tuple[jax.Array, jax.Array]:
+        inside = k < until
+        opens = ~inside & (last[k] > k)
+        return jnp.where(opens, last[k], until), inside | opens
+
+    return jax.lax.scan(visit, jnp.int32(0), idx)[1]
+
+
+def splice_loops(rev: ReversedSteps, loop: jax.Array) -> ReversedSteps:
+    """``rev`` ``[T]`` with the steps ``loop`` (:func:`loop_steps`) taken out of their
+    segments: the others close up in order, so the step after a loop follows the step
+    before it (which ended in the state the loop began and ended in), and GAE runs on
+    as if the loop had not been; the loop's steps follow at the column's end, each a
+    segment of its own (cut) with weight, reward and action 0 and no termination."""
+    order = jnp.argsort(loop, stable=True)
+    rev = jax.tree.map(lambda x: x[order], rev)
+    out = loop[order]
+    return dataclasses.replace(
+        rev,
+        weight=jnp.where(out, 0.0, rev.weight),
+        reward=jnp.where(out, 0.0, rev.reward),
+        action=jnp.where(out[:, None], 0.0, rev.action),
+        terminated=rev.terminated & ~out,
+        cut=rev.cut | out,
+    )
 
 
 def step_tasks(traj: Trajectory, params: Any) -> tuple[Any, int | None]:

@@ -31,7 +31,7 @@ from reverse_rl.reversal import (
     loop_steps,
     reversal_for,
 )
-from reverse_rl.reversal.gripper import centring_grasps, close_to
+from reverse_rl.reversal.gripper import centring_grasps, close_to, start_labels
 
 EXAMPLE = Path(__file__).parents[1] / "examples" / "drawer_world.py"
 
@@ -385,6 +385,29 @@ def test_loop_steps_drops_nested_and_chained_loops_from_the_first_visit():
                                   [0, 1, 1, 0, 0, 1, 1, 0, 1, 0])  # fmt: skip
     np.testing.assert_array_equal(loop_steps(key, segment, effective.at[8].set(False)),
                                   [0, 1, 1, 0, 0, 1, 1, 0, 0, 0])  # fmt: skip
+
+
+def test_a_reversed_episode_starts_as_the_assembly_starts():
+    """Taken apart tops first (3, 4, 1, 2), the tray holds brick 2 on top; renamed, the
+    reversed episode starts in the assembly's own start state (brick 1 on top), up to
+    the tip, and brick 2's moves are brick 1's. Without renaming it starts elsewhere."""
+    reversal, params, traj, rev = gripper_rollout()
+    start = jax.tree.map(lambda x: x[0], rev.state)
+    assembly = reversal.assembly
+    reset = assembly.initial_state(params, jax.random.key(0))
+    reset = dataclasses.replace(reset, gripper=start.gripper)
+    assert bool(close_to(start, reset, jnp.float32(0.0)))
+    final = jax.tree.map(lambda x: x[-1], traj.next_state)
+    labels = start_labels(final, params.n_bricks)
+    np.testing.assert_array_equal(labels, [0, 2, 1, 4, 3])
+    # The first brick placed (the last one taken apart: brick 2) is now brick 1.
+    first = int(np.flatnonzero(np.asarray(rev.state.held) >= 0)[0])
+    assert int(rev.state.held[first]) == 1
+    plain = jax.jit(dataclasses.replace(reversal, match_start=False).reverse)(traj, params)
+    assert not bool(close_to(jax.tree.map(lambda x: x[0], plain.state), reset,
+                             jnp.float32(0.0)))  # fmt: skip
+    np.testing.assert_array_equal(plain.weight, rev.weight)
+    np.testing.assert_allclose(plain.reward, rev.reward)
 
 
 def test_the_tolerance_is_never_below_the_grasp_tolerance():

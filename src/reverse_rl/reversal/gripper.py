@@ -51,9 +51,12 @@ __all__ = [
     "GripperReversal",
     "centring_grasps",
     "close_to",
+    "episode_finals",
     "follow_releases",
+    "relabel",
     "replays",
     "reversed_actions",
+    "start_labels",
     "state_key",
     "without_loops",
 ]
@@ -165,6 +168,46 @@ def without_loops(rev: ReversedSteps, traj: Trajectory) -> ReversedSteps:
     return splice_loops(rev, loop_steps(state_key(rev.state), segment, rev.effective))
 
 
+def start_labels(final: GripperState, n_bricks: jax.Array) -> jax.Array:
+    """int32 [N]: the label each brick of a disassembly episode's ``final`` state takes
+    so that the tray holds them as the assembly's start does (brick 1 on top: the brick
+    of rank ``r`` becomes brick ``n_bricks - 1 - r``). Bricks are identical, so a
+    relabelling is the same world; but the observation names every brick's own goal
+    slot, and the tray hands them out in its order. Real bricks not in the tray (an
+    episode the rollout cut before its end) take the labels left, in their order; the
+    base and padding bricks keep theirs. Tray ranks are ``0..k-1`` (releases number
+    them and grasps take the top), so every label is taken once."""
+    ids = jnp.arange(final.tray_rank.shape[-1])
+    real = (ids >= 1) & (ids < n_bricks)
+    in_tray = real & (final.tray_rank >= 0)
+    other = jnp.cumsum(real & ~in_tray)
+    return jnp.where(in_tray, n_bricks - 1 - final.tray_rank, jnp.where(real, other, ids))
+
+
+def relabel(state: GripperState, labels: jax.Array) -> GripperState:
+    """``state`` with brick ``b`` renamed ``labels[b]`` (a permutation, :func:`start_labels`):
+    the same bricks where they were, under other names."""
+    old = jnp.argsort(labels)  # the brick each new label names
+
+    def named(a: jax.Array) -> jax.Array:
+        return a[old]
+
+    held = jnp.where(state.held >= 0, labels[jnp.maximum(state.held, 0)], -1)
+    return dataclasses.replace(
+        state, x=named(state.x), z=named(state.z), status=named(state.status),
+        tray_rank=named(state.tray_rank), held=held.astype(state.held.dtype),
+    )  # fmt: skip
+
+
+def episode_finals(traj: Trajectory) -> GripperState:
+    """[T]: for every step of the column ``traj``, the last state of its disassembly
+    episode within the column (where the assembly's reversed segment starts)."""
+    ends = (traj.terminated | traj.truncated).at[-1].set(True)
+    idx = jnp.arange(ends.shape[0])
+    last = jax.lax.cummin(jnp.where(ends, idx, ends.shape[0] - 1), reverse=True)
+    return jax.tree.map(lambda x: x[last], traj.next_state)
+
+
 @dataclasses.dataclass(frozen=True)
 class GripperReversal:
     """The gripper world's :class:`~reverse_rl.reversal.Reversal` (hashable config)."""
@@ -187,6 +230,12 @@ class GripperReversal:
     disassembly's states, so the tip after a reversed release sits up to
     ``grasp_tolerance`` from where the assembly world's release leaves it (the reversal
     that docs/results/motion.md's earlier rows were measured with)."""
+    match_start: bool = True
+    """Rename the identical bricks of every reversed episode so that it starts as the
+    assembly starts, brick 1 on top of the tray (:func:`start_labels`): a disassembly
+    leaves them in the order it took them apart, and the observation names each brick's
+    goal slot, so an assembly learner that has seen only the disassembly's orders meets
+    a tray it has never seen."""
     drop_loops: bool = True
     """Splice out the reversed steps that lie on a loop, from a state back to the same
     state later in their episode (:func:`without_loops`): a disassembly's grasp of a brick and
@@ -234,8 +283,11 @@ class GripperReversal:
 
         With :attr:`follow_releases`, a reversed grasp (a release) ends where the assembly
         world's release really leaves the tip, and the reversed step before it starts
-        there (:func:`follow_releases`); with :attr:`drop_loops`, the steps of a loop
-        back to an earlier state of the episode are spliced out (:func:`without_loops`)."""
+        there (:func:`follow_releases`); with :attr:`match_start`, every episode's bricks
+        are renamed so that it starts as the assembly starts (:func:`start_labels`; the
+        check runs before, on the disassembly's own names); with :attr:`drop_loops`, the
+        steps of a loop back to an earlier state of the episode are spliced out
+        (:func:`without_loops`)."""
         before, after = traj.next_state, traj.state
         task, axis = step_tasks(traj, params)
         env = self.assembly
@@ -249,8 +301,12 @@ class GripperReversal:
             landed, before, action = follow_releases(traj, action, env, task, axis)
             next_features = observe(landed, task).features
         kept = candidate & check(before, action, after, task)
+        if self.match_start:
+            labels = jax.vmap(start_labels, in_axes=(0, axis))(episode_finals(traj), task.n_bricks)
+            before, landed = jax.vmap(relabel)(before, labels), jax.vmap(relabel)(landed, labels)
+            next_features = observe(landed, task).features
         progress = jax.vmap(env.progress, in_axes=(0, axis))
-        gain = (progress(after, task) - progress(before, task)).astype(jnp.float32)
+        gain = (progress(landed, task) - progress(before, task)).astype(jnp.float32)
         reward = jnp.where(kept, task.reward * gain, 0.0)
         rev = reverse_episodes(
             traj,
@@ -258,7 +314,7 @@ class GripperReversal:
             action=jnp.where(kept[:, None], action, 0.0),
             reward=reward,
             next_features=next_features,
-            terminated=candidate & done(after, task),
+            terminated=candidate & done(landed, task),
             weight=kept.astype(jnp.float32),
             effective=candidate,
             state=before,

@@ -24,13 +24,25 @@ from jax.typing import ArrayLike
 
 from reverse_rl.agents.heads import ActionHead
 
-__all__ = ["LOG_STD_RANGE", "GaussianHead"]
+__all__ = ["LOG_STD_RANGE", "GaussianHead", "diagonal_entropy", "diagonal_log_density"]
 
 LOG_STD_RANGE = (-5.0, 2.0)
 """Bounds of the log standard deviation the head reads: a collapsed or exploding
 deviation would make the log-probabilities of stored actions overflow."""
 
 _LOG_2PI = math.log(2.0 * math.pi)
+
+
+def diagonal_log_density(mean: jax.Array, log_std: jax.Array, x: jax.Array) -> jax.Array:
+    """The log-density of ``x`` under diagonal Gaussians, summed over the last axis (the
+    arguments broadcast: one action against the ``[C, K]`` means of several components)."""
+    z = (x - mean) * jnp.exp(-log_std)
+    return jnp.sum(-0.5 * z * z - log_std - 0.5 * _LOG_2PI, axis=-1)
+
+
+def diagonal_entropy(log_std: jax.Array) -> jax.Array:
+    """The differential entropy of diagonal Gaussians, summed over the last axis."""
+    return jnp.sum(log_std + 0.5 * (1.0 + _LOG_2PI), axis=-1)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -83,10 +95,8 @@ class GaussianHead(ActionHead):
     def log_prob(self, logits: ArrayLike, mask: ArrayLike, action: ArrayLike) -> jax.Array:
         """The log-density of ``action``, summed over its dimensions."""
         mean, log_std = self._split(logits)
-        z = (jnp.asarray(action, mean.dtype) - mean) * jnp.exp(-log_std)
-        return jnp.sum(-0.5 * z * z - log_std - 0.5 * _LOG_2PI)
+        return diagonal_log_density(mean, log_std, jnp.asarray(action, mean.dtype))
 
     def entropy(self, logits: ArrayLike, mask: ArrayLike) -> jax.Array:
         """The differential entropy, summed over the dimensions."""
-        _, log_std = self._split(logits)
-        return jnp.sum(log_std + 0.5 * (1.0 + _LOG_2PI))
+        return diagonal_entropy(self._split(logits)[1])

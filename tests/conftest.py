@@ -17,9 +17,12 @@ for the session, which every one of them inherits through ``JAX_COMPILATION_CACH
 ends.
 """
 
+import json
 import os
 import shutil
 import tempfile
+
+import pytest
 
 from reverse_rl import _xla  # the package sets its own flags; it imports no JAX
 
@@ -37,3 +40,12 @@ else:
 def pytest_unconfigure(config):
     if _CACHE is not None:
         shutil.rmtree(_CACHE, ignore_errors=True)
+
+
+@pytest.fixture
+def two_bricks(tmp_path):
+    """A structure file of two bricks (one to move): the gripper world compiles several
+    times faster on it than on the 5 preset."""
+    structure = tmp_path / "two.json"
+    structure.write_text(json.dumps({"name": "2 bricks", "goal": [None, [0, 3]]}))
+    return structure

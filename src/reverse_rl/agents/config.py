@@ -14,12 +14,15 @@ from typing import Literal
 
 # The choices of each field, declared once beside it: the command line shows them, a saved
 # config is checked against them (``from_dict``) and ``validate`` reads them from here.
-Head = Literal["factorized", "joint", "autoregressive", "brick", "brick-conditioned", "gaussian"]
-"""Action heads (see :mod:`reverse_rl.agents.heads`; ``gaussian``, for continuous
-actions: :mod:`reverse_rl.agents.gaussian`)."""
-AssemblyHead = Literal["joint", "autoregressive", "factorized", "brick-conditioned", "gaussian"]
+Head = Literal["factorized", "joint", "autoregressive", "brick", "brick-conditioned", "gaussian",
+               "gaussian-mixture"]  # fmt: skip
+"""Action heads (see :mod:`reverse_rl.agents.heads`; for continuous actions, ``gaussian``:
+:mod:`reverse_rl.agents.gaussian`, ``gaussian-mixture``: :mod:`reverse_rl.agents.mixture`)."""
+AssemblyHead = Literal["joint", "autoregressive", "factorized", "brick-conditioned", "gaussian",
+                       "gaussian-mixture"]  # fmt: skip
 """Heads that give all three branches of an assembly action."""
-DisassemblyHead = Literal["factorized", "brick", "joint", "autoregressive", "gaussian"]
+DisassemblyHead = Literal["factorized", "brick", "joint", "autoregressive", "gaussian",
+                          "gaussian-mixture"]  # fmt: skip
 """Heads a disassembly learner may use."""
 AssemblyUpdate = Literal["ppo", "awr", "bc", "sac"]
 """How Reverse RL trains assembly on reversed experience."""
@@ -43,6 +46,12 @@ SIDE_CHANNELS: tuple[str, ...] = typing.get_args(SideChannel)
 NETWORKS: tuple[str, ...] = typing.get_args(Network)
 TIMEOUTS: tuple[str, ...] = typing.get_args(Timeouts)
 ACTIVATIONS: tuple[str, ...] = typing.get_args(Activation)
+
+CONTINUOUS_HEADS: tuple[str, ...] = ("gaussian", "gaussian-mixture")
+"""The heads over points of a box (a world with continuous actions: the gripper world);
+every other head is over the brick world's triples."""
+MIXTURE_COMPONENTS = 4
+"""Gaussians in the ``gaussian-mixture`` head (:mod:`reverse_rl.agents.mixture`)."""
 
 
 def _check_choice(name: str, value: str, allowed: tuple[str, ...]) -> None:
@@ -104,7 +113,8 @@ class PPOConfig:
     head: Head = "factorized"
     """Action head: ``factorized`` (SB3 MultiDiscrete), ``joint``, ``autoregressive``, ``brick``
     or ``brick-conditioned`` (autoregressive, positions read per brick: for large ``N``);
-    ``gaussian`` for a world with continuous actions (the gripper world)."""
+    ``gaussian`` or ``gaussian-mixture`` (several Gaussians, for data of several modes) for
+    a world with continuous actions (the gripper world)."""
     network: Network = "mlp"
     """Actor-critic: ``mlp`` (SB3's layout, over the flat observation) or ``entity`` (a
     graph network over one token per brick with pointer heads, reading the goal in the
@@ -174,14 +184,16 @@ class RRLSettings:
 
     disassembly_head: DisassemblyHead = "factorized"
     """Disassembly action head: ``factorized`` (the paper's three branches) or ``brick``;
-    ``gaussian`` in a world with continuous actions."""
+    ``gaussian`` or ``gaussian-mixture`` in a world with continuous actions."""
     assembly_head: AssemblyHead = "joint"
     """Assembly action head: ``joint`` (the corrected method's: one categorical over every
     ``(brick, target, position)``), ``autoregressive``, ``brick-conditioned`` (the chain with
     positions read per brick, 7x fewer output weights: the fast preset's above
     :data:`~reverse_rl.experiments.presets.FAST_JOINT_MAX_BRICKS` bricks) or ``factorized``
     (the paper's three independent branches, which mix the branches of different correct
-    placements)."""
+    placements); in a world with continuous actions ``gaussian`` or ``gaussian-mixture``
+    (a mixture of Gaussians, which keeps apart the several placements reversed data holds
+    where a single Gaussian averages them)."""
     assembly_update: AssemblyUpdate = "awr"
     """How reversed experience trains assembly: ``awr`` (advantage-weighted regression,
     the corrected method's), ``ppo`` (the paper's clipped surrogate on GAE advantages),

@@ -11,16 +11,24 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
-from reverse_rl.agents.config import PPOConfig
+from reverse_rl.agents.config import CONTINUOUS_HEADS, PPOConfig
 from reverse_rl.agents.entity import EntityActorCritic
 from reverse_rl.agents.gaussian import GaussianHead
 from reverse_rl.agents.heads import ActionHead, make_head
+from reverse_rl.agents.mixture import GaussianMixtureHead
 from reverse_rl.agents.networks import ActorCritic
 from reverse_rl.agents.squashed import SquashedActor, TanhGaussianHead
 from reverse_rl.env.base import BrickEnv
 from reverse_rl.env.rules import GOAL_FEATURES
 
-__all__ = ["PolicySpec", "check_fits", "world_shape"]
+__all__ = ["BOX_HEADS", "PolicySpec", "check_fits", "world_shape"]
+
+BOX_HEADS: dict[str, type[GaussianHead] | type[GaussianMixtureHead]] = {
+    "gaussian": GaussianHead,
+    "gaussian-mixture": GaussianMixtureHead,
+}
+"""The head class of each of PPO's heads over points of a box
+(:data:`~reverse_rl.agents.config.CONTINUOUS_HEADS`)."""
 
 
 def world_shape(env: Any) -> tuple[int | None, int]:
@@ -36,15 +44,17 @@ def world_shape(env: Any) -> tuple[int | None, int]:
 def check_fits(head: str, network: str, env: Any) -> None:
     """``ValueError`` in one line where a policy of ``head`` and ``network`` cannot act in
     ``env``: the brick world's actions are triples for the discrete heads, any other
-    world's are points of a box for the ``gaussian`` head (with the mlp network); the
-    entity networks read the brick world's goal-conditioned observation."""
+    world's are points of a box for the ``gaussian`` and ``gaussian-mixture`` heads (with
+    the mlp network); the entity networks read the brick world's goal-conditioned
+    observation."""
     if not isinstance(env, BrickEnv):
-        if head != "gaussian" or network != "mlp":
-            raise ValueError(f"a world with continuous actions needs the gaussian head and the "
-                             f"mlp network, not {head} and {network}")  # fmt: skip
+        if head not in CONTINUOUS_HEADS or network != "mlp":
+            raise ValueError(f"a world with continuous actions needs the gaussian head (or "
+                             f"gaussian-mixture) and the mlp network, not {head} and "
+                             f"{network}")  # fmt: skip
         return
-    if head == "gaussian":
-        raise ValueError("the gaussian head is for continuous actions (--world gripper); the "
+    if head in CONTINUOUS_HEADS:
+        raise ValueError(f"the {head} head is for continuous actions (--world gripper); the "
                          "brick world's actions are triples")  # fmt: skip
     if network != "mlp" and not env.goal_in_obs:
         raise ValueError(f"the {network} network reads the goal: the environment needs "
@@ -73,7 +83,7 @@ class PolicySpec:
     """Length of the observation where the world fixes it (the gripper world, a user's
     world); None in the brick world, where it follows from ``max_bricks`` and the network."""
     action_size: int = 3
-    """The action's length: the Gaussian head's dimensions (the brick heads' triples: 3)."""
+    """The action's length: the Gaussian heads' dimensions (the brick heads' triples: 3)."""
 
     @classmethod
     def of(
@@ -106,12 +116,12 @@ class PolicySpec:
 
     def build(self) -> tuple[ActorCritic, ActionHead]:
         """The network and head."""
-        if self.head in ("gaussian", "tanh-gaussian") and self.network != "mlp":
+        if self.head in (*BOX_HEADS, "tanh-gaussian") and self.network != "mlp":
             raise ValueError(f"the {self.head} head needs the mlp network, not {self.network}")
-        if self.head == "gaussian":
-            gaussian = GaussianHead(action_size=self.action_size)
-            return ActorCritic(gaussian.num_logits, self.hidden, self.activation,
-                               free_logits=gaussian.free_logits), gaussian  # fmt: skip
+        if self.head in BOX_HEADS:
+            box = BOX_HEADS[self.head](action_size=self.action_size)
+            return ActorCritic(box.num_logits, self.hidden, self.activation,
+                               free_logits=box.free_logits), box  # fmt: skip
         if self.head == "tanh-gaussian":  # SAC's actor (reverse_rl.agents.sac)
             squashed = TanhGaussianHead(action_size=self.action_size)
             return SquashedActor(squashed.num_logits, self.hidden, self.activation), squashed

@@ -33,7 +33,7 @@ import itertools
 import math
 import os
 
-from reverse_rl.agents.config import PPOConfig, SACConfig
+from reverse_rl.agents.config import MIXTURE_COMPONENTS, PPOConfig, SACConfig
 from reverse_rl.errors import UsageError
 from reverse_rl.experiments.config import TrainConfig
 from reverse_rl.world import World
@@ -82,6 +82,7 @@ def _logits(head: str, n: int) -> int:
         "brick-conditioned": n + n * n + n * p,
         "brick": n,
         "gaussian": 6,  # the gripper world's three dimensions: means and log-deviations
+        "gaussian-mixture": MIXTURE_COMPONENTS * (1 + 6),  # a weight and a Gaussian each
     }.get(head, n * n * p)
 
 

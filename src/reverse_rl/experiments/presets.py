@@ -20,7 +20,7 @@ import dataclasses
 from collections.abc import Callable, Mapping
 from typing import Any
 
-from reverse_rl.agents.config import PPOConfig, RRLSettings, SACConfig
+from reverse_rl.agents.config import CONTINUOUS_HEADS, PPOConfig, RRLSettings, SACConfig
 from reverse_rl.world import World
 
 PAPER_BUDGETS = {("ppo", 5): 100_000, ("ppo", None): 250_000, ("rrl", None): 50_000}
@@ -255,10 +255,13 @@ class Preset:
 
     def rrl_settings(self, reversal: str, ppo: PPOConfig) -> RRLSettings:
         """Reverse RL's settings for ``reversal``: the preset's corrected learners, or the
-        published ones (:data:`PUBLISHED_RRL`); with continuous actions (the Gaussian head:
-        the gripper world) :data:`GRIPPER_RRL`."""
-        if ppo.head == "gaussian":
-            return dataclasses.replace(GRIPPER_RRL, reversal=reversal)  # type: ignore[arg-type]
+        published ones (:data:`PUBLISHED_RRL`); with continuous actions (a Gaussian head:
+        the gripper world) :data:`GRIPPER_RRL`, its assembly learner with the PPO head (as
+        the fast preset's in the brick world: ``--ppo.head gaussian-mixture`` gives the
+        mixture to assembly)."""
+        if ppo.head in CONTINUOUS_HEADS:
+            settings = dataclasses.replace(GRIPPER_RRL, reversal=reversal)  # type: ignore[arg-type]
+            return dataclasses.replace(settings, assembly_head=ppo.head)  # type: ignore[arg-type]
         return PUBLISHED_RRL if reversal == "reference" else self.rrl(ppo)
 
 

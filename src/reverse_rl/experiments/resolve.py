@@ -17,7 +17,14 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from reverse_rl.agents.config import REVERSALS, PPOConfig, RRLConfig, RRLSettings, SACConfig
+from reverse_rl.agents.config import (
+    CONTINUOUS_HEADS,
+    REVERSALS,
+    PPOConfig,
+    RRLConfig,
+    RRLSettings,
+    SACConfig,
+)
 from reverse_rl.errors import UsageError
 from reverse_rl.experiments import presets
 from reverse_rl.experiments.codec import WORLD, from_dict, option_name, to_dict
@@ -335,15 +342,16 @@ def _check_rrl(rrl: RRLSettings, world: World) -> None:
 
 def _check_heads(world: World, ppo: PPOConfig, rrl: RRLSettings | None) -> None:
     """The action heads against the world's actions: continuous in the gripper world (the
-    gaussian head, with the mlp network), triples in the brick world."""
+    gaussian or gaussian-mixture head, with the mlp network), triples in the brick world."""
     heads = {"ppo.head": ppo.head}
     if rrl is not None:
         heads = {"rrl.disassembly_head": rrl.disassembly_head,
                  "rrl.assembly_head": rrl.assembly_head}  # fmt: skip
     gripper = world.kind == "gripper"
     for path, head in heads.items():
-        if (head == "gaussian") != gripper:
-            need = "the gaussian head" if gripper else "a head over brick triples"
+        if (head in CONTINUOUS_HEADS) != gripper:
+            need = "a continuous head (gaussian, gaussian-mixture)" if gripper else (
+                "a head over brick triples")  # fmt: skip
             raise UsageError(
                 f"{option_name(path)}: the {world.kind} world's actions need {need}, not {head}"
             )

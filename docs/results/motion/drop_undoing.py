@@ -2,7 +2,8 @@
 assembly reward is negative): a patch of ``GripperReversal.reverse`` for one experiment,
 not an option of the package (it changed nothing measured). It patches the reversal
 the page measured it on, which took the disassembly's states for reversed releases
-(``follow_releases=False``).
+and kept its brick labels and loops (``follow_releases``, ``match_start`` and
+``drop_loops`` all False).
 
     python docs/results/motion/drop_undoing.py train --world gripper --algo rrl ...
 """
@@ -18,7 +19,11 @@ orig = G.GripperReversal.reverse
 
 
 def reverse(self, traj, params):
-    steps = orig(dataclasses.replace(self, follow_releases=False), traj, params)
+    steps = orig(
+        dataclasses.replace(self, follow_releases=False, match_start=False, drop_loops=False),
+        traj,
+        params,
+    )
     undo = steps.reward < 0
     return dataclasses.replace(
         steps,

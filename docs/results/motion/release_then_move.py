@@ -4,8 +4,9 @@ a grip event does not move the tip), the move back to where the disassembly's gr
 began, fingers open, as a one-step segment bootstrapped from there (weight 1 where the
 world's own rule replays it exactly). A patch of the corrected batch for one experiment,
 not an option of the package. It patches the reversal the page measured it on, which
-took the disassembly's states for reversed releases (``follow_releases=False``); the
-package's reversal now follows them instead (``GripperReversal.follow_releases``).
+took the disassembly's states for reversed releases and kept its brick labels and
+loops (``follow_releases``, ``match_start`` and ``drop_loops`` all False), as the
+package's reversal then did.
 
     python docs/results/motion/release_then_move.py train --world gripper --algo rrl ...
 """
@@ -58,7 +59,9 @@ def moves_back(steps: ReversedSteps, reversal: GripperReversal, params) -> Rever
 
 
 def patched(traj, learner, params, reversal, env_params, repair_key=None, extra=None):
-    reversal = dataclasses.replace(reversal, follow_releases=False)
+    reversal = dataclasses.replace(
+        reversal, follow_releases=False, match_start=False, drop_loops=False
+    )
     steps = jax.vmap(reversal.reverse, in_axes=(1, None), out_axes=1)(traj, env_params)
     more = moves_back(steps, reversal, env_params)
     if extra is not None:

@@ -26,8 +26,9 @@ from reverse_rl.reversal.gripper import GripperReversal
 run, seed_i = sys.argv[1], int(sys.argv[2])
 env, params = gripper.make("disassembly", "5")
 _, p, net, head = seed_policy(run, "disassembly", seed_i)
-# The reversal the page measured this on, before reversed releases were followed.
-rev = GripperReversal.of(env, follow_releases=False)
+# The reversal the page measured this on: before reversed releases were followed, loops
+# spliced out and bricks renamed.
+rev = GripperReversal.of(env, follow_releases=False, match_start=False, drop_loops=False)
 
 
 @jax.jit

@@ -39,9 +39,7 @@ from reverse_rl.gripper.types import GripperParams, GripperState
 from reverse_rl.reversal.protocol import (
     ReversedSteps,
     Trajectory,
-    loop_steps,
     reverse_episodes,
-    segment_permutation,
     splice_loops,
     step_tasks,
 )
@@ -162,10 +160,9 @@ def state_key(state: GripperState) -> jax.Array:
 def without_loops(rev: ReversedSteps, traj: Trajectory) -> ReversedSteps:
     """``rev`` (the reversal of the column ``traj``) with every loop, from a state back to
     it later in its segment (:func:`~reverse_rl.reversal.protocol.loop_steps`), spliced
-    out (:func:`~reverse_rl.reversal.protocol.splice_loops`)."""
-    _, starts = segment_permutation(traj.terminated | traj.truncated)
-    segment = jnp.cumsum(starts)[rev.source]
-    return splice_loops(rev, loop_steps(state_key(rev.state), segment, rev.effective))
+    out (:func:`~reverse_rl.reversal.protocol.splice_loops`), states told apart by
+    :func:`state_key`."""
+    return splice_loops(rev, traj, state_key(rev.state))
 
 
 def start_labels(final: GripperState, n_bricks: jax.Array) -> jax.Array:

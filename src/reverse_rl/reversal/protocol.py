@@ -172,12 +172,16 @@ def loop_steps(key: jax.Array, segment: jax.Array, effective: jax.Array) -> jax.
     return jax.lax.scan(visit, jnp.int32(0), idx)[1]
 
 
-def splice_loops(rev: ReversedSteps, loop: jax.Array) -> ReversedSteps:
-    """``rev`` ``[T]`` with the steps ``loop`` (:func:`loop_steps`) taken out of their
-    segments: the others close up in order, so the step after a loop follows the step
-    before it (which ended in the state the loop began and ended in), and GAE runs on
-    as if the loop had not been; the loop's steps follow at the column's end, each a
-    segment of its own (cut) with weight, reward and action 0 and no termination."""
+def splice_loops(rev: ReversedSteps, traj: Trajectory, key: jax.Array) -> ReversedSteps:
+    """``rev`` ``[T]``, the reversal of the column ``traj``, with the steps of every loop
+    (:func:`loop_steps`; ``key`` [T] names ``rev``'s states, equal for equal states) taken
+    out of their segments: the others close up in order, so the step after a loop follows
+    the step before it (which ended in the state the loop began and ended in), and GAE
+    runs on as if the loop had not been; the loop's steps follow at the column's end,
+    each a segment of its own (cut) with weight, reward and action 0 and no
+    termination."""
+    _, starts = segment_permutation(traj.terminated | traj.truncated)
+    loop = loop_steps(key, jnp.cumsum(starts)[rev.source], rev.effective)
     order = jnp.argsort(loop, stable=True)
     rev = jax.tree.map(lambda x: x[order], rev)
     out = loop[order]

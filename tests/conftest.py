@@ -37,6 +37,24 @@ else:
     _CACHE = None
 
 
+HEAVY_FIRST = (
+    "test_entity.py", "test_reversal.py", "test_sac.py", "test_reproduce.py",
+    "test_reverse.py", "test_effect_blind.py", "test_identity.py", "test_finetune.py",
+    "test_runs.py", "test_faults.py", "test_ppo.py", "test_gaussian.py", "test_env.py",
+)  # fmt: skip
+"""The test files that take longest (about 110 s down to 25 s of one process each, as
+measured with ``--durations``), heaviest first. Each file runs whole in one test process
+(``--dist loadfile``), so the suite's wall time is its CPU time over two processes plus
+the tail where one has finished and the other still runs its last file: handing out the
+heavy files first, the small ones last (``--no-loadscope-reorder`` keeps this order;
+xdist would otherwise sort files by their number of tests), shortens that tail."""
+
+
+def pytest_collection_modifyitems(config, items):
+    rank = {name: i for i, name in enumerate(HEAVY_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(HEAVY_FIRST)))
+
+
 def pytest_unconfigure(config):
     if _CACHE is not None:
         shutil.rmtree(_CACHE, ignore_errors=True)

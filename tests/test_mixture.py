@@ -194,6 +194,8 @@ def test_advantage_weighted_regression_fits_a_scripted_reversal_with_the_mixture
     assert after > before
 
 
+# About 27 s (two compiled trainers and an evaluation); the AWR fit above runs by default.
+@pytest.mark.slow
 def test_reverse_rl_trains_and_evaluates_with_the_mixture_in_the_gripper_world(
     two_bricks: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

@@ -45,7 +45,8 @@ for path in sorted(folder.glob(f"random-{bricks}-seed*.json")):
         continue
     loose = [b for b in range(1, bricks) if int(state.parent[b]) < 0]
     covered = [b for b in loose if not bool(R.slot_free(
-        state, task, int(task.goal_parent[b]), int(task.goal_position[b]), unsupported))]  # fmt: skip
+        state, task, int(task.goal_parent[b]), int(task.goal_position[b]), unsupported,
+    ))]  # fmt: skip
     counts["dead end: a loose brick's slot is covered" if covered else "stalled"] += 1
     b = int(np.asarray(action)[0])
     print(f"{path.name}: loose {len(loose)}, covered {covered}, repeats {np.asarray(action)}"

@@ -49,6 +49,8 @@ for path in sorted(folder.glob(f"random-{bricks}-seed*.json")):
     ))]  # fmt: skip
     counts["dead end: a loose brick's slot is covered" if covered else "stalled"] += 1
     b = int(np.asarray(action)[0])
-    print(f"{path.name}: loose {len(loose)}, covered {covered}, repeats {np.asarray(action)}"
-          f" (brick {b}'s goal slot {'covered' if b in covered else 'not covered'})")
+    print(
+        f"{path.name}: loose {len(loose)}, covered {covered}, repeats {np.asarray(action)}"
+        f" (brick {b}'s goal slot {'covered' if b in covered else 'not covered'})"
+    )
 print(counts)

@@ -1,11 +1,11 @@
 """A mixture of diagonal Gaussians as an action head, for worlds whose actions are points of a
 box.
 
-Reverse RL's assembly learner fits reversed data by weighted regression. Where several
-bricks can be placed next, the data holds several actions for one state, and the single
-Gaussian of :class:`~reverse_rl.agents.gaussian.GaussianHead` fits their average: in the
-gripper world, a carry towards a point between two free slots, where the greedy policy
-stalls. ``C`` Gaussians with weights that depend on the state can keep the modes apart.
+Reverse RL's assembly learner fits reversed data by weighted regression. Where the data
+holds several actions for one state (several bricks that can be placed next, from
+disassemblies that took them apart in different orders), the single Gaussian of
+:class:`~reverse_rl.agents.gaussian.GaussianHead` fits their average, an action none of
+them took. ``C`` Gaussians with weights that depend on the state can keep the modes apart.
 
 The head reads ``C + 2 C K`` logits for ``K`` action dimensions: the ``C`` mixture logits,
 then the ``C K`` means, then the ``C K`` log standard deviations (component by component).

@@ -40,6 +40,7 @@ from reverse_rl.reversal.protocol import (
     ReversedSteps,
     Trajectory,
     reverse_episodes,
+    segment_bounds,
     splice_loops,
     step_tasks,
 )
@@ -103,7 +104,7 @@ def centring_grasps(traj: Trajectory) -> jax.Array:
 
 
 def follow_releases(
-    traj: Trajectory, action: jax.Array, env: GripperEnv, task: Any, axis: int | None
+    traj: Trajectory, action: jax.Array, max_move: jax.Array
 ) -> tuple[GripperState, GripperState, jax.Array]:
     """``(landed, before, action)`` of the column ``traj`` ``[T]`` with the reversed grasps
     followed: where each reversed step ends, where it starts, and its action.
@@ -114,25 +115,24 @@ def follow_releases(
     ends where the grasp began instead, so the assembly world never shows the learner the
     state the reversed data goes on from, and the only reversed steps that start where a
     release really leaves the tip are reversed releases in place: grasps that take the
-    brick out of its slot again. So a reversed grasp ends where the assembly world's own
-    rule (``dynamics``) takes it (``landed``), and the reversed step before it in
-    disassembly time, the reversed approach of the same episode, starts there
+    brick out of its slot again. So a reversed grasp ends with the tip where it started
+    (``landed``; the check replays it by the world's rule), and the reversed step before
+    it in disassembly time, the reversed approach of the same episode, starts there
     (``before``): its action is the move from there to where the approach began, at most
-    ``max_move`` along each axis (a longer one stops short, within the reversal's
-    tolerance). ``action`` is :func:`reversed_actions`'s; every other step is as it was."""
+    ``max_move`` (``[]`` or ``[T]``) along each axis (a longer one stops short, within the
+    reversal's tolerance). ``action`` is :func:`reversed_actions`'s; every other step is as
+    it was."""
     before, after = traj.next_state, traj.state
-    dynamics = jax.vmap(env.dynamics, in_axes=(0, 0, axis))
     release = centring_grasps(traj)
-    real = dynamics(before, action, task)
-    tip = jnp.where(release[:, None], real.gripper, after.gripper)
+    tip = jnp.where(release[:, None], before.gripper, after.gripper)
     landed = dataclasses.replace(after, gripper=tip)
     # Step t + 1 a centring grasp in the same episode: step t (reversed) starts from its
     # reversed release's landing.
     ends = traj.terminated | traj.truncated
     follows = jnp.concatenate([release[1:], jnp.zeros((1,), bool)]) & ~ends
     start = jnp.where(follows[:, None], jnp.concatenate([tip[1:], tip[-1:]]), before.gripper)
-    max_move = jnp.broadcast_to(task.max_move, follows.shape)[:, None]
-    move = jnp.clip((after.gripper - start) / max_move, -1.0, 1.0)
+    per_move = jnp.broadcast_to(max_move, follows.shape)[:, None]
+    move = jnp.clip((after.gripper - start) / per_move, -1.0, 1.0)
     action = jnp.where(follows[:, None], jnp.concatenate([move, action[:, 2:]], 1), action)
     return landed, dataclasses.replace(before, gripper=start), action
 
@@ -199,9 +199,7 @@ def relabel(state: GripperState, labels: jax.Array) -> GripperState:
 def episode_finals(traj: Trajectory) -> GripperState:
     """[T]: for every step of the column ``traj``, the last state of its disassembly
     episode within the column (where the assembly's reversed segment starts)."""
-    ends = (traj.terminated | traj.truncated).at[-1].set(True)
-    idx = jnp.arange(ends.shape[0])
-    last = jax.lax.cummin(jnp.where(ends, idx, ends.shape[0] - 1), reverse=True)
+    _, last, _ = segment_bounds(traj.terminated | traj.truncated)
     return jax.tree.map(lambda x: x[last], traj.next_state)
 
 
@@ -250,7 +248,7 @@ class GripperReversal:
     ) -> GripperReversal:
         """The reversal of the disassembly environment ``env``: its assembly environment
         has the same size; ``options`` are the boolean fields (``follow_releases``,
-        ``drop_loops``)."""
+        ``match_start``, ``drop_loops``)."""
         if not isinstance(env, GripperDisassemblyEnv):
             raise ValueError(f"Reverse RL learns from disassembly; got a {env.direction} "
                              "environment")  # fmt: skip
@@ -293,15 +291,16 @@ class GripperReversal:
         candidate = traj.effective & ~done(before, task)
         action = reversed_actions(traj)
         check = jax.vmap(self.replays, in_axes=(0, 0, 0, axis))
-        landed, next_features = after, traj.features
+        landed = after
         if self.follow_releases:
-            landed, before, action = follow_releases(traj, action, env, task, axis)
-            next_features = observe(landed, task).features
+            landed, before, action = follow_releases(traj, action, task.max_move)
         kept = candidate & check(before, action, after, task)
         if self.match_start:
             labels = jax.vmap(start_labels, in_axes=(0, axis))(episode_finals(traj), task.n_bricks)
             before, landed = jax.vmap(relabel)(before, labels), jax.vmap(relabel)(landed, labels)
-            next_features = observe(landed, task).features
+        # The disassembly's own features are the assembly's where the states are its own.
+        moved = self.follow_releases or self.match_start
+        next_features = observe(landed, task).features if moved else traj.features
         progress = jax.vmap(env.progress, in_axes=(0, axis))
         gain = (progress(landed, task) - progress(before, task)).astype(jnp.float32)
         reward = jnp.where(kept, task.reward * gain, 0.0)

@@ -20,6 +20,7 @@ __all__ = [
     "fraction_kept",
     "loop_steps",
     "reverse_episodes",
+    "segment_bounds",
     "segment_permutation",
     "splice_loops",
     "step_tasks",
@@ -140,13 +141,21 @@ def segment_permutation(done: jax.Array) -> tuple[jax.Array, jax.Array]:
     the last segment. Returns ``(perm, starts)``: position ``i`` of the reversed
     column takes step ``perm[i]``, and ``starts[t]`` says step ``t`` opens its segment.
     """
+    first, last, starts = segment_bounds(done)
+    return first + last - jnp.arange(done.shape[0]), starts
+
+
+def segment_bounds(done: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """``(first, last, starts)`` [T] of one column whose episodes end where ``done``: the
+    first and last step of each step's episode within the column (the rollout's end
+    closes the last one), and whether each step opens its episode."""
     size = done.shape[0]
     idx = jnp.arange(size)
     starts = jnp.concatenate([jnp.ones((1,), bool), done[:-1]])
     ends = done.at[-1].set(True)
     first = jax.lax.cummax(jnp.where(starts, idx, 0))
     last = jax.lax.cummin(jnp.where(ends, idx, size - 1), reverse=True)
-    return first + last - idx, starts
+    return first, last, starts
 
 
 def loop_steps(key: jax.Array, segment: jax.Array, effective: jax.Array) -> jax.Array:
@@ -180,8 +189,8 @@ def splice_loops(rev: ReversedSteps, traj: Trajectory, key: jax.Array) -> Revers
     runs on as if the loop had not been; the loop's steps follow at the column's end,
     each a segment of its own (cut) with weight, reward and action 0 and no
     termination."""
-    _, starts = segment_permutation(traj.terminated | traj.truncated)
-    loop = loop_steps(key, jnp.cumsum(starts)[rev.source], rev.effective)
+    first, _, _ = segment_bounds(traj.terminated | traj.truncated)
+    loop = loop_steps(key, first[rev.source], rev.effective)  # an episode by its first step
     order = jnp.argsort(loop, stable=True)
     rev = jax.tree.map(lambda x: x[order], rev)
     out = loop[order]

@@ -42,8 +42,8 @@ HEAVY_FIRST = (
     "test_reverse.py", "test_effect_blind.py", "test_identity.py", "test_finetune.py",
     "test_runs.py", "test_faults.py", "test_ppo.py", "test_gaussian.py", "test_env.py",
 )  # fmt: skip
-"""The test files that take longest (about 110 s down to 25 s of one process each, as
-measured with ``--durations``), heaviest first. Each file runs whole in one test process
+"""The test files that take longest (about 110 s down to 25 s of one process each,
+summed from one run's ``--durations``), heaviest first. Each file runs whole in one test process
 (``--dist loadfile``), so the suite's wall time is its CPU time over two processes plus
 the tail where one has finished and the other still runs its last file: handing out the
 heavy files first, the small ones last (``--no-loadscope-reorder`` keeps this order;

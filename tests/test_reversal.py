@@ -322,13 +322,19 @@ def test_a_reversed_release_ends_where_the_assembly_world_leaves_the_tip():
     assert int(np.asarray(old.weight).sum()) == kept  # kept within the tolerance...
     assert misses(old) == len(ORDER)  # ...but each reversed release lands elsewhere
     # The kept actions, played open loop from the disassembly's end, build the structure.
-    start = jax.tree.map(lambda x: x[0], followed.state)
+    assert builds(assembly, params, followed)
+
+
+def builds(assembly, params, rev):
+    """Whether ``rev``'s kept actions, played open loop by ``assembly``'s rule from its
+    first state, assemble the structure."""
 
     def play(state, action):
         return assembly.dynamics(state, action, params), None
 
-    end, _ = jax.lax.scan(play, start, followed.action[np.asarray(followed.weight) > 0])
-    assert bool(assembly.is_done_state(end, params))
+    start = jax.tree.map(lambda x: x[0], rev.state)
+    end, _ = jax.lax.scan(play, start, rev.action[np.asarray(rev.weight) > 0])
+    return bool(assembly.is_done_state(end, params))
 
 
 def spliced(rev, steps):
@@ -364,14 +370,7 @@ def test_a_grasp_released_in_place_and_grasped_again_is_a_loop_spliced_out():
     assert float(rev.reward[kept].sum()) == pytest.approx(0.1 * len(ORDER))
     every = jax.jit(GripperReversal.of(env, drop_loops=False).reverse)(traj, params)
     assert int((np.asarray(every.weight) > 0).sum()) == int(kept.sum()) + 1
-    assembly = GripperAssemblyEnv(max_bricks=env.max_bricks)
-
-    def play(state, action):
-        return assembly.dynamics(state, action, params), None
-
-    start = jax.tree.map(lambda x: x[0], rev.state)
-    final, _ = jax.lax.scan(play, start, rev.action[kept])
-    assert bool(assembly.is_done_state(final, params))
+    assert builds(GripperAssemblyEnv(max_bricks=env.max_bricks), params, rev)
 
 
 def test_loop_steps_drops_nested_and_chained_loops_from_the_first_visit():

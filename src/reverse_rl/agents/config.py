@@ -192,8 +192,7 @@ class RRLSettings:
     :data:`~reverse_rl.experiments.presets.FAST_JOINT_MAX_BRICKS` bricks) or ``factorized``
     (the paper's three independent branches, which mix the branches of different correct
     placements); in a world with continuous actions ``gaussian`` or ``gaussian-mixture``
-    (a mixture of Gaussians, which keeps apart the several placements reversed data holds
-    where a single Gaussian averages them)."""
+    (a mixture of Gaussians, for reversed data of several modes)."""
     assembly_update: AssemblyUpdate = "awr"
     """How reversed experience trains assembly: ``awr`` (advantage-weighted regression,
     the corrected method's), ``ppo`` (the paper's clipped surrogate on GAE advantages),

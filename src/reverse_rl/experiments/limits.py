@@ -72,6 +72,10 @@ def memory_bytes() -> int | None:
         return None
 
 
+GAUSSIAN_LOGITS = 6
+"""The gripper world's three dimensions: a mean and a log-deviation each."""
+
+
 def _logits(head: str, n: int) -> int:
     """The number of logits of an action head over ``n`` bricks."""
     p = NUM_POSITIONS
@@ -81,8 +85,8 @@ def _logits(head: str, n: int) -> int:
         "autoregressive": n + n * n + n * n * p,
         "brick-conditioned": n + n * n + n * p,
         "brick": n,
-        "gaussian": 6,  # the gripper world's three dimensions: means and log-deviations
-        "gaussian-mixture": MIXTURE_COMPONENTS * (1 + 6),  # a weight and a Gaussian each
+        "gaussian": GAUSSIAN_LOGITS,
+        "gaussian-mixture": MIXTURE_COMPONENTS * (1 + GAUSSIAN_LOGITS),  # a weight + a Gaussian
     }.get(head, n * n * p)
 
 

@@ -42,6 +42,9 @@ Timeouts = Literal["bootstrap", "terminal"]
 """What a learner makes of an episode cut by the step limit (:attr:`PPOConfig.timeouts`)."""
 Activation = Literal["tanh", "relu"]
 """Hidden activations."""
+PriorFilter = Literal["check", "learned"]
+"""Which reversed steps a SAC assembly learner's prior buffer takes
+(:attr:`RRLSettings.prior_filter`)."""
 
 HEADS: tuple[str, ...] = typing.get_args(Head)
 ASSEMBLY_HEADS: tuple[str, ...] = typing.get_args(AssemblyHead)
@@ -52,6 +55,7 @@ SIDE_CHANNELS: tuple[str, ...] = typing.get_args(SideChannel)
 NETWORKS: tuple[str, ...] = typing.get_args(Network)
 TIMEOUTS: tuple[str, ...] = typing.get_args(Timeouts)
 ACTIVATIONS: tuple[str, ...] = typing.get_args(Activation)
+PRIOR_FILTERS: tuple[str, ...] = typing.get_args(PriorFilter)
 
 CONTINUOUS_HEADS: tuple[str, ...] = ("gaussian", "gaussian-mixture")
 """The heads over points of a box (a world with continuous actions: the gripper world);
@@ -251,6 +255,34 @@ class RRLSettings:
     (:func:`~reverse_rl.agents.rrl.corrected.observed_repairs`). It is told nothing about
     the world's effects: it sees where its placements really landed. The effect-blind
     counterpart of ``repairs``, which makes the slips from the effect model instead."""
+    potential_shaping: float = 0.0
+    """With ``assembly_update`` ``sac``: the weight ``w`` of a learned potential's shaping
+    of the assembly learner's rewards, TR-DRL-style (:mod:`reverse_rl.agents.rrl.potential`;
+    0: none). A sigmoid MLP ``phi`` is regressed to the progress along every reversed
+    episode that reaches the assembled state, and every transition of every SAC batch (own
+    and reversed) is paid ``w * (gamma * phi(s') - phi(s))`` beside its reward, with
+    ``phi`` 0 after a termination."""
+    potential_steps: int = 10
+    """Adam steps of the potential's regression per update, each on ``sac.batch_size``
+    states drawn from its ring (none while the ring is empty)."""
+    potential_buffer: int = 100_000
+    """States of reversed successes, with their progress targets, that the potential's
+    ring holds (the oldest are overwritten); at least one rollout, ``ppo.batch_size``."""
+    prior_filter: PriorFilter = "check"
+    """With ``assembly_update`` ``sac``: which reversed steps enter the prior buffer.
+    ``check``: those the reversal's own check replays in the assembly world. ``learned``:
+    TR-DRL's dynamics-consistency filter instead, world-free: the check is skipped and a
+    forward model trained on the assembly learner's own transitions keeps a reversed step
+    where its predicted next observation is within ``filter_threshold`` of the reversed one
+    (:mod:`reverse_rl.agents.rrl.consistency`); needs a world whose reversal can skip its
+    check (the gripper world's)."""
+    filter_threshold: float = 0.01
+    """``prior_filter`` ``learned``: the largest error of the forward model's prediction,
+    per feature as a fraction of that feature's range in the learner's own buffer, at which
+    a reversed step is still kept (TR-DRL's default)."""
+    model_steps: int = 10
+    """``prior_filter`` ``learned``: Adam steps of the forward model per update, each on
+    ``sac.batch_size`` of the assembly learner's own transitions."""
 
     def validate_settings(self) -> None:
         """Raise ``ValueError`` naming the first field whose value cannot work."""
@@ -279,6 +311,33 @@ class RRLSettings:
         if self.own_repairs and not (self.finetune and self.finetune_reversed):
             raise ValueError("own_repairs learns from fine-tuning's rollouts: it needs "
                              "finetune > 0 and finetune_reversed")  # fmt: skip
+        self._validate_trdrl()
+
+    def _validate_trdrl(self) -> None:
+        """The TR-DRL-style options (shaping and learned filter of the SAC assembly learner)."""
+        _check_choice("prior_filter", self.prior_filter, PRIOR_FILTERS)
+        if not (self.potential_shaping >= 0 and math.isfinite(self.potential_shaping)):
+            raise ValueError(f"potential_shaping must be 0 (none) or a positive number, "
+                             f"got {self.potential_shaping}")  # fmt: skip
+        for name in ("potential_steps", "potential_buffer", "model_steps"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
+        if not (self.filter_threshold > 0 and math.isfinite(self.filter_threshold)):
+            raise ValueError(f"filter_threshold must be a positive number, "
+                             f"got {self.filter_threshold}")  # fmt: skip
+        used = [
+            name
+            for name, on in (
+                ("potential_shaping", self.potential_shaping > 0),
+                ("prior_filter", self.prior_filter != "check"),
+            )
+            if on
+        ]
+        if used and self.assembly_update != "sac":
+            raise ValueError(
+                f"{used[0]} shapes or filters the SAC assembly learner's replay: "
+                f"it needs assembly_update 'sac', got {self.assembly_update!r}"
+            )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -336,3 +395,6 @@ class RRLConfig(RRLSettings):
             for direction in ("disassembly", "assembly"):
                 self.learner_config(direction).validate()
         self.validate_settings()
+        if self.potential_shaping > 0 and self.potential_buffer < self.ppo.batch_size:
+            raise ValueError(f"potential_buffer {self.potential_buffer} must hold one rollout "
+                             f"(ppo.batch_size = {self.ppo.batch_size})")  # fmt: skip

@@ -305,6 +305,8 @@ class SACRunner(RunnerBase):
     """Transitions the learner did not collect (Reverse RL's reversed disassemblies), of
     which every batch takes ``prior_fraction`` (:func:`~reverse_rl.agents.replay.sample_mixed`);
     None: batches come from ``buffer`` alone."""
+    relabel_params: Any = None
+    """What the trainer's ``relabel`` reads (Reverse RL's learned potential); None without."""
 
 
 @struct.dataclass
@@ -327,6 +329,12 @@ class SACTrainer(TrainerBase):
     included): Reverse RL's assembly learner sees what its reversed transitions carry."""
     period_episodes: int | None = struct.field(pytree_node=False, default=None)
     """Greedy episodes of each update's evaluation (``config.eval_episodes`` when None)."""
+    relabel: Callable[[Any, Transitions], Transitions] | None = struct.field(
+        pytree_node=False, default=None
+    )
+    """Applied to every batch as it is drawn, with the runner's ``relabel_params``: Reverse
+    RL's TR-DRL-style shaping of the rewards (:mod:`reverse_rl.agents.rrl.potential`);
+    None: batches as stored."""
 
     @property
     def learner(self) -> SACLearner:
@@ -386,11 +394,15 @@ class SACTrainer(TrainerBase):
             due = ((t + 1) * envs > cfg.learning_starts) & ((t + 1) % cfg.train_freq == 0)
 
             def trained(state: SACState, sums: dict[str, jax.Array]) -> tuple[Any, Any]:
-                draw = functools.partial(sample, buffer, n=cfg.batch_size)
+                draw: Callable[[jax.Array], Transitions] = functools.partial(
+                    sample, buffer, n=cfg.batch_size
+                )
                 if runner.prior is not None:
                     draw = functools.partial(sample_mixed, buffer, runner.prior,
                                              n=cfg.batch_size,
                                              prior_fraction=cfg.prior_fraction)  # fmt: skip
+                if self.relabel is not None:
+                    draw = _relabelled(draw, self.relabel, runner.relabel_params)
                 state, losses = learner.train(state, draw, train_key)
                 return state, jax.tree.map(jnp.add, sums, losses)
 
@@ -434,6 +446,14 @@ class SACTrainer(TrainerBase):
     def policy_specs(self) -> dict[str, PolicySpec]:
         """How to rebuild the actor, by direction."""
         return {self.env.direction: self.learner.spec}
+
+
+def _relabelled(
+    draw: Callable[[jax.Array], Transitions], relabel: Callable[[Any, Transitions], Transitions],
+    params: Any,
+) -> Callable[[jax.Array], Transitions]:  # fmt: skip
+    """``draw`` with ``relabel(params, batch)`` applied to each batch it draws."""
+    return lambda key: relabel(params, draw(key))
 
 
 def make_sac_train(config: SACConfig, env: Any, env_params: Any) -> SACTrainer:

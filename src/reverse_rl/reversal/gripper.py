@@ -237,6 +237,11 @@ class GripperReversal:
     its release in place, reversed, takes a placed brick out of its slot and puts it
     back, which costs the assembly nothing but discounting, so an advantage-weighted
     update learns it as often as the data shows it."""
+    check: bool = True
+    """Keep only the reversed steps that :meth:`replays` reproduces. False: every candidate
+    (a step that changed the state, not from a finished assembly) carries weight 1, for a
+    learner that filters the reversed steps itself without the assembly world (Reverse RL's
+    learned dynamics-consistency filter, ``--rrl.prior-filter learned``)."""
 
     def __post_init__(self) -> None:
         if self.tolerance is not None and not self.tolerance >= 0:
@@ -248,7 +253,7 @@ class GripperReversal:
     ) -> GripperReversal:
         """The reversal of the disassembly environment ``env``: its assembly environment
         has the same size; ``options`` are the boolean fields (``follow_releases``,
-        ``match_start``, ``drop_loops``)."""
+        ``match_start``, ``drop_loops``, ``check``)."""
         if not isinstance(env, GripperDisassemblyEnv):
             raise ValueError(f"Reverse RL learns from disassembly; got a {env.direction} "
                              "environment")  # fmt: skip
@@ -267,12 +272,12 @@ class GripperReversal:
         """Assembly experience from one column ``[T]`` of a gripper disassembly rollout.
 
         Every step that took effect is reversed (:func:`reversed_actions`) and replayed
-        (:meth:`replays`). The assembly's task pays ``reward`` per goal slot filled (and
-        takes as much per slot emptied), so a reversed segment pays what the assembly
-        pays; its shaping is not added. A step whose start state is already assembled is
-        left out before the check (weight 0, not counted by
-        :attr:`~reverse_rl.reversal.ReversedSteps.kept_fraction`): the assembly episode
-        ended there, and the steps of a disassembly before its first grasp all start
+        (:meth:`replays`; with :attr:`check` off, none is dropped). The assembly's task
+        pays ``reward`` per goal slot filled (and takes as much per slot emptied), so a
+        reversed segment pays what the assembly pays; its shaping is not added. A step whose
+        start state is already assembled is left out before the check (weight 0, not
+        counted by :attr:`~reverse_rl.reversal.ReversedSteps.kept_fraction`): the assembly
+        episode ended there, and the steps of a disassembly before its first grasp all start
         from the built structure. Dropped steps and no-ops carry weight 0, reward 0 and
         the action 0; the step that completes the assembly terminates its segment.
 
@@ -290,11 +295,11 @@ class GripperReversal:
         done = jax.vmap(env.is_done_state, in_axes=(0, axis))
         candidate = traj.effective & ~done(before, task)
         action = reversed_actions(traj)
-        check = jax.vmap(self.replays, in_axes=(0, 0, 0, axis))
+        replay = jax.vmap(self.replays, in_axes=(0, 0, 0, axis))
         landed = after
         if self.follow_releases:
             landed, before, action = follow_releases(traj, action, task.max_move)
-        kept = candidate & check(before, action, after, task)
+        kept = candidate & replay(before, action, after, task) if self.check else candidate
         if self.match_start:
             labels = jax.vmap(start_labels, in_axes=(0, axis))(episode_finals(traj), task.n_bricks)
             before, landed = jax.vmap(relabel)(before, labels), jax.vmap(relabel)(landed, labels)

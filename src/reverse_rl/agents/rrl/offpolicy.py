@@ -15,6 +15,14 @@ One update: the disassembly policy's greedy episode, its rollout and PPO update,
 reversal into the prior buffer, then one SAC period of the assembly learner (its greedy
 episode, ``steps`` of every assembly environment with their trainings). The run's env
 steps count both learners' acting.
+
+TR-DRL's two additions are options: ``--rrl.prior-filter learned`` replaces the reversal's
+check by a forward model trained on the learner's own transitions, which decides which
+reversed steps enter the prior buffer (:mod:`reverse_rl.agents.rrl.consistency`; the
+model trains before it judges, each update); ``--rrl.potential-shaping W`` regresses a
+potential to the progress along the reversed successes among the kept steps and shapes
+every SAC batch with it (:mod:`reverse_rl.agents.rrl.potential`; the potential trains
+after the prior buffer takes the update's steps, before the SAC period).
 """
 
 from __future__ import annotations
@@ -27,15 +35,18 @@ import jax.numpy as jnp
 from flax import struct
 
 from reverse_rl.agents.config import RRLConfig, SACConfig, assembly_sac
-from reverse_rl.agents.policy import PolicySpec, check_fits
+from reverse_rl.agents.policy import PolicySpec, check_fits, world_shape
 from reverse_rl.agents.ppo import Learner, LearnerState
-from reverse_rl.agents.replay import ReplayBuffer, Transitions, add_where, empty
+from reverse_rl.agents.replay import ReplayBuffer, Transitions, add_where, empty, sample_mixed
 from reverse_rl.agents.rollout import EpisodeWindow, reset_envs
+from reverse_rl.agents.rrl.consistency import ForwardModel, feature_range
+from reverse_rl.agents.rrl.fit import FitState, Regressor
+from reverse_rl.agents.rrl.potential import PotentialShaping, success_states
 from reverse_rl.agents.sac import SACRunner, SACTrainer
 from reverse_rl.agents.trainer import LearnerInit, RunnerBase, TrainerBase
 from reverse_rl.env.wrappers import AutoReset
 from reverse_rl.evaluation import EpisodeStats, eval_metrics, run_episode
-from reverse_rl.reversal import Reversal, ReversedSteps, reversal_for
+from reverse_rl.reversal import Reversal, ReversedSteps, fraction_kept, reversal_for
 from reverse_rl.reversal.bricks import BrickReversal
 
 __all__ = ["OffPolicyRRLRunner", "OffPolicyRRLTrainer", "make_offpolicy_rrl_train",
@@ -61,6 +72,13 @@ class OffPolicyRRLRunner(RunnerBase):
     assembly: SACRunner
     prior: ReplayBuffer
     """The reversed, kept disassembly transitions (a ring of ``sac.buffer_size``)."""
+    potential: FitState | None = None
+    """The shaping potential (``potential_shaping`` > 0), else None."""
+    successes: ReplayBuffer | None = None
+    """The potential's data: states of reversed successes and their progress targets (a
+    ring of ``potential_buffer``; ``potential_shaping`` > 0), else None."""
+    model: FitState | None = None
+    """The forward model of the learned filter (``prior_filter`` ``learned``), else None."""
 
 
 @struct.dataclass
@@ -82,24 +100,58 @@ class OffPolicyRRLTrainer(TrainerBase):
     @property
     def assembly(self) -> SACTrainer:
         """The assembly learner's SAC run in the assembly world: the task's reward, one
-        greedy episode per update."""
+        greedy episode per update, its batches shaped where ``potential_shaping`` > 0."""
         return SACTrainer(self.sac, self.reversal.assembly, self.env_params, task_reward=True,
-                          period_episodes=1)  # fmt: skip
+                          period_episodes=1, relabel=self.shaping)  # fmt: skip
+
+    @property
+    def shaping(self) -> PotentialShaping | None:
+        """The potential's shaping of the assembly learner's batches; None without."""
+        if self.config.potential_shaping <= 0:
+            return None
+        features, _ = world_shape(self.reversal.assembly)
+        assert features is not None  # make_offpolicy_rrl_train refuses the brick world
+        potential = Regressor(features, 1, tuple(self.sac.hidden), self.sac.learning_rate,
+                              squash=True)  # fmt: skip
+        return PotentialShaping(potential, self.config.potential_shaping, self.sac.gamma)
+
+    @property
+    def model(self) -> ForwardModel | None:
+        """The learned filter's forward model; None under the reversal's check."""
+        if self.config.prior_filter != "learned":
+            return None
+        features, action_size = world_shape(self.reversal.assembly)
+        assert features is not None
+        return ForwardModel.of(features, action_size, tuple(self.sac.hidden),
+                               self.sac.learning_rate)  # fmt: skip
 
     def learners_to_init(self) -> tuple[LearnerInit, ...]:
-        """Disassembly's learner, then assembly's."""
-        return (self.disassembly, self.assembly.learner)
+        """Disassembly's learner, then assembly's, then the potential and the forward
+        model where they are on (so a run without them splits its keys as before)."""
+        extra = (self.shaping.regressor if self.shaping else None, self.model)
+        return (self.disassembly, self.assembly.learner, *(e for e in extra if e is not None))
 
     def start(self, learners: tuple[Any, ...], key: jax.Array) -> OffPolicyRRLRunner:
         """A seed's runner: both learners, their environments, empty buffers."""
-        dis_state, sac_state = learners
+        dis_state, sac_state, *extra = learners
+        potential = extra.pop(0) if self.shaping else None
+        model = extra.pop(0) if self.model else None
         dis_key, asm_key = jax.random.split(key)
         env = AutoReset(self.reversal.disassembly)
         key, env_state, obs = reset_envs(env, self.env_params, self.config.ppo.num_envs, dis_key)
         assembly = self.assembly.start((sac_state,), asm_key)
-        prior = empty(self.sac.buffer_size, jax.tree.map(lambda x: x[0], assembly.buffer.data))
+        example = jax.tree.map(lambda x: x[0], assembly.buffer.data)
+        prior = empty(self.sac.buffer_size, example)
+        successes = None
+        if potential is not None:  # a state and its target: the other fields are empty
+            none = jnp.zeros((0,), jnp.float32)
+            successes = empty(
+                self.config.potential_buffer,
+                dataclasses.replace(example, actions=none, next_observations=none),
+            )
         return OffPolicyRRLRunner(env_state, obs, EpisodeWindow.empty(), key, jnp.int32(0),
-                                  dis_state, assembly, prior)  # fmt: skip
+                                  dis_state, assembly, prior, potential, successes,
+                                  model)  # fmt: skip
 
     def update(self, runner: OffPolicyRRLRunner) -> tuple[OffPolicyRRLRunner, dict[str, Any]]:
         """:meth:`update_at` the runner's own update count."""
@@ -124,20 +176,77 @@ class OffPolicyRRLTrainer(TrainerBase):
         steps = jax.vmap(self.reversal.reverse, in_axes=(1, None), out_axes=1)(
             traj, self.env_params
         )
-        prior = add_where(runner.prior, *prior_transitions(steps))
+        # Keys of the TR-DRL pieces apart from the four above, so a run without them is
+        # the same run as before they existed.
+        model_key, potential_key, shaping_key = jax.random.split(jax.random.fold_in(key, 1), 3)
+        runner, keep = self._filtered(runner, steps, model_key, metrics)
+        prior = add_where(runner.prior, *keep)
         metrics["reversal/kept_fraction"] = steps.kept_fraction
         metrics["assembly/rollout/prior_size"] = prior.size
+        runner = self._potential_fitted(runner, steps, keep[1], potential_key, metrics)
 
-        assembly = dataclasses.replace(runner.assembly, prior=prior)
+        relabel = None if runner.potential is None else self._relabel_params(runner)
+        assembly = dataclasses.replace(runner.assembly, prior=prior, relabel_params=relabel)
         assembly, asm_metrics = self.assembly.update_at(assembly, index)
         del asm_metrics["charts/global_step"]
         metrics.update(asm_metrics)
+        shaping = self.shaping
+        if shaping is not None and relabel is not None:  # one batch as the learner draws them
+            batch = sample_mixed(assembly.buffer, prior, shaping_key, self.sac.batch_size,
+                                 self.sac.prior_fraction)  # fmt: skip
+            metrics["assembly/potential/shaping_mean"] = jnp.mean(shaping.bonus(relabel, batch))
         per_update = self.config.ppo.batch_size + self.sac.steps_per_update
         metrics["charts/global_step"] = (index + 1) * per_update
+        assembly = dataclasses.replace(assembly, prior=None, relabel_params=None)
         runner = dataclasses.replace(runner, disassembly=dis_state, key=key, prior=prior,
-                                     assembly=dataclasses.replace(assembly, prior=None),
-                                     update=runner.update + 1)  # fmt: skip
+                                     assembly=assembly, update=runner.update + 1)  # fmt: skip
         return runner, metrics
+
+    def _filtered(
+        self, runner: OffPolicyRRLRunner, steps: ReversedSteps, key: jax.Array,
+        metrics: dict[str, Any],
+    ) -> tuple[OffPolicyRRLRunner, tuple[Transitions, jax.Array]]:  # fmt: skip
+        """The reversed steps as transitions and which the prior buffer takes: the check's
+        (weight > 0), or, with the learned filter, those its forward model (first trained
+        on the learner's own buffer) finds consistent."""
+        data, keep = prior_transitions(steps)
+        model = self.model
+        if model is None or runner.model is None:
+            return runner, (data, keep)
+        own = runner.assembly.buffer
+        state, loss = model.fit(runner.model, own, key, self.config.model_steps,
+                                self.sac.batch_size)  # fmt: skip
+        judged = model.keep(state.params, data, keep, feature_range(own),
+                            self.config.filter_threshold)  # fmt: skip
+        metrics["reversal/filter_kept_fraction"] = fraction_kept(keep, jnp.mean(judged))
+        metrics["reversal/model_loss"] = loss
+        return dataclasses.replace(runner, model=state), (data, judged)
+
+    def _potential_fitted(
+        self, runner: OffPolicyRRLRunner, steps: ReversedSteps, keep: jax.Array,
+        key: jax.Array, metrics: dict[str, Any],
+    ) -> OffPolicyRRLRunner:  # fmt: skip
+        """The runner with the reversed successes among the kept steps (``keep [T * E]``)
+        in the potential's ring and ``potential_steps`` of its regression on the ring (none
+        while it is empty: the loss is then NaN)."""
+        shaping = self.shaping
+        if shaping is None or runner.potential is None or runner.successes is None:
+            return runner
+        entries, success = success_states(steps, keep.reshape(steps.terminated.shape))
+        successes = add_where(runner.successes, entries, success)
+        draw = shaping.fit_draw(successes, self.sac.batch_size)
+        fitted, loss = shaping.regressor.fit(runner.potential, draw, key,
+                                             self.config.potential_steps)  # fmt: skip
+        ready = successes.size > 0
+        potential = jax.tree.map(lambda n, o: jnp.where(ready, n, o), fitted, runner.potential)
+        metrics["assembly/potential/loss"] = jnp.where(ready, loss, jnp.nan)
+        metrics["assembly/potential/size"] = successes.size
+        return dataclasses.replace(runner, potential=potential, successes=successes)
+
+    def _relabel_params(self, runner: OffPolicyRRLRunner) -> tuple[Any, jax.Array]:
+        """What the shaping reads: the potential's parameters and whether it has data."""
+        assert runner.potential is not None and runner.successes is not None
+        return runner.potential.params, runner.successes.size > 0
 
     def final_evaluations(self, runner: OffPolicyRRLRunner) -> dict[str, EpisodeStats]:
         """Deterministic final evaluation of both policies on their own tasks (one seed)."""
@@ -176,6 +285,12 @@ def make_offpolicy_rrl_train(
             "assembly_update 'sac' needs the corrected reversal, without repairs "
             "or fine-tuning (the SAC learner acts in the assembly world itself)"
         )
+    if config.prior_filter == "learned":
+        if "check" not in getattr(reversal, "__dataclass_fields__", {}):
+            raise ValueError(f"prior_filter 'learned' needs a reversal whose check can be "
+                             f"skipped (the gripper world's); {type(reversal).__name__} "
+                             f"has none")  # fmt: skip
+        reversal = dataclasses.replace(reversal, check=False)  # type: ignore[type-var]
     check_fits(config.disassembly_head, config.ppo.network, reversal.disassembly)
     return OffPolicyRRLTrainer(config, assembly_sac(sac, config.reverse_updates), reversal,
                                env_params)  # fmt: skip

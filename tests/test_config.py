@@ -185,6 +185,10 @@ SETTABLE: dict[str, tuple[object, dict[str, object]]] = {
     "rrl.finetune_episode_steps": (20, {}),
     "rrl.finetune_reversed": (False, {}),
     "rrl.own_repairs": (True, {"rrl.finetune": 4096}),
+    "rrl.potential_steps": (20, {}),
+    "rrl.potential_buffer": (50_000, {}),
+    "rrl.filter_threshold": (0.05, {}),
+    "rrl.model_steps": (20, {}),
 }
 """A value for every PPOConfig and RRLSettings field that the base run's preset would not
 give it (and the options it needs beside it)."""
@@ -205,7 +209,12 @@ def test_every_learner_field_is_covered() -> None:
     fields = {f"ppo.{f.name}" for f in dataclasses.fields(PPOConfig)} | {
         f"rrl.{f.name}" for f in dataclasses.fields(RRLSettings)
     }
-    assert set(SETTABLE) == fields
+    assert set(SETTABLE) | SAC_ONLY == fields
+
+
+SAC_ONLY = {"rrl.potential_shaping", "rrl.prior_filter"}
+"""Fields that only a SAC assembly learner takes, so only in the gripper world, not in
+this brick-world run: ``tests/test_trdrl.py`` sets them from the command line there."""
 
 
 @pytest.mark.parametrize("path", sorted(SETTABLE))

@@ -11,7 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from reverse_rl import gripper
+from reverse_rl import cli, gripper
 from reverse_rl.agents.config import PPOConfig, RRLConfig, SACConfig
 from reverse_rl.agents.replay import Transitions, add, empty
 from reverse_rl.agents.rrl.consistency import ForwardModel, consistent, feature_range
@@ -156,6 +156,7 @@ def test_the_options_validate_and_need_the_sac_assembly_learner():
 def test_the_cli_reaches_the_options():
     from reverse_rl.agents.rrl.offpolicy import OffPolicyRRLTrainer
     from reverse_rl.errors import UsageError
+    from reverse_rl.experiments import resolve
     from reverse_rl.experiments.factory import build_trainer
     from reverse_rl.experiments.resolve import train_config
 
@@ -163,6 +164,12 @@ def test_the_cli_reaches_the_options():
               "rrl.potential_shaping": 1.0, "rrl.prior_filter": "learned"}  # fmt: skip
     cfg = train_config(values)
     assert cfg.rrl is not None and cfg.rrl.potential_shaping == 1.0
+    argv = ["--world", "gripper", "--algo", "rrl", "--structure", "5",
+            "--rrl.assembly-update", "sac", "--rrl.potential-shaping", "1",
+            "--rrl.prior-filter", "learned"]  # fmt: skip
+    _, parsed = cli.parse(["train", *argv])
+    given = resolve.given_paths(resolve.expand_aliases(argv))
+    assert train_config({path: resolve.value_at(parsed, path) for path in given}) == cfg
     trainer = build_trainer(cfg)
     assert isinstance(trainer, OffPolicyRRLTrainer) and not trainer.reversal.check
     with pytest.raises(UsageError, match=r"--rrl.potential-shaping: potential_shaping shapes"):

@@ -15,7 +15,9 @@ from reverse_rl.structures import load
 from reverse_rl.studies.execute import group_jobs
 from reverse_rl.studies.motion import (
     PPO_BUDGETS,
+    PPO_SETTINGS,
     SAC_BUDGETS,
+    SAC_SETTINGS,
     SIZES,
     SMOKE_PAD,
     Motion,
@@ -40,6 +42,17 @@ def test_the_study_is_every_method_on_every_structure(tmp_path):
         assert ppo.ppo is not None and ppo.ppo.total_timesteps == PPO_BUDGETS[n]
         assert sac.sac is not None and sac.sac.total_timesteps == SAC_BUDGETS[n]
         assert sac.sac.buffer_size == SAC_BUDGETS[n] and sac.sac.eval_episodes == 20
+        assert (sac.sac.hidden, sac.sac.num_envs) == (dict(SAC_SETTINGS)["hidden"], 8)
+        assert ppo.ppo.ent_coef == rrl.ppo.ent_coef == dict(PPO_SETTINGS)["ent_coef"]
+        # Reverse RL with SAC: its two learners' acting shares PPO's budget.
+        for name in ("rrl-sac", "trdrl"):
+            off = by[f"{name}-{n}"]
+            assert off.ppo is not None and off.sac is not None and off.rrl is not None
+            assert off.ppo.total_timesteps + off.sac.total_timesteps == PPO_BUDGETS[n]
+            assert off.sac.total_timesteps == SAC_BUDGETS[n] and off.rrl.assembly_update == "sac"
+        trdrl = by[f"trdrl-{n}"].rrl
+        assert trdrl is not None and trdrl.prior_filter == "learned"
+        assert trdrl.potential_shaping > 0 and by[f"rrl-sac-{n}"].rrl.potential_shaping == 0
         assert rrl.ppo is not None and rrl.ppo.total_timesteps == PPO_BUDGETS[n]
         assert rrl.rrl is not None and bc.rrl is not None
         assert (rrl.rrl.assembly_update, bc.rrl.assembly_update) == ("awr", "bc")
@@ -51,7 +64,8 @@ def test_the_study_is_every_method_on_every_structure(tmp_path):
         assert 0 < ft.rrl.finetune < PPO_BUDGETS[n] and ft.rrl.finetune_episode_steps == 0
         # Sparse: no shaping; shaped and Reverse RL's disassembly world: both terms.
         for name, weight in (("ppo", 0), ("sac", 0), ("ppo-shaped", 1), ("sac-shaped", 1),
-                             ("rrl", 1), ("rrl-ft", 1), ("bc", 1)):  # fmt: skip
+                             ("rrl", 1), ("rrl-ft", 1), ("bc", 1), ("rrl-sac", 1),
+                             ("trdrl", 1)):  # fmt: skip
             world = by[f"{name}-{n}"].world
             assert (world.reach_shaping, world.carry_shaping) == (weight, weight)
     # Only rrl's programs derive the inverted plan.
@@ -76,6 +90,28 @@ def test_bad_input_is_one_line_and_exit_2(capsys):
     assert (
         capsys.readouterr().err.strip() == "rrl reproduce: error: --seeds must be at least 1, got 0"
     )
+    assert main(["reproduce", "motion", "--sizes", "4", "--smoke"]) == 2
+    assert capsys.readouterr().err.strip() == (
+        "rrl reproduce: error: --sizes 4: motion's structures have [2, 3, 5] bricks"
+    )
+    assert main(["reproduce", "table1", "--sizes", "2"]) == 2
+    assert capsys.readouterr().err.strip() == (
+        "rrl reproduce: error: --sizes is an option of rrl reproduce motion"
+    )
+
+
+def test_sizes_runs_only_the_structures_named(tmp_path):
+    from reverse_rl.commands.reproduce import study_of
+    from reverse_rl.experiments.config import ReproduceConfig
+
+    study = study_of(ReproduceConfig("motion", seeds=2, sizes=(3, 2)))
+    assert [s.bricks for s in study.sizes] == [2, 3]
+    jobs = study.jobs(tmp_path)
+    assert {j.name.rsplit("-", 1)[1] for j in jobs} == {"2", "3"}
+    # Smaller structures first: a run cut short has finished whole sizes.
+    assert [j.name for j in jobs].index("ppo-3") > max(
+        i for i, j in enumerate(jobs) if j.name.endswith("-2")
+    )
 
 
 def check_report(out, seeds):
@@ -94,7 +130,7 @@ def check_report(out, seeds):
     for r in rows:
         assert 0.0 <= float(r["success_mean"]) <= 1.0 and r["seeds"] == str(seeds)
         assert int(r["env_steps"]) > 0 and r["preset"] == "fast"
-        reversed_data = r["method"] in ("rrl", "rrl-ft", "bc", "rrl-sac")
+        reversed_data = r["method"] in ("rrl", "rrl-ft", "bc", "rrl-sac", "trdrl")
         assert (r["kept_fraction"] != "") == reversed_data
         if reversed_data:
             assert 0.0 <= float(r["kept_fraction"]) <= 1.0

@@ -27,9 +27,10 @@ def study_of(cfg: ReproduceConfig) -> Any:
         return Scaling(cfg.preset, seed_values(cfg.seeds or SEEDS), smoke=cfg.smoke,
                        policy=policy)  # fmt: skip
     if cfg.what == "motion":
-        from reverse_rl.studies.motion import Motion
+        from reverse_rl.studies.motion import SIZES, Motion
 
-        return Motion(cfg.preset, seed_values(cfg.seeds or 8), cfg.smoke)
+        sizes = tuple(s for s in SIZES if not cfg.sizes or s.bricks in cfg.sizes)
+        return Motion(cfg.preset, seed_values(cfg.seeds or 8), cfg.smoke, sizes=sizes)
     from reverse_rl.studies.table1 import Table1
 
     return Table1(cfg.preset, seed_values(cfg.seeds or 8), cfg.smoke, cfg.what)
@@ -44,6 +45,15 @@ def reproduce_command(cfg: ReproduceConfig, argv: Sequence[str] = ()) -> int:
     out = cfg.folder
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out {out} exists and is not a folder")
+    if cfg.sizes:
+        if cfg.what != "motion":
+            raise UsageError("--sizes is an option of rrl reproduce motion")
+        from reverse_rl.studies.motion import SIZES
+
+        known = sorted(s.bricks for s in SIZES)
+        unknown = [n for n in cfg.sizes if n not in known]
+        if unknown:
+            raise UsageError(f"--sizes {unknown[0]}: motion's structures have {known} bricks")
     if cfg.policy is not None:
         if cfg.what != "scaling":
             raise UsageError("--policy is an option of rrl reproduce scaling")

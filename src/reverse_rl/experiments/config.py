@@ -268,6 +268,9 @@ class ReproduceConfig:
     --no-progress."""
     quiet: bool = False
     """No progress lines (same as --no-progress)."""
+    sizes: Annotated[tuple[int, ...], arg(metavar="BRICKS")] = ()
+    """motion only: the structures to run, by bricks (2, 3, 5); every one when not given.
+    The report covers the sizes run."""
     policy: Annotated[str | None, arg(metavar="RUN")] = None
     """scaling only: a goal-conditioned run folder (rrl train --algo rrl --structures ...)
     whose assembly policy is also evaluated zero-shot on the scaling structures."""

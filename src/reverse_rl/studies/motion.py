@@ -3,8 +3,9 @@
 Structures of :data:`SIZES` (random ones of 2 and 3 bricks with fixed seeds, and preset
 ``5``) in the gripper world (``docs/gripper.md``), 8 seeds, every method of
 :data:`METHODS` (direct PPO and SAC on assembly, with and without shaping; Reverse RL with
-the AWR and BC updates, and AWR followed by fine-tuning on the assembly learner's own
-rollouts in the same budget; the inverted plan), :data:`EVAL_EPISODES` final evaluation
+the AWR, BC and SAC updates, and AWR followed by fine-tuning on the assembly learner's own
+rollouts in the same budget; a TR-DRL-style SAC with a learned filter and potential
+shaping; the inverted plan), :data:`EVAL_EPISODES` final evaluation
 episodes per seed. Each method at one size is a job of the study core
 (:mod:`reverse_rl.studies.execute`), so a rerun reuses every finished one; the inverted
 plan is derived in the program of Reverse RL (``awr``), from its trained disassembly
@@ -28,7 +29,15 @@ from reverse_rl.experiments.config import Preset, TrainConfig
 from reverse_rl.experiments.resolve import study_config
 from reverse_rl.io import atomic_write_text
 from reverse_rl.studies.job import Job, smoke
-from reverse_rl.studies.motion_cells import PPO_BUDGETS, SAC_BUDGETS, SHAPING, Method, Size
+from reverse_rl.studies.motion_cells import (
+    PPO_BUDGETS,
+    PPO_SETTINGS,
+    SAC_BUDGETS,
+    SAC_SETTINGS,
+    SHAPING,
+    Method,
+    Size,
+)
 from reverse_rl.studies.motion_report import figure, job_name, rows_of, write_table
 
 __all__ = [
@@ -63,7 +72,7 @@ SHAPED = f"shaped (reach {SHAPING:g}, carry {SHAPING:g})"
 REVERSED = f"disassembly: {SHAPED}; assembly: sparse (reversed task reward)"
 FINETUNED = (f"disassembly: {SHAPED}; assembly: sparse (reversed task reward, then its own "
              "rollouts' task reward)")  # fmt: skip
-FINETUNE_SHARE = 0.4
+FINETUNE_SHARE = 0.25
 """``rrl-ft``: the share of the budget its assembly learner fine-tunes on its own rollouts."""
 
 METHODS: tuple[Method, ...] = (
@@ -88,6 +97,12 @@ METHODS: tuple[Method, ...] = (
     Method("rrl-sac", "Reverse RL whose assembly learner is SAC on the reversed "
            "disassemblies", "Reverse RL", REVERSED, "sac (reversed data)", algo="rrl",
            shaping=SHAPING, rrl=(("assembly_update", "sac"),)),
+    Method("trdrl", "TR-DRL-style: SAC with the reversed disassemblies in its replay, kept "
+           "by a learned forward model, and potential shaping from reversed successes",
+           "Reverse RL (TR-DRL-style)", f"{REVERSED}; potential shaping from reversed "
+           "successes", "sac (reversed data, learned filter, potential 1)", algo="rrl",
+           shaping=SHAPING, rrl=(("assembly_update", "sac"), ("potential_shaping", SHAPING),
+                                 ("prior_filter", "learned"))),
     Method("plan", "one successful greedy disassembly of rrl's policy, reversed and "
            "replayed open-loop from assembly resets", "inverted plan",
            f"disassembly: {SHAPED}; assembly: none (open-loop)", "open-loop inverted plan",
@@ -100,7 +115,7 @@ this order, sparse-reward rows first; :func:`methods` lists the ones this instal
 
 def methods() -> tuple[Method, ...]:
     """The methods of :data:`METHODS` that the installed learners provide: ``rrl-sac``
-    only where SAC is one of Reverse RL's assembly updates."""
+    and ``trdrl`` only where SAC is one of Reverse RL's assembly updates."""
     from reverse_rl.agents.config import ASSEMBLY_UPDATES
 
     def available(m: Method) -> bool:
@@ -123,18 +138,19 @@ class Motion:
 
     def config(self, method: Method, size: Size, out: Path) -> TrainConfig:
         """The resolved ``rrl train`` config of ``method`` on ``size``."""
-        budget = method.budgets[size.bricks]
+        reversed_steps, finetune, sac = method.split(size.bricks)
         values: dict[str, Any] = {
             "world": "gripper",
             "reach_shaping": method.shaping,
             "carry_shaping": method.shaping,
             **{f"rrl.{k}": v for k, v in method.rrl},
         }
-        if method.algo == "sac":
-            values.update({"sac.total_timesteps": budget, "sac.buffer_size": budget,
+        if sac:
+            values.update({f"sac.{k}": v for k, v in SAC_SETTINGS})
+            values.update({"sac.total_timesteps": sac, "sac.buffer_size": sac,
                            "sac.eval_episodes": EVAL_EPISODES})  # fmt: skip
-        else:
-            reversed_steps, finetune = method.split(budget)
+        if method.algo != "sac":
+            values.update({f"ppo.{k}": v for k, v in PPO_SETTINGS})
             values.update({"ppo.total_timesteps": reversed_steps,
                            "ppo.eval_episodes": EVAL_EPISODES})  # fmt: skip
             if finetune:
@@ -154,8 +170,9 @@ class Motion:
                    labels=labels)  # fmt: skip
 
     def jobs(self, out: Path) -> list[Job]:
-        return [self.job(m, s, out) for m in methods() if m.derived_from is None
-                for s in self.sizes]  # fmt: skip
+        # Smaller structures first: a run cut short has finished whole sizes.
+        return [self.job(m, s, out) for s in self.sizes for m in methods()
+                if m.derived_from is None]  # fmt: skip
 
     def report(
         self, jobs: Sequence[Job], out: Path, meta: dict[str, Any], log: Callable[[str], None]

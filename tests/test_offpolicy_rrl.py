@@ -72,7 +72,13 @@ def test_the_cli_config_of_sac_reverse_rl():
     assert cfg.sac is not None and cfg.sac.learning_rate == 1e-3 and cfg.ppo is not None
     own = assembly_sac(cfg.sac, cfg.ppo.num_updates).steps_per_update
     assert cfg.steps_per_update == cfg.ppo.batch_size + own
-    assert isinstance(build_trainer(cfg), OffPolicyRRLTrainer)
+    trainer = build_trainer(cfg)
+    assert isinstance(trainer, OffPolicyRRLTrainer)
+    # The run's updates are PPO's (progress lines, step limits), one SAC period in each.
+    from reverse_rl.experiments.limits import _steps_per_seed
+
+    assert cfg.num_updates == cfg.ppo.num_updates == int(trainer.config.num_updates)
+    assert _steps_per_seed(cfg) == cfg.num_updates * (cfg.ppo.batch_size + own)
     refused = [
         ({**values, "world": "bricks"}, "--rrl.assembly-update sac: SAC acts on continuous"),
         ({**values, "rrl.assembly_update": "awr"}, "--sac.learning-rate: an option of SAC"),

@@ -138,6 +138,15 @@ class TrainConfig:
         return self.ppo.batch_size
 
     @property
+    def num_updates(self) -> int:
+        """Updates of the run (resolved): PPO's, where PPO acts (Reverse RL's SAC assembly
+        learner runs one period in each), else SAC's evaluation periods."""
+        if self.ppo is not None:
+            return self.ppo.num_updates
+        assert self.sac is not None  # resolved
+        return self.sac.num_updates
+
+    @property
     def trained_on(self) -> Direction:
         """The environment its learner acts in: Reverse RL's is disassembly."""
         return "disassembly" if self.algo == "rrl" else self.direction

@@ -140,14 +140,14 @@ def bytes_per_seed(cfg: TrainConfig) -> int:
 
 
 def _steps_per_seed(cfg: TrainConfig) -> int:
-    """Environment steps of one seed: whole rollouts (SAC's: whole evaluation periods),
-    fine-tuning's included."""
-    if cfg.sac is not None:
-        return cfg.sac.num_updates * cfg.sac.steps_per_update
-    assert cfg.ppo is not None
+    """Environment steps of one seed: whole rollouts (SAC's: whole evaluation periods;
+    Reverse RL's SAC assembly learner's beside its disassembly rollouts), fine-tuning's
+    included."""
+    if cfg.ppo is None:
+        return cfg.num_updates * cfg.steps_per_update
     batch = cfg.ppo.batch_size
     finetune = cfg.rrl.finetune if cfg.algo == "rrl" and cfg.rrl is not None else 0
-    return (cfg.ppo.num_updates + math.ceil(finetune / batch)) * batch
+    return cfg.num_updates * cfg.steps_per_update + math.ceil(finetune / batch) * batch
 
 
 def _size(n: float) -> str:

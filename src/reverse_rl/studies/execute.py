@@ -271,10 +271,8 @@ def _show_progress(groups: Sequence[Sequence[Job]], reports: Any) -> threading.T
     board = ProgressBoard(sys.stderr)
     for group in groups:
         cfg = group[0].config
-        learner = cfg.sac if cfg.sac is not None else cfg.ppo
-        assert learner is not None  # resolved
         steps = cfg.steps_per_update * len(group) * len(group[0].seeds)
-        board.add(program_name(group), learner.num_updates, steps)
+        board.add(program_name(group), cfg.num_updates, steps)
 
     def listen() -> None:
         while (item := reports.get()) is not None:

@@ -129,6 +129,7 @@ def check_report(out, seeds):
     assert all(r != "sparse" for r in rewards[2 * len(SIZES) :])
     for r in rows:
         assert 0.0 <= float(r["success_mean"]) <= 1.0 and r["seeds"] == str(seeds)
+        assert 0 <= int(r["seeds_solved"]) <= seeds
         assert int(r["env_steps"]) > 0 and r["preset"] == "fast"
         reversed_data = r["method"] in ("rrl", "rrl-ft", "bc", "rrl-sac", "trdrl")
         assert (r["kept_fraction"] != "") == reversed_data
@@ -163,7 +164,7 @@ def test_the_report_from_finished_folders(tmp_path):
     rows = check_report(tmp_path, 2)
     for r in rows:
         assert float(r["success_mean"]) == 1.0 and float(r["return_mean"]) == 0.5
-        assert int(r["env_steps"]) == 3000
+        assert int(r["env_steps"]) == 3000 and r["seeds_solved"] == "2"
         if r["method"] != "plan":
             assert float(r["steps_to_first_success"]) == 2000.0
     assert {r["kept_fraction"] for r in rows if r["method"] in ("rrl", "bc")} == {"0.5"}

@@ -20,18 +20,19 @@ __all__ = ["COLUMNS", "figure", "learner_columns", "row", "rows_of", "write_tabl
 
 COLUMNS = (
     "method", "learner", "bricks", "structure", "seeds", "env_steps", "success_mean",
-    "success_std", "return_mean", "steps_to_first_success", "kept_fraction", "reward",
-    "update", "head", "network", "preset",
+    "success_std", "seeds_solved", "return_mean", "steps_to_first_success", "kept_fraction",
+    "reward", "update", "head", "network", "preset",
 )  # fmt: skip
 """Columns of ``motion.csv``: the method, what acts in the assembly world and the
 structure; per seed env steps (Reverse RL: its disassembly learner's, and where it
-fine-tunes its assembly learner's own); the mean and spread
-over seeds of the per-seed success rate (over the final evaluation's episodes) and the
-mean normalized return (the task's reward); the env steps at which a seed's per-update
-evaluation first succeeded (mean over the seeds that ever did); the fraction of the
-effective disassembly steps the reversal kept (mean over the run; Reverse RL only); the
-reward each learner saw; the learner (update, head, network, preset). A row's
-``derived`` (not written) says it trained nothing itself (the inverted plan)."""
+fine-tunes its assembly learner's own); the mean and spread over seeds of the per-seed
+success rate (over the final evaluation's episodes), the seeds that succeeded in every one
+of those episodes, and the mean normalized return (the task's reward); the env steps at
+which a seed's per-update evaluation first succeeded (mean over the seeds that ever did);
+the fraction of the effective disassembly steps the reversal kept (mean over the run;
+Reverse RL only); the reward each learner saw; the learner (update, head, network,
+preset). A row's ``derived`` (not written) says it trained nothing itself (the inverted
+plan)."""
 
 
 def job_name(method: str, size: Size) -> str:
@@ -70,6 +71,7 @@ def row(method: Method, size: Size, job: Job, out: Path) -> dict[str, Any]:
         "method": method.name, "bricks": size.bricks, "structure": size.label,
         "seeds": len(job.seeds), "env_steps": int(steps[-1]),
         "success_mean": float(success.mean()), "success_std": float(success.std()),
+        "seeds_solved": int((success == 1.0).sum()),
         "return_mean": float(ret.mean()), "steps_to_first_success": float("nan"),
         "kept_fraction": float("nan"), **learner_columns(method, job),
         "derived": method.derived_from is not None,
@@ -104,7 +106,8 @@ def rows_of(
 def write_table(rows: Sequence[dict[str, Any]], out: Path) -> tuple[Path, Path]:
     """``motion.csv`` (:data:`COLUMNS`) and ``motion.md`` in ``out``."""
     shown = ("method", "reward", "update", "bricks", "env_steps", "success_mean",
-             "success_std", "return_mean", "steps_to_first_success", "kept_fraction")  # fmt: skip
+             "success_std", "seeds_solved", "return_mean", "steps_to_first_success",
+             "kept_fraction")  # fmt: skip
     return write_rows(rows, out, "motion", COLUMNS, shown)
 
 

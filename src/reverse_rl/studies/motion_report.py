@@ -105,9 +105,9 @@ def rows_of(
 
 def write_table(rows: Sequence[dict[str, Any]], out: Path) -> tuple[Path, Path]:
     """``motion.csv`` (:data:`COLUMNS`) and ``motion.md`` in ``out``."""
-    shown = ("method", "reward", "update", "bricks", "env_steps", "success_mean",
-             "success_std", "seeds_solved", "return_mean", "steps_to_first_success",
-             "kept_fraction")  # fmt: skip
+    shown = ("method", "learner", "update", "head", "network", "preset", "reward", "bricks",
+             "env_steps", "success_mean", "success_std", "seeds_solved", "return_mean",
+             "steps_to_first_success", "kept_fraction")  # fmt: skip
     return write_rows(rows, out, "motion", COLUMNS, shown)
 
 

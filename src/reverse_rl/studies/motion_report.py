@@ -133,8 +133,9 @@ def figure(rows: Sequence[dict[str, Any]], sizes: Sequence[Size], out: Path) -> 
             ax.plot(x, y, color=colors[name], ls="--" if "shaped" in r["reward"] else "-",
                     label=name)  # fmt: skip
         ax.set_title(f"{size.label} ({size.bricks} bricks)", fontsize=10)
-        _steps_axis(ax, "environment steps (Reverse RL: disassembly's, then its own)")
-        ax.set_ylabel("assembly success (greedy, seeds' mean)")
+        _steps_axis(ax, "env steps (every learner's acting)")
+        if ax is axes[0][0]:  # one label for the row: the panels share their y axis
+            ax.set_ylabel("assembly success (greedy, seeds' mean)")
         ax.set_ylim(-0.05, 1.05)
         ax.grid(alpha=0.3)
     _legend_below(fig, axes, "gripper world; lines: per-update evaluations (dashed: a "

@@ -31,6 +31,13 @@ def test_fine_tuning_updates_are_whole_rollouts_counted_in_the_budget():
         RRLConfig(ppo=TINY, finetune=-1).validate()
     with pytest.raises(ValueError, match="corrected"):
         RRLConfig(ppo=TINY, finetune=64, reversal="reference").validate()
+    # A run's updates (its progress line's total, its step limit) are the learner's.
+    from reverse_rl.experiments.resolve import train_config
+
+    run = train_config({"algo": "rrl", "structure": "5", "rrl.finetune": 10_000})
+    assert run.rrl is not None and run.ppo is not None
+    learner = RRLConfig(ppo=run.ppo, finetune=run.rrl.finetune)
+    assert run.num_updates == learner.num_updates > learner.reverse_updates
 
 
 @pytest.mark.slow

@@ -14,6 +14,7 @@ so a command line is checked before anything compiles.
 from __future__ import annotations
 
 import dataclasses
+import math
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -139,12 +140,14 @@ class TrainConfig:
 
     @property
     def num_updates(self) -> int:
-        """Updates of the run (resolved): PPO's, where PPO acts (Reverse RL's SAC assembly
-        learner runs one period in each), else SAC's evaluation periods."""
-        if self.ppo is not None:
-            return self.ppo.num_updates
-        assert self.sac is not None  # resolved
-        return self.sac.num_updates
+        """Updates of the run (resolved): PPO's where PPO acts (Reverse RL's SAC assembly
+        learner runs one period in each; fine-tuning's rollouts follow the reversed
+        ones), else SAC's evaluation periods."""
+        if self.ppo is None:
+            assert self.sac is not None  # resolved
+            return self.sac.num_updates
+        finetune = self.rrl.finetune if self.algo == "rrl" and self.rrl is not None else 0
+        return self.ppo.num_updates + math.ceil(finetune / self.ppo.batch_size)
 
     @property
     def trained_on(self) -> Direction:

@@ -30,7 +30,6 @@ Nothing here imports JAX.
 from __future__ import annotations
 
 import itertools
-import math
 import os
 
 from reverse_rl.agents.config import MIXTURE_COMPONENTS, PPOConfig, SACConfig
@@ -143,11 +142,7 @@ def _steps_per_seed(cfg: TrainConfig) -> int:
     """Environment steps of one seed: whole rollouts (SAC's: whole evaluation periods;
     Reverse RL's SAC assembly learner's beside its disassembly rollouts), fine-tuning's
     included."""
-    if cfg.ppo is None:
-        return cfg.num_updates * cfg.steps_per_update
-    batch = cfg.ppo.batch_size
-    finetune = cfg.rrl.finetune if cfg.algo == "rrl" and cfg.rrl is not None else 0
-    return cfg.num_updates * cfg.steps_per_update + math.ceil(finetune / batch) * batch
+    return cfg.num_updates * cfg.steps_per_update
 
 
 def _size(n: float) -> str:

@@ -154,6 +154,8 @@ def test_the_report_from_finished_folders(tmp_path):
                    "assembly/eval/success_rate": np.tile([0.0, 1.0, 1.0], (2, 1))}  # fmt: skip
         if job.config.rrl is not None:
             metrics["reversal/kept_fraction"] = np.full((2, 3), 0.5)
+            if job.config.rrl.prior_filter == "learned":  # the filter decides: its share
+                metrics["reversal/filter_kept_fraction"] = np.full((2, 3), 0.25)
         ones = np.ones((2, 4))
         stats = EpisodeStats(ones * 0.5, ones.astype(int), ones > 0, np.zeros((2, 4, 3)))
         write_job(job, tmp_path, metrics, {"assembly": stats}, times)
@@ -168,6 +170,7 @@ def test_the_report_from_finished_folders(tmp_path):
         if r["method"] != "plan":
             assert float(r["steps_to_first_success"]) == 2000.0
     assert {r["kept_fraction"] for r in rows if r["method"] in ("rrl", "bc")} == {"0.5"}
+    assert {r["kept_fraction"] for r in rows if r["method"] == "trdrl"} == {"0.25"}
 
 
 @pytest.mark.slow

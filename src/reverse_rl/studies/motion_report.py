@@ -30,9 +30,9 @@ success rate (over the final evaluation's episodes), the seeds that succeeded in
 of those episodes, and the mean normalized return (the task's reward); the env steps at
 which a seed's per-update evaluation first succeeded (mean over the seeds that ever did);
 the fraction of the effective disassembly steps the reversal kept (mean over the run;
-Reverse RL only); the reward each learner saw; the learner (update, head, network,
-preset). A row's ``derived`` (not written) says it trained nothing itself (the inverted
-plan)."""
+Reverse RL only; where a learned filter decides, the fraction it kept); the reward each
+learner saw; the learner (update, head, network, preset). A row's ``derived`` (not
+written) says it trained nothing itself (the inverted plan)."""
 
 
 def job_name(method: str, size: Size) -> str:
@@ -82,7 +82,8 @@ def row(method: Method, size: Size, job: Job, out: Path) -> dict[str, Any]:
     first = [steps[np.argmax(h)] for h in values > 0 if h.any()]
     if first:
         out_row["steps_to_first_success"] = float(np.mean(first))
-    kept = metrics.get("reversal/kept_fraction")
+    # Where a learned filter decides (TR-DRL-style), what it kept; else the reversal's check.
+    kept = metrics.get("reversal/filter_kept_fraction", metrics.get("reversal/kept_fraction"))
     if kept is not None:
         out_row["kept_fraction"] = float(np.nanmean(kept))
     return out_row

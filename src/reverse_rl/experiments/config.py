@@ -182,6 +182,12 @@ ADDED_LATER: dict[str, Any] = {
     "sac": None,
     "sac.prior_fraction": 0.5,
     "rrl.own_repairs": False,
+    "rrl.potential_shaping": 0.0,
+    "rrl.potential_steps": 10,
+    "rrl.potential_buffer": 100_000,
+    "rrl.prior_filter": "check",
+    "rrl.filter_threshold": 0.01,
+    "rrl.model_steps": 10,
 }
 """Fields, by path, that runs and studies saved before them lack, with the value that leaves
 a run as it was. :func:`computed` leaves them out at that value, so a run saved before them

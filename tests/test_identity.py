@@ -80,11 +80,12 @@ def recorded_hashes(name: str) -> dict[str, str]:
     return {path: digest for digest, path in (line.split() for line in lines)}
 
 
-DEFAULT = ("ppo-paper", "rrl-fast")
-"""The runs of the default suite: the paper preset's PPO and the fast preset's corrected
-Reverse RL (the published update and the other two presets' programs run with -m slow;
-each learner's own tests keep it in the default suite). Each run is a compilation of a
-whole program, tens of seconds on two cores."""
+DEFAULT = ("ppo-paper",)
+"""The runs of the default suite: the paper preset's PPO (every other program, the fast
+preset's corrected Reverse RL among them, runs with -m slow; each learner's own tests keep
+it in the default suite, and ``tests/test_runs.py`` checks that chunked and resumed runs
+keep their bytes). Each run is a compilation of a whole program, tens of seconds on two
+cores: the fast preset's Reverse RL took 22 s of the default suite's time."""
 
 
 @pytest.mark.parametrize(

@@ -176,6 +176,9 @@ def test_the_cli_reaches_the_options():
         train_config({**values, "rrl.assembly_update": "awr", "rrl.prior_filter": "check"})
 
 
+@pytest.mark.slow  # 34 to 43 s of the default suite, nearly all compiling the gripper program;
+# the options' pieces are tested above and Reverse RL's SAC learner learns in
+# tests/test_offpolicy_rrl.py
 def test_a_short_gripper_run_with_both_options_reports_them():
     """Two seeds, four updates in the one-brick gripper world, both options on. A wide
     grasp tolerance lets the untrained disassembly learner take the brick off, and a

@@ -121,7 +121,3 @@ class Method:
     def sparse(self) -> bool:
         """Whether no learner of it saw a shaped reward."""
         return self.shaping == 0
-
-    def budget(self, bricks: int) -> int:
-        """Its environment steps at ``bricks``, every learner's acting counted."""
-        return sum(self.split(bricks))

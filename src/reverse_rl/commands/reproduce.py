@@ -29,6 +29,10 @@ def study_of(cfg: ReproduceConfig) -> Any:
     if cfg.what == "motion":
         from reverse_rl.studies.motion import SIZES, Motion
 
+        known = sorted(s.bricks for s in SIZES)
+        unknown = [n for n in cfg.sizes if n not in known]
+        if unknown:
+            raise UsageError(f"--sizes {unknown[0]}: motion's structures have {known} bricks")
         sizes = tuple(s for s in SIZES if not cfg.sizes or s.bricks in cfg.sizes)
         return Motion(cfg.preset, seed_values(cfg.seeds or 8), cfg.smoke, sizes=sizes)
     from reverse_rl.studies.table1 import Table1
@@ -45,15 +49,8 @@ def reproduce_command(cfg: ReproduceConfig, argv: Sequence[str] = ()) -> int:
     out = cfg.folder
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out {out} exists and is not a folder")
-    if cfg.sizes:
-        if cfg.what != "motion":
-            raise UsageError("--sizes is an option of rrl reproduce motion")
-        from reverse_rl.studies.motion import SIZES
-
-        known = sorted(s.bricks for s in SIZES)
-        unknown = [n for n in cfg.sizes if n not in known]
-        if unknown:
-            raise UsageError(f"--sizes {unknown[0]}: motion's structures have {known} bricks")
+    if cfg.sizes and cfg.what != "motion":
+        raise UsageError("--sizes is an option of rrl reproduce motion")
     if cfg.policy is not None:
         if cfg.what != "scaling":
             raise UsageError("--policy is an option of rrl reproduce scaling")

@@ -14,13 +14,12 @@ so a command line is checked before anything compiles.
 from __future__ import annotations
 
 import dataclasses
-import math
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
 from tyro.conf import OmitArgPrefixes, Positional, arg
 
-from reverse_rl.agents.config import PPOConfig, RRLSettings, SACConfig, assembly_sac
+from reverse_rl.agents.config import PPOConfig, RRLConfig, RRLSettings, SACConfig, assembly_sac
 from reverse_rl.world import Mask, Rules, World, WorldKind
 
 __all__ = [
@@ -146,8 +145,9 @@ class TrainConfig:
         if self.ppo is None:
             assert self.sac is not None  # resolved
             return self.sac.num_updates
-        finetune = self.rrl.finetune if self.algo == "rrl" and self.rrl is not None else 0
-        return self.ppo.num_updates + math.ceil(finetune / self.ppo.batch_size)
+        if self.algo == "rrl" and self.rrl is not None:
+            return RRLConfig.of(self.rrl, self.ppo).num_updates
+        return self.ppo.num_updates
 
     @property
     def trained_on(self) -> Direction:
@@ -182,13 +182,11 @@ ADDED_LATER: dict[str, Any] = {
     "sac": None,
     "sac.prior_fraction": 0.5,
     "rrl.own_repairs": False,
-    "rrl.potential_shaping": 0.0,
-    "rrl.potential_steps": 10,
-    "rrl.potential_buffer": 100_000,
-    "rrl.prior_filter": "check",
-    "rrl.filter_threshold": 0.01,
-    "rrl.model_steps": 10,
-}
+    # The TR-DRL-style options, off at their defaults.
+    **{f"rrl.{name}": getattr(RRLSettings(), name) for name in (
+        "potential_shaping", "potential_steps", "potential_buffer", "prior_filter",
+        "filter_threshold", "model_steps")},
+}  # fmt: skip
 """Fields, by path, that runs and studies saved before them lack, with the value that leaves
 a run as it was. :func:`computed` leaves them out at that value, so a run saved before them
 keeps its fingerprint (``rrl evaluate``, ``--resume`` and a study's reuse still know it)."""

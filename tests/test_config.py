@@ -382,6 +382,37 @@ def test_presets() -> None:
     RRLConfig.of(corrected, fast).validate()
 
 
+def test_gripper_reverse_rl_shapes_its_disassembly_and_fine_tunes_by_default() -> None:
+    base = {"world": "gripper", "algo": "rrl", "structure": "5", "preset": "fast"}
+    cfg = train_config(base)
+    assert cfg.rrl is not None and cfg.ppo is not None
+    steps = presets.GRIPPER_BUDGETS["rrl"]
+    assert (cfg.world.reach_shaping, cfg.world.carry_shaping) == (1.0, 1.0)
+    assert (cfg.ppo.total_timesteps, cfg.ppo.ent_coef) == (steps, 0.01)
+    assert cfg.rrl.finetune == round(steps * presets.GRIPPER_FINETUNE_SHARE)
+    assert cfg.rrl.finetune_episode_steps == 0  # the gripper world's own time limit
+    assert resolve.resolve(cfg) == cfg
+    # Fine-tuning follows the budget given, so a short run stays short.
+    short = train_config({**base, "total_timesteps": 30_000})
+    assert short.rrl is not None and short.rrl.finetune == 10_000
+    # What is given stays: one weight, no fine-tuning (and then the brick world's cut).
+    given = train_config({**base, "reach_shaping": 0.0, "finetune": 0})
+    assert given.rrl is not None
+    assert (given.world.reach_shaping, given.world.carry_shaping) == (0.0, 1.0)
+    assert (given.rrl.finetune, given.rrl.finetune_episode_steps) == (0, 50)
+    # The other updates do not fine-tune by default (SAC refuses it); direct learners
+    # are not shaped.
+    for update in ("bc", "sac"):
+        other = train_config({**base, "rrl.assembly_update": update})
+        assert other.rrl is not None and other.rrl.finetune == 0
+    direct = train_config({**base, "algo": "ppo"})
+    assert (direct.world.reach_shaping, direct.world.carry_shaping) == (0.0, 0.0)
+    # The brick world has no shaping to give.
+    brick = train_config({"algo": "rrl", "structure": "5", "preset": "fast"})
+    assert brick.rrl is not None and brick.rrl.finetune == 0
+    assert brick.world.reach_shaping == 0.0
+
+
 def test_fast_rrl_budget_and_head_follow_the_size(tmp_path: Path) -> None:
     fast_preset = presets.FAST
     # Up to 10 bricks the flat budget and the joint head: Table 1's fast runs are unchanged.

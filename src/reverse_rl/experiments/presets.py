@@ -21,7 +21,7 @@ from collections.abc import Callable, Mapping
 from typing import Any
 
 from reverse_rl.agents.config import CONTINUOUS_HEADS, PPOConfig, RRLSettings, SACConfig
-from reverse_rl.world import World
+from reverse_rl.world import WORLD, World
 
 PAPER_BUDGETS = {("ppo", 5): 100_000, ("ppo", None): 250_000, ("rrl", None): 50_000}
 """The paper's environment steps per run: direct PPO 100k on 5 bricks and 250k on
@@ -151,6 +151,7 @@ GRIPPER_FAST_FIELDS: dict[str, Any] = {
     "minibatch_size": 1024,
     "update_epochs": 4,
     "learning_rate": 1e-3,
+    "ent_coef": 0.01,
     "head": "gaussian",
 }
 """The ``fast`` preset's :class:`PPOConfig` fields in the gripper world: many environments
@@ -158,11 +159,32 @@ GRIPPER_FAST_FIELDS: dict[str, Any] = {
 continuous actions. The step size: taking the 5-brick preset apart with shaping (reach 1,
 carry 1), 1.5M steps, seeds 100 and 200, 3e-4 left both seeds at 2 and 3 bricks of 4
 (approximate KL about 0.005 an update), 1e-3 solved seed 200 (seed 100 none); at 2M
-steps 1e-3 solved 4 of 8 seeds (``docs/results/motion.md``)."""
+steps 1e-3 solved 4 of 8 seeds. The entropy bonus: without it the disassembly learner
+took the preset apart in 4 of 8 seeds at 2M steps, with 0.01 in 6 to 7 of 8 at 3M, and
+the Gaussian of Reverse RL's assembly learner kept the spread that fine-tuning explores
+with (``docs/results/motion.md``)."""
 
-GRIPPER_BUDGETS = {"ppo": 2_000_000, "rrl": 2_000_000, "sac": 100_000}
+GRIPPER_BUDGETS = {"ppo": 2_000_000, "rrl": 3_000_000, "sac": 100_000}
 """Environment steps per run in the gripper world, under every preset: PPO took about
-1M steps to take the 5-brick preset apart where it did (with shaping; 2M at 8 seeds)."""
+1M steps to take the 5-brick preset apart where it did (with shaping; 2M at 8 seeds).
+Reverse RL's are its disassembly learner's; fine-tuning adds
+:data:`GRIPPER_FINETUNE_SHARE` of them (3M + 1M: the 5-brick cell of ``rrl reproduce
+motion``)."""
+
+GRIPPER_FINETUNE_SHARE = 1 / 3
+"""Reverse RL in the gripper world with the preset's AWR update: forward fine-tuning's
+environment steps (``--rrl.finetune``) as a share of the disassembly learner's
+(``--total-timesteps``), so that a short run fine-tunes briefly. Without fine-tuning the
+5-brick preset was built in no seed of 8, at 3M steps or 4M; with 3M + 1M in 3 and 4 of
+8 (``docs/results/motion.md``). The other updates keep ``--rrl.finetune 0``: SAC's
+assembly learner refuses it, and cloning was measured without it."""
+
+GRIPPER_DISASSEMBLY_SHAPING = 1.0
+"""Reverse RL in the gripper world: the weight of both shaping terms (``--reach-shaping``,
+``--carry-shaping``) of the world its disassembly learner acts in, each where not given.
+Sparse, that learner took no brick to the tray in 2M steps; taking apart is the task whose
+reward is easy to write, and the assembly learner is paid the reversed task reward alone
+either way (``docs/reverse_rl.md``)."""
 
 GRIPPER_EVAL_EPISODES = 20
 """Final evaluation episodes per seed in the gripper world: its episodes start from drawn
@@ -172,6 +194,42 @@ GRIPPER_RRL = RRLSettings(
     assembly_update="awr", disassembly_head="gaussian", assembly_head="gaussian"
 )
 """Reverse RL's learners in the gripper world, under every preset: both heads Gaussian."""
+
+
+def gripper_rrl_defaults(
+    settings: RRLSettings, given: Mapping[str, Any], ppo: PPOConfig
+) -> RRLSettings:
+    """The preset's Reverse RL ``settings`` in the gripper world with fine-tuning decided
+    for the ``--rrl.*`` options ``given`` (before they are laid over them): with the
+    preset's AWR update and the corrected reversal, :data:`GRIPPER_FINETUNE_SHARE` of
+    ``ppo``'s budget where ``--rrl.finetune`` is not given. Where it fine-tunes, its
+    episodes keep the world's time limit: a gripper episode is hundreds of small moves, and
+    the brick world's cut would end most of them before a placement."""
+    update = given.get("assembly_update", settings.assembly_update)
+    corrected = given.get("reversal", settings.reversal) == "corrected"
+    finetune = given.get("finetune")
+    if finetune is None and update == GRIPPER_RRL.assembly_update and corrected:
+        finetune = round(ppo.total_timesteps * GRIPPER_FINETUNE_SHARE)
+        settings = dataclasses.replace(settings, finetune=finetune)
+    if finetune:  # runs saved without fine-tuning keep their fingerprint
+        settings = dataclasses.replace(settings, finetune_episode_steps=0)
+    return settings
+
+
+def disassembly_world(world: World, given: Mapping[str, Any]) -> World:
+    """Reverse RL's ``world`` with the disassembly learner's shaping decided: in the gripper
+    world :data:`GRIPPER_DISASSEMBLY_SHAPING` for each weight not among the field paths
+    ``given``; another world as it is."""
+    if world.kind != "gripper":
+        return world
+
+    def weight(name: str) -> float:
+        given_weight: float = getattr(world, name)
+        return given_weight if WORLD + name in given else GRIPPER_DISASSEMBLY_SHAPING
+
+    return dataclasses.replace(
+        world, reach_shaping=weight("reach_shaping"), carry_shaping=weight("carry_shaping")
+    )
 
 
 def gripper_sac(world: World) -> SACConfig:

@@ -169,6 +169,8 @@ def train_config(values: Mapping[str, Any]) -> TrainConfig:
             saved, force=False, resume=False, progress=None))  # fmt: skip
     preset = presets.preset(cfg.preset)
     world = cfg.world.resolved(preset.rules, preset.mask)  # type: ignore[arg-type]
+    if cfg.algo == "rrl" and saved is None:
+        world = presets.disassembly_world(world, paths)
     sac = _sac(cfg, preset, world, saved, learners)
     if sac is not None:
         return _finished(dataclasses.replace(cfg, world=world, sac=sac))
@@ -295,11 +297,8 @@ def _preset_rrl(
             f"--rrl.reversal: invalid choice {reversal!r} (choose from {', '.join(REVERSALS)})"
         )
     settings = preset.rrl_settings(reversal, ppo)
-    if world.kind == "gripper" and given.get("finetune"):
-        # A gripper episode is hundreds of small moves: the brick world's cut of fine-tuning's
-        # episodes would end most before a placement, so they keep the world's limit (only
-        # where it fine-tunes: runs saved without fine-tuning keep their fingerprint).
-        settings = dataclasses.replace(settings, finetune_episode_steps=0)
+    if world.kind == "gripper":
+        settings = presets.gripper_rrl_defaults(settings, given, ppo)
     # Repairs teach what a slip does; the reversal can only make them where the world slips.
     slips = reversal == "corrected" and world.slip > 0
     if slips and given.get("repairs") is False:

@@ -153,8 +153,8 @@ class Motion:
             values.update({f"ppo.{k}": v for k, v in PPO_SETTINGS})
             values.update({"ppo.total_timesteps": reversed_steps,
                            "ppo.eval_episodes": EVAL_EPISODES})  # fmt: skip
-            if finetune:
-                values["rrl.finetune"] = finetune
+        if method.algo == "rrl":  # given: the preset fine-tunes the AWR update by default
+            values["rrl.finetune"] = finetune
         config = study_config(size.structure(out), method.algo, self.preset, self.seeds,
                               **values)  # fmt: skip
         return smoke(config) if self.smoke else config

@@ -13,12 +13,12 @@ import pytest
 
 from reverse_rl import cli, gripper
 from reverse_rl.agents.config import PPOConfig, RRLConfig, SACConfig
-from reverse_rl.agents.replay import Transitions, add, empty
+from reverse_rl.agents.replay import Transitions, add, add_where, empty
 from reverse_rl.agents.rrl.consistency import ForwardModel, consistent, feature_range
 from reverse_rl.agents.rrl.fit import Regressor
-from reverse_rl.agents.rrl.offpolicy import make_offpolicy_rrl_train
+from reverse_rl.agents.rrl.offpolicy import forward_transitions, make_offpolicy_rrl_train
 from reverse_rl.agents.rrl.potential import PotentialShaping, progress_targets, shaping
-from test_reversal import drawer_world
+from test_reversal import drawer_world, gripper_rollout
 
 TWO_BRICKS = np.array([[-1, -1], [0, 3]])
 """The gripper world's smallest structure: one brick on the base."""
@@ -98,17 +98,53 @@ def test_the_forward_model_learns_a_linear_world_and_then_judges_it():
     example = Transitions(obs[0], act[0], jnp.float32(0), obs[0], jnp.bool_(False),
                           jnp.bool_(False))  # fmt: skip
     flags = jnp.zeros(256, bool)
-    own = add(empty(256, example), Transitions(obs, act, jnp.zeros(256), nxt, flags, flags))
-    state, first = model.fit(state, own, jax.random.key(3), 1, 64)
-    state, last = jax.jit(model.fit, static_argnums=(3, 4))(state, own, jax.random.key(4),
-                                                              600, 64)  # fmt: skip
+    steps = Transitions(obs, act, jnp.zeros(256), nxt, flags, flags)
+    # The world's steps split between the learner's own (actions below 0) and the other
+    # task's (above): the model learns the world from both.
+    below = act[:, 0] < 0
+    own, other = (add_where(empty(256, example), steps, side) for side in (below, ~below))
+    fit = jax.jit(model.fit, static_argnums=(3, 4))
+    state, first = model.fit(state, (own, other), jax.random.key(3), 1, 64)
+    state, last = fit(state, (own, other), jax.random.key(4), 600, 64)
     assert float(last) < 0.05 * float(first), (first, last)
     # The world's own steps are kept; the same steps with the action's sign flipped are not.
     true = Transitions(obs[:8], act[:8], jnp.zeros(8), nxt[:8], flags[:8], flags[:8])
     wrong = dataclasses.replace(true, actions=-act[:8] + jnp.sign(-act[:8]) * 0.5)
-    spread = feature_range(own)
+    spread = feature_range(own, other)
+    np.testing.assert_allclose(spread, feature_range(add(empty(256, example), steps)))
     assert model.keep(state.params, true, ~flags[:8], spread, 0.05).mean() >= 0.75
     assert not model.keep(state.params, wrong, ~flags[:8], spread, 0.05).any()
+    # With one side empty every draw comes from the other: it still learns the world.
+    alone = jax.tree.map(lambda x: x[0], model.init(jax.random.split(jax.random.key(5), 1)))
+    for data in ((add(empty(256, example), steps), empty(256, example)),
+                 (empty(256, example), add(empty(256, example), steps))):  # fmt: skip
+        _, first = model.fit(alone, data, jax.random.key(3), 1, 64)
+        _, last = fit(alone, data, jax.random.key(4), 600, 64)
+        assert float(last) < 0.05 * float(first), (first, last)
+
+
+def test_the_disassembly_steps_go_forward_into_the_models_data():
+    _, _, traj, rev = gripper_rollout()
+    # Two columns [T, E = 2], the second's actions doubled to tell the columns apart.
+    column = dataclasses.replace(traj, augmented_action=2 * traj.augmented_action)
+    trajs = jax.tree.map(lambda a, b: jnp.stack([a, b], axis=1), traj, column)
+    steps = jax.tree.map(lambda a: jnp.stack([a, a], axis=1), rev)
+    data = forward_transitions(steps, trajs)
+    source = np.asarray(rev.source)
+    action = np.asarray(data.actions).reshape(source.size, 2, -1)
+    np.testing.assert_array_equal(action[:, 0], np.asarray(traj.augmented_action)[source])
+    np.testing.assert_array_equal(action[:, 1], 2 * np.asarray(traj.augmented_action)[source])
+    # Each reversed step's pair, the other way round.
+    obs = np.asarray(data.observations).reshape(source.size, 2, -1)[:, 0]
+    nxt = np.asarray(data.next_observations).reshape(source.size, 2, -1)[:, 0]
+    np.testing.assert_array_equal(obs, np.asarray(rev.next_features))
+    np.testing.assert_array_equal(nxt, np.asarray(rev.obs.features))
+    # A kept carry (the fingers unchanged) moves forward by the reversed move's opposite.
+    kept = np.asarray(rev.weight) > 0
+    carry = kept & (np.asarray(rev.action)[:, 2] == action[:, 0, 2])
+    assert carry.sum() > 10
+    np.testing.assert_allclose(action[carry, 0, :2], -np.asarray(rev.action)[carry, :2],
+                               atol=1e-6)  # fmt: skip
 
 
 def test_the_potential_regression_fits_a_simple_target():
@@ -182,9 +218,10 @@ def test_the_cli_reaches_the_options():
 def test_a_short_gripper_run_with_both_options_reports_them():
     """Two seeds, four updates in the one-brick gripper world, both options on. A wide
     grasp tolerance lets the untrained disassembly learner take the brick off, and a
-    forward model that has seen four short periods of the learner's own acting vouches
-    only for errors within three times a feature's own range (measured: about half of
-    the reversed steps in one seed, nine in ten in the other, at the last update)."""
+    forward model trained on four short periods of the learner's own acting and the
+    disassembly learner's steps vouches only for errors within three times a feature's
+    own range (measured: 3% to 10% of the reversed steps at the first update, 75% to 79%
+    at the last)."""
     ppo = PPOConfig(total_timesteps=4 * 8 * 16, num_envs=8, num_steps=16, minibatch_size=64,
                     update_epochs=1, hidden=(16,), head="gaussian", eval_episodes=1)  # fmt: skip
     rrl = RRLConfig(ppo=ppo, disassembly_head="gaussian", assembly_head="gaussian",
@@ -207,10 +244,10 @@ def test_a_short_gripper_run_with_both_options_reports_them():
     ):
         assert m[name].shape == (2, 4) and np.isfinite(m[name]).all(), name
     kept = m["reversal/filter_kept_fraction"]
-    # Before the learner's first own step the model vouches for nothing; later it keeps some.
-    assert (kept[:, 0] == 0).all() and ((kept[:, -1] > 0) & (kept[:, -1] <= 1)).all(), kept
-    np.testing.assert_array_equal(m["assembly/rollout/prior_size"][:, 0], 0)
-    assert (m["assembly/rollout/prior_size"][:, -1] > 0).all()
+    # It keeps some from the first update on: before the learner's first own step the model
+    # has learned from the disassembly learner's steps, forward.
+    assert ((kept > 0) & (kept <= 1)).all(), kept
+    assert (m["assembly/rollout/prior_size"][:, 0] > 0).all()
     # The potential's ring fills with the reversed successes among the kept steps; its loss
     # is NaN before it has any and falls as it learns them; no shaping before data.
     size = m["assembly/potential/size"]

@@ -1,11 +1,13 @@
 """TR-DRL's dynamics-consistency filter for Reverse RL's SAC assembly learner
 (``--rrl.prior-filter learned``): a world-free alternative to the reversal's own check.
 
-A forward model ``f(s, a) = s + g(s, a)`` (an MLP ``g``) is trained on the assembly
-learner's own transitions. A reversed step ``(s, a, s')`` enters the prior buffer where
+A forward model ``f(s, a) = s + g(s, a)`` (an MLP ``g``) is trained on transitions of the
+world's dynamics: in Reverse RL, as TR-DRL trains it on both tasks', the assembly
+learner's own and the disassembly learner's steps forward, half of every batch from each.
+A reversed step ``(s, a, s')`` enters the prior buffer where
 the model's prediction is close to ``s'`` in every feature: ``max_k |s'_k - f(s, a)_k| /
-range_k < threshold``, ``range_k`` the spread of feature ``k`` over the learner's own
-observations (:func:`consistent`; TR-DRL's ``state_max_diff`` rule, its default threshold
+range_k < threshold``, ``range_k`` the spread of feature ``k`` over the model's data
+(:func:`consistent`; TR-DRL's ``state_max_diff`` rule, its default threshold
 0.01). A feature that never varied in the learner's own data is left out of the maximum (the
 model cannot have learned how it moves), and a model that has seen no variation at all
 keeps nothing.
@@ -25,14 +27,18 @@ from reverse_rl.agents.rrl.fit import FitState, Regressor
 __all__ = ["ForwardModel", "consistent", "feature_range"]
 
 
-def feature_range(buffer: ReplayBuffer) -> jax.Array:
+def feature_range(*buffers: ReplayBuffer) -> jax.Array:
     """float32 ``[F]``: the spread ``max - min`` of each feature over the filled slots'
-    observations (0 for an empty buffer)."""
-    obs = buffer.data.observations
-    filled = (jnp.arange(obs.shape[0]) < buffer.size)[:, None]
-    high = jnp.max(jnp.where(filled, obs, -jnp.inf), axis=0)
-    low = jnp.min(jnp.where(filled, obs, jnp.inf), axis=0)
-    return jnp.where(buffer.size > 0, high - low, 0.0)
+    observations of all ``buffers`` (0 where all are empty)."""
+    highs, lows = [], []
+    for buffer in buffers:
+        obs = buffer.data.observations
+        filled = (jnp.arange(obs.shape[0]) < buffer.size)[:, None]
+        highs.append(jnp.max(jnp.where(filled, obs, -jnp.inf), axis=0))
+        lows.append(jnp.min(jnp.where(filled, obs, jnp.inf), axis=0))
+    high, low = jnp.max(jnp.stack(highs), axis=0), jnp.min(jnp.stack(lows), axis=0)
+    size = sum(buffer.size for buffer in buffers)
+    return jnp.where(size > 0, high - low, 0.0)
 
 
 def consistent(
@@ -45,6 +51,11 @@ def consistent(
     error = jnp.abs(observed - predicted) / jnp.where(varies, spread, 1.0)
     worst = jnp.max(jnp.where(varies, error, 0.0), axis=-1)
     return jnp.any(varies) & (worst < threshold)
+
+
+def _rows(flags: jax.Array, like: jax.Array) -> jax.Array:
+    """bool ``[B]`` flags shaped to broadcast over ``like``'s rows ``[B, ...]``."""
+    return flags.reshape((-1,) + (1,) * (like.ndim - 1))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -72,13 +83,22 @@ class ForwardModel:
         return obs + self.regressor.predict(params, jnp.concatenate([obs, action], axis=-1))
 
     def fit(
-        self, state: FitState, own: ReplayBuffer, key: jax.Array, steps: int, batch: int
-    ) -> tuple[FitState, jax.Array]:
-        """``steps`` Adam steps on batches of ``batch`` of the learner's own transitions
-        ``own``, regressing the change of the features; returns the mean loss."""
+        self, state: FitState, data: tuple[ReplayBuffer, ReplayBuffer], key: jax.Array,
+        steps: int, batch: int,
+    ) -> tuple[FitState, jax.Array]:  # fmt: skip
+        """``steps`` Adam steps on batches of ``batch`` transitions, half from each buffer
+        of ``data`` (the learner's own and the other task's), regressing the change of the
+        features; returns the mean loss."""
+        first, second = data
+
+        # Half of every batch from each; all from one while the other is still empty.
+        half = jnp.arange(batch) < batch // 2
+        from_first = jnp.where(second.size == 0, True, (first.size > 0) & half)
 
         def draw(k: jax.Array) -> tuple[jax.Array, jax.Array]:
-            b = sample(own, k, batch)
+            one, other = (sample(buffer, key, batch) for buffer, key in
+                          zip(data, jax.random.split(k), strict=True))  # fmt: skip
+            b = jax.tree.map(lambda x, y: jnp.where(_rows(from_first, x), x, y), one, other)
             x = jnp.concatenate([b.observations, b.actions], axis=-1)
             return x, b.next_observations - b.observations
 

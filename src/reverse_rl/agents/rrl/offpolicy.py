@@ -17,9 +17,11 @@ episode, ``steps`` of every assembly environment with their trainings). The run'
 steps count both learners' acting.
 
 TR-DRL's two additions are options: ``--rrl.prior-filter learned`` replaces the reversal's
-check by a forward model trained on the learner's own transitions, which decides which
-reversed steps enter the prior buffer (:mod:`reverse_rl.agents.rrl.consistency`; the
-model trains before it judges, each update); ``--rrl.potential-shaping W`` regresses a
+check by a forward model trained, as TR-DRL's on both tasks, on the assembly learner's own
+transitions and on the disassembly learner's, forward (:func:`forward_transitions`), which
+decides which reversed steps enter the prior buffer
+(:mod:`reverse_rl.agents.rrl.consistency`; the model trains before it judges, each
+update); ``--rrl.potential-shaping W`` regresses a
 potential to the progress along the reversed successes among the kept steps and shapes
 every SAC batch with it (:mod:`reverse_rl.agents.rrl.potential`; the potential trains
 after the prior buffer takes the update's steps, before the SAC period).
@@ -49,8 +51,13 @@ from reverse_rl.evaluation import EpisodeStats, eval_metrics, run_episode
 from reverse_rl.reversal import Reversal, ReversedSteps, fraction_kept, reversal_for
 from reverse_rl.reversal.bricks import BrickReversal
 
-__all__ = ["OffPolicyRRLRunner", "OffPolicyRRLTrainer", "make_offpolicy_rrl_train",
-           "prior_transitions"]  # fmt: skip
+__all__ = [
+    "OffPolicyRRLRunner",
+    "OffPolicyRRLTrainer",
+    "forward_transitions",
+    "make_offpolicy_rrl_train",
+    "prior_transitions",
+]  # fmt: skip
 
 
 def prior_transitions(steps: ReversedSteps) -> tuple[Transitions, jax.Array]:
@@ -60,6 +67,22 @@ def prior_transitions(steps: ReversedSteps) -> tuple[Transitions, jax.Array]:
     data = Transitions(flat.obs.features, flat.action.astype(jnp.float32), flat.reward,
                        flat.next_features, flat.terminated, flat.cut)  # fmt: skip
     return data, flat.weight > 0
+
+
+def forward_transitions(steps: ReversedSteps, traj: Any) -> Transitions:
+    """The disassembly steps behind the reversed steps ``[T, E]``, forward, in the
+    assembly learner's features, as transitions ``[T * E]``: from a reversed step's next
+    features, by the disassembly step's realised action (its ``augmented_action``: the
+    motion per ``max_move`` and the fingers after it, the reversed action's terms), to its
+    features. Both worlds move by one rule, so these are the learned filter's model data
+    beside the assembly learner's own; where the reversal moved a reversed grasp's start
+    (releases followed) the pair is that start, not the disassembly step's own state."""
+    columns = jnp.arange(steps.source.shape[1])[None, :]
+    action = traj.augmented_action[steps.source, columns]  # [T, E, K]
+    flat = jax.tree.map(lambda x: x.reshape((-1, *x.shape[2:])), steps)
+    none = jnp.zeros_like(flat.terminated)
+    return Transitions(flat.next_features, action.reshape((-1, action.shape[-1])),
+                       jnp.zeros_like(flat.reward), flat.obs.features, none, none)  # fmt: skip
 
 
 @struct.dataclass
@@ -79,6 +102,10 @@ class OffPolicyRRLRunner(RunnerBase):
     ring of ``potential_buffer``; ``potential_shaping`` > 0), else None."""
     model: FitState | None = None
     """The forward model of the learned filter (``prior_filter`` ``learned``), else None."""
+    forward: ReplayBuffer | None = None
+    """The model's data beside the assembly learner's own buffer: the disassembly
+    learner's candidate steps, forward (:func:`forward_transitions`; a ring of
+    ``sac.buffer_size``; ``prior_filter`` ``learned``), else None."""
 
 
 @struct.dataclass
@@ -149,9 +176,10 @@ class OffPolicyRRLTrainer(TrainerBase):
                 self.config.potential_buffer,
                 dataclasses.replace(example, actions=none, next_observations=none),
             )
+        forward = None if model is None else empty(self.sac.buffer_size, example)
         return OffPolicyRRLRunner(env_state, obs, EpisodeWindow.empty(), key, jnp.int32(0),
                                   dis_state, assembly, prior, potential, successes,
-                                  model)  # fmt: skip
+                                  model, forward)  # fmt: skip
 
     def update(self, runner: OffPolicyRRLRunner) -> tuple[OffPolicyRRLRunner, dict[str, Any]]:
         """:meth:`update_at` the runner's own update count."""
@@ -179,7 +207,7 @@ class OffPolicyRRLTrainer(TrainerBase):
         # Keys of the TR-DRL pieces apart from the four above, so a run without them is
         # the same run as before they existed.
         model_key, potential_key, shaping_key = jax.random.split(jax.random.fold_in(key, 1), 3)
-        runner, keep = self._filtered(runner, steps, model_key, metrics)
+        runner, keep = self._filtered(runner, steps, traj, model_key, metrics)
         prior = add_where(runner.prior, *keep)
         metrics["reversal/kept_fraction"] = steps.kept_fraction
         metrics["assembly/rollout/prior_size"] = prior.size
@@ -203,24 +231,26 @@ class OffPolicyRRLTrainer(TrainerBase):
         return runner, metrics
 
     def _filtered(
-        self, runner: OffPolicyRRLRunner, steps: ReversedSteps, key: jax.Array,
+        self, runner: OffPolicyRRLRunner, steps: ReversedSteps, traj: Any, key: jax.Array,
         metrics: dict[str, Any],
     ) -> tuple[OffPolicyRRLRunner, tuple[Transitions, jax.Array]]:  # fmt: skip
         """The reversed steps as transitions and which the prior buffer takes: the check's
-        (weight > 0), or, with the learned filter, those its forward model (first trained
-        on the learner's own buffer) finds consistent."""
+        (weight > 0), or, with the learned filter, those its forward model finds consistent,
+        the model first trained on the learner's own buffer and the disassembly rollout
+        ``traj``'s candidate steps forward (added to :attr:`OffPolicyRRLRunner.forward`)."""
         data, keep = prior_transitions(steps)
         model = self.model
-        if model is None or runner.model is None:
+        if model is None or runner.model is None or runner.forward is None:
             return runner, (data, keep)
         own = runner.assembly.buffer
-        state, loss = model.fit(runner.model, own, key, self.config.model_steps,
+        forward = add_where(runner.forward, forward_transitions(steps, traj), keep)
+        state, loss = model.fit(runner.model, (own, forward), key, self.config.model_steps,
                                 self.sac.batch_size)  # fmt: skip
-        judged = model.keep(state.params, data, keep, feature_range(own),
+        judged = model.keep(state.params, data, keep, feature_range(own, forward),
                             self.config.filter_threshold)  # fmt: skip
         metrics["reversal/filter_kept_fraction"] = fraction_kept(keep, jnp.mean(judged))
         metrics["reversal/model_loss"] = loss
-        return dataclasses.replace(runner, model=state), (data, judged)
+        return dataclasses.replace(runner, model=state, forward=forward), (data, judged)
 
     def _potential_fitted(
         self, runner: OffPolicyRRLRunner, steps: ReversedSteps, keep: jax.Array,

@@ -368,8 +368,10 @@ def test_rrl_learns_5_brick_assembly_from_disassembly():
 
 def test_corrected_rrl_fast_preset_builds_five_bricks_in_every_seed():
     """The default suite's learning test: corrected RRL with the fast preset (masked,
-    AWR, joint head, its 10k-step budget) builds the 5-brick structure in all 8 seeds,
-    from disassembly experience alone."""
+    AWR, joint head, its 10k-step budget) builds the 5-brick structure in every seed,
+    from disassembly experience alone. Four seeds: the first four of the eight that all
+    built it when written (each seed's run depends on its key alone), at half the
+    eight's running time."""
     from reverse_rl.agents.config import RRLConfig
     from reverse_rl.env import from_world
     from reverse_rl.experiments.presets import FAST
@@ -381,7 +383,7 @@ def test_corrected_rrl_fast_preset_builds_five_bricks_in_every_seed():
     env, params = from_world("disassembly", world, max_bricks=FAST.pad(5))
     assert (env.max_bricks, env.mask) == (10, "feasible")
     trainer = make_rrl_train(config, env, params)
-    _, _, finals = trainer(jax.random.split(jax.random.key(0), 8))
+    _, _, finals = trainer(jax.random.split(jax.random.key(0), 8)[:4])
     assembly = finals["assembly"]
     np.testing.assert_array_equal(assembly.success, True)
     np.testing.assert_array_equal(assembly.length, 4)

@@ -24,11 +24,15 @@ def test_paper_table_matches_the_published_numbers():
     assert rrl10["length_mean"] == pytest.approx(381, abs=0.5)
 
 
+SMOKE = ["reproduce", "--smoke", "--no-cache", "--no-progress", "--workers", "1"]
+"""One worker process: the suite already runs a test process per core, and a second
+worker would only load JAX once more to compile beside it."""
+
+
 @pytest.fixture(scope="module")
 def smoke(tmp_path_factory):
     out = tmp_path_factory.mktemp("smoke")
-    code = main(["reproduce", "--smoke", "--seeds", "2", "--out", str(out), "--no-cache",
-                 "--no-progress"])  # fmt: skip
+    code = main([*SMOKE, "--seeds", "2", "--out", str(out)])
     assert code == 0
     return out
 
@@ -88,8 +92,7 @@ def test_each_program_reports_compilation_apart_from_training(smoke):
 def test_rerun_recomputes_nothing(smoke, capsys):
     marks = {p: p.stat().st_mtime_ns for p in smoke.glob("runs/*/summary.json")}
     assert len(marks) == 8
-    code = main(["reproduce", "--smoke", "--seeds", "2", "--out", str(smoke), "--no-cache",
-                 "--no-progress"])  # fmt: skip
+    code = main([*SMOKE, "--seeds", "2", "--out", str(smoke)])
     assert code == 0
     printed = capsys.readouterr().out
     assert "reusing 8 finished job(s)" in printed
@@ -98,8 +101,7 @@ def test_rerun_recomputes_nothing(smoke, capsys):
 
 
 def test_results_made_otherwise_are_not_overwritten(smoke, capsys):
-    code = main(["reproduce", "--smoke", "--seeds", "3", "--out", str(smoke), "--no-cache",
-                 "--no-progress"])  # fmt: skip
+    code = main([*SMOKE, "--seeds", "3", "--out", str(smoke)])
     assert code == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--force" in err[0]

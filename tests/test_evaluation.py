@@ -99,3 +99,23 @@ def test_worlds_with_chances_are_played_out() -> None:
     assert asked_again == asked == int(played.length)
     for name in ("return_normalized", "length", "success", "last_effect"):
         np.testing.assert_array_equal(getattr(scored, name), getattr(played, name), err_msg=name)
+
+
+def test_the_sampled_policy_draws_what_the_greedy_one_fixes() -> None:
+    from reverse_rl.agents.config import PPOConfig
+    from reverse_rl.agents.ppo import Learner
+    from reverse_rl.agents.rollout import sampled_policy
+
+    env, params = make("assembly", "5", mask="feasible")
+    learner = Learner.of(PPOConfig(hidden=(8,), head="joint"), env)  # the mask, jointly
+    p = jax.tree.map(lambda x: x[0], learner.init(jax.random.split(jax.random.key(0), 1)).params)
+    _, first = env.reset(jax.random.key(1), params)
+    obs = first.observation
+    keys = jax.random.split(jax.random.key(2), 32)
+    sampled = jax.vmap(sampled_policy(learner.network, learner.head, p), (0, None))(keys, obs)
+    greedy = jax.vmap(learner.policy(p), (0, None))(keys, obs)
+    assert isinstance(learner.policy(p), DeterministicPolicy)
+    assert len({tuple(a) for a in np.asarray(greedy).tolist()}) == 1
+    assert len({tuple(a) for a in np.asarray(sampled).tolist()}) > 1
+    mask = np.asarray(obs.action_mask)
+    assert all(mask[tuple(a)] for a in np.asarray(sampled).tolist())  # drawn under the mask

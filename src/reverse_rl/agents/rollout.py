@@ -211,6 +211,19 @@ def greedy_policy(
     return DeterministicPolicy(act)
 
 
+def sampled_policy(
+    network: ActorCritic, head: ActionHead, params: Any
+) -> Callable[[jax.Array, Observation], jax.Array]:
+    """The stochastic policy: an action drawn from the masked action distribution, as the
+    learner acts in training."""
+
+    def act(key: jax.Array, obs: Observation) -> jax.Array:
+        logits, _ = forward(network, params, obs.features)
+        return head.sample(key, logits, obs.action_mask)
+
+    return act
+
+
 # --------------------------------------------------------------------------------------------
 # Statistics
 # --------------------------------------------------------------------------------------------

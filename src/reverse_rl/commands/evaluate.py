@@ -142,11 +142,11 @@ def evaluate_command(cfg: EvaluateConfig, argv: Sequence[str] = ()) -> int:
                   drag=drag, max_steps=max_steps)  # fmt: skip
     world.check()
     stats = evaluate.evaluate_policies(spec, params, seeds, direction, world, structure,
-                                       cfg.episodes)  # fmt: skip
+                                       cfg.episodes, sample=cfg.sample)  # fmt: skip
     rows = evaluate.evaluation_rows(seeds, {direction: stats})
     print(
-        f"{source.path} ({trained_on} policy) on {direction} of "
-        f"{structure.name or 'the structure'}, rules {rules}, mask {mask}"
+        f"{source.path} ({trained_on} policy{', sampled actions' if cfg.sample else ''}) on "
+        f"{direction} of {structure.name or 'the structure'}, rules {rules}, mask {mask}"
         + (f", slip {slip}, drag {drag}:" if slip or drag else ":")
     )
     print(evaluate.evaluation_table(rows))

@@ -212,9 +212,9 @@ def computed(cfg: TrainConfig) -> dict[str, Any]:
 class EvaluateConfig:
     """Evaluate the policies of every seed saved in a run folder, a model file
     (models/last|best/<direction>.msgpack) or a checkpoint (checkpoints/latest.msgpack)
-    with the greedy policy, on the task they were trained on or on any direction and
-    structure of at most as many bricks (of any size for a policy trained on a
-    distribution: its entity network fits every size)."""
+    with the greedy policy (or its sampled actions: --sample), on the task they were
+    trained on or on any direction and structure of at most as many bricks (of any size for
+    a policy trained on a distribution: its entity network fits every size)."""
 
     checkpoint: Annotated[str, arg(metavar="PATH")]
     """Run folder (uses models/last), model .msgpack or checkpoints/latest.msgpack."""
@@ -243,6 +243,10 @@ class EvaluateConfig:
     """Also write the table to this CSV file (a new one, unless --force)."""
     force: bool = False
     """Replace the --out file where it exists."""
+    sample: bool = False
+    """Act with actions drawn from the policy's distribution, as in training, instead of
+    its mode (the greedy policy): a Gaussian policy can build from its samples where its
+    mean stalls (docs/results/motion.md)."""
 
 
 @dataclasses.dataclass(frozen=True)

@@ -42,14 +42,16 @@ def evaluate_policies(
     world: World,
     structure: Structure,
     episodes: int,
+    sample: bool = False,
 ) -> EpisodeStats:
     """Greedy evaluation of each seed's policy (``params`` [S]) on ``direction`` of
-    ``structure`` in ``world`` (its kind, rules, mask, time limit and effects); fields
-    ``[S, episodes]``. The structure may have fewer bricks than the policy was built for,
+    ``structure`` in ``world`` (its kind, rules, mask, time limit and effects), or with
+    ``sample`` of its sampled actions (:func:`~reverse_rl.agents.rollout.sampled_policy`);
+    fields ``[S, episodes]``. The structure may have fewer bricks than the policy was built for,
     or any number where its network fits every size (the entity network's)."""
     import jax
 
-    from reverse_rl.agents.ppo import greedy_policy
+    from reverse_rl.agents.rollout import greedy_policy, sampled_policy
     from reverse_rl.evaluation import evaluate
     from reverse_rl.experiments.driver import seed_keys
     from reverse_rl.experiments.factory import make_env
@@ -67,9 +69,10 @@ def evaluate_policies(
     except ValueError as exc:  # an unknown mask or rule set
         raise UsageError(str(exc)) from None
     network, head = spec.build()
+    policy = sampled_policy if sample else greedy_policy
 
     def one(p: Any, key: jax.Array) -> EpisodeStats:
-        return evaluate(env, env_params, greedy_policy(network, head, p), key, episodes)
+        return evaluate(env, env_params, policy(network, head, p), key, episodes)
 
     return jax.device_get(jax.jit(jax.vmap(one))(params, seed_keys(seeds)))
 

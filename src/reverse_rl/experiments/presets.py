@@ -182,9 +182,10 @@ assembly learner refuses it, and cloning was measured without it."""
 GRIPPER_DISASSEMBLY_SHAPING = 1.0
 """Reverse RL in the gripper world: the weight of both shaping terms (``--reach-shaping``,
 ``--carry-shaping``) of the world its disassembly learner acts in, each where not given.
-Sparse, that learner took no brick to the tray in 2M steps; taking apart is the task whose
-reward is easy to write, and the assembly learner is paid the reversed task reward alone
-either way (``docs/reverse_rl.md``)."""
+Sparse, that learner took no brick to the tray in any training episode of 3M steps (8
+seeds, the 5-brick preset: ``docs/results/motion.md``), and Reverse RL had no data; taking
+apart is the task whose reward is easy to write, and the assembly learner is paid the
+reversed task reward alone either way."""
 
 GRIPPER_EVAL_EPISODES = 20
 """Final evaluation episodes per seed in the gripper world: its episodes start from drawn

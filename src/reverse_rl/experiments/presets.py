@@ -159,10 +159,10 @@ GRIPPER_FAST_FIELDS: dict[str, Any] = {
 continuous actions. The step size: taking the 5-brick preset apart with shaping (reach 1,
 carry 1), 1.5M steps, seeds 100 and 200, 3e-4 left both seeds at 2 and 3 bricks of 4
 (approximate KL about 0.005 an update), 1e-3 solved seed 200 (seed 100 none); at 2M
-steps 1e-3 solved 4 of 8 seeds. The entropy bonus: without it the disassembly learner
-took the preset apart in 4 of 8 seeds at 2M steps, with 0.01 in 6 to 7 of 8 at 3M, and
-the Gaussian of Reverse RL's assembly learner kept the spread that fine-tuning explores
-with (``docs/results/motion.md``)."""
+steps 1e-3 solved 4 of 8 seeds. The entropy bonus: without it Reverse RL's disassembly
+learner took the preset apart in 90% or more of its episodes in 4 of 8 seeds at 2M steps,
+with 0.01 in 5 and 7 of 8 at 3M (two runs), and the Gaussian of its assembly learner kept
+the spread that fine-tuning explores with (``docs/results/motion.md``)."""
 
 GRIPPER_BUDGETS = {"ppo": 2_000_000, "rrl": 3_000_000, "sac": 100_000}
 """Environment steps per run in the gripper world, under every preset: PPO took about
@@ -175,8 +175,8 @@ GRIPPER_FINETUNE_SHARE = 1 / 3
 """Reverse RL in the gripper world with the preset's AWR update: forward fine-tuning's
 environment steps (``--rrl.finetune``) as a share of the disassembly learner's
 (``--total-timesteps``), so that a short run fine-tunes briefly. Without fine-tuning the
-5-brick preset was built in no seed of 8, at 3M steps or 4M; with 3M + 1M in 3 and 4 of
-8 (``docs/results/motion.md``). The other updates keep ``--rrl.finetune 0``: SAC's
+5-brick preset was built in no seed of 8, at 3M steps or 4M; with 3M + 1M in 3, 4 and 1
+of 8 (three runs, ``docs/results/motion.md``). The other updates keep ``--rrl.finetune 0``: SAC's
 assembly learner refuses it, and cloning was measured without it."""
 
 GRIPPER_DISASSEMBLY_SHAPING = 1.0

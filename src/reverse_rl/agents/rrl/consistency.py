@@ -8,7 +8,7 @@ A reversed step ``(s, a, s')`` enters the prior buffer where
 the model's prediction is close to ``s'`` in every feature: ``max_k |s'_k - f(s, a)_k| /
 range_k < threshold``, ``range_k`` the spread of feature ``k`` over the model's data
 (:func:`consistent`; TR-DRL's ``state_max_diff`` rule, its default threshold
-0.01). A feature that never varied in the learner's own data is left out of the maximum (the
+0.01). A feature that never varied in the model's data is left out of the maximum (the
 model cannot have learned how it moves), and a model that has seen no variation at all
 keeps nothing.
 """

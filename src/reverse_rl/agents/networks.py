@@ -8,13 +8,17 @@ with gain ``1``; every bias starts at zero.
 
 from __future__ import annotations
 
+import functools
 import math
+import os
 from collections.abc import Callable, Sequence
 from typing import Any, ClassVar, cast
 
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
+
+from reverse_rl._xla import OPT_LEVEL_FLAG
 
 __all__ = [
     "ACTIVATIONS",
@@ -26,6 +30,7 @@ __all__ = [
     "forward",
     "init_params",
     "init_params_batched",
+    "init_per_seed",
 ]
 
 ACTIVATIONS: dict[str, Callable[[jax.Array], jax.Array]] = {"tanh": nn.tanh, "relu": nn.relu}
@@ -124,8 +129,8 @@ def forward(network: ActorCritic, params: Any, features: jax.Array) -> tuple[jax
 def init_params(network: nn.Module, key: jax.Array, feature_size: int) -> Any:
     """Initialize ``network`` for one seed; returns the variables for ``network.apply``.
 
-    Runs eagerly (no ``jit``, no ``vmap``), so the orthogonal initializer's QR is
-    an ordinary unbatched call.
+    Never vmap it (the orthogonal initializer's QR would be batched): many seeds go
+    through :func:`init_params_batched`.
     """
     return network.init(key, jnp.zeros((feature_size,), jnp.float32))
 
@@ -137,13 +142,46 @@ def init_params_batched(
 
     ``keys`` is a batch of PRNG keys (typed ``[S]`` or raw ``uint32 [S, 2]``)
     or a sequence of keys. The result equals ``init_params`` for each key,
-    stacked, and can be used with ``jax.vmap(network.apply)``.
+    stacked, bit for bit, and can be used with ``jax.vmap(network.apply)``.
+    """
+    return init_per_seed(network, keys, (feature_size,))
 
-    Seeds are initialized one by one in a Python loop on purpose: vmapping the
-    init puts a batched QR (from the orthogonal initializer) inside a vmapped
-    jit, and that deadlocked XLA's CPU thread pool on 2-core machines.
+
+def init_per_seed(
+    network: nn.Module, keys: jax.Array | Sequence[jax.Array], *shapes: tuple[int, ...]
+) -> Any:
+    """``network.init(key, *zeros)`` of each key, with float32 zeros of ``shapes`` as the
+    example inputs, stacked on a new leading axis.
+
+    One jitted program per network and input shapes, kept for the process: the seeds
+    go through it in a loop (``lax.map``), never a ``vmap``, because vmapping an
+    initializer batches the orthogonal initializer's QR, and a batched QR inside a
+    jit deadlocked XLA's CPU thread pool on 2-core machines. In the loop each
+    seed's QR is an ordinary unbatched call, its result the same as an eager
+    ``network.init``. Compiling the program once costs less than dispatching the
+    initializers' many small operations one by one, and every later run with the
+    same network in the process reuses it.
     """
     if len(keys) == 0:
-        raise ValueError("init_params_batched needs at least one key")
-    per_seed = [init_params(network, keys[i], feature_size) for i in range(len(keys))]
-    return jax.tree.map(lambda *x: jnp.stack(x), *per_seed)
+        raise ValueError("init_per_seed needs at least one key")
+    batch = keys if isinstance(keys, jax.Array) else jnp.stack(list(keys))
+    return _init_program(network, shapes)(batch)
+
+
+INIT_COMPILER_OPTIONS = {OPT_LEVEL_FLAG.lstrip("-"): 1}
+"""The initialization programs compile with LLVM's level 1 (XLA's CPU default is 3)
+unless ``XLA_FLAGS`` names a level:
+they run once and compile in about half the time, and their parameters came out bit for
+bit the same as at level 3 for every network of the PPO, Reverse RL, SAC, gripper and
+entity trainers (at level 0 they did not)."""
+
+
+@functools.cache
+def _init_program(network: nn.Module, shapes: tuple[tuple[int, ...], ...]) -> Callable[..., Any]:
+    def one(key: jax.Array) -> Any:
+        return network.init(key, *(jnp.zeros(shape, jnp.float32) for shape in shapes))
+
+    # A level the user chose in XLA_FLAGS (the test suite's 0) holds here too.
+    chosen = OPT_LEVEL_FLAG in os.environ.get("XLA_FLAGS", "")
+    options = None if chosen else INIT_COMPILER_OPTIONS
+    return jax.jit(lambda keys: jax.lax.map(one, keys), compiler_options=options)

@@ -193,8 +193,8 @@ class Learner:
         return make_optimizer(self.config)
 
     def init(self, keys: jax.Array) -> LearnerState:
-        """Initial states for keys ``[S]``, stacked ``[S]``: parameters made eagerly,
-        one seed at a time (never inside a vmapped jit)."""
+        """Initial states for keys ``[S]``, stacked ``[S]``: parameters made one seed at
+        a time (:func:`init_params_batched`, never vmapped)."""
         params = init_params_batched(self.network, keys, self.spec.feature_size)
         opt_state = jax.vmap(lambda p: init_opt_state(self.optimizer, p))(params)
         return LearnerState(params, opt_state)
@@ -305,8 +305,8 @@ class Runner(RunnerBase):
 class PPOTrainer(TrainerBase):
     """A PPO run on one task, as pure functions of a :class:`Runner`.
 
-    ``init`` builds per-seed runners (parameters initialized eagerly, outside
-    any vmapped jit); ``update`` is one rollout plus one PPO update and is the
+    ``init`` builds per-seed runners (parameters initialized one seed at a time,
+    never vmapped); ``update`` is one rollout plus one PPO update and is the
     body of the training scan; ``__call__(key)`` runs everything jitted.
     """
 

@@ -35,7 +35,7 @@ import optax
 from flax import struct
 
 from reverse_rl.agents.config import SACConfig
-from reverse_rl.agents.networks import forward, init_params_batched
+from reverse_rl.agents.networks import forward, init_params_batched, init_per_seed
 from reverse_rl.agents.policy import PolicySpec, world_shape
 from reverse_rl.agents.replay import ReplayBuffer, Transitions, add, empty, sample, sample_mixed
 from reverse_rl.agents.rollout import EpisodeWindow, episode_metrics, greedy_policy, reset_envs
@@ -181,13 +181,11 @@ class SACLearner:
         return optax.adam(self.config.learning_rate)
 
     def init(self, keys: jax.Array) -> SACState:
-        """Initial states for keys ``[S]``, stacked ``[S]``: parameters made eagerly, one
-        seed at a time (never inside a vmapped jit); the targets start as the critics."""
+        """Initial states for keys ``[S]``, stacked ``[S]``: parameters made one seed at a
+        time (:func:`init_per_seed`, never vmapped); the targets start as the critics."""
         split = jax.vmap(jax.random.split)(keys)
         actor = init_params_batched(self.actor, split[:, 0], self.features)
-        obs, act = jnp.zeros((self.features,)), jnp.zeros((self.action_size,))
-        per_seed = [self.critic.init(split[i, 1], obs, act) for i in range(len(keys))]
-        critic = jax.tree.map(lambda *x: jnp.stack(x), *per_seed)
+        critic = init_per_seed(self.critic, split[:, 1], (self.features,), (self.action_size,))
         tx = self.optimizer
         log_ent = jnp.full(len(keys), math.log(self.config.initial_ent_coef), jnp.float32)
         return SACState(

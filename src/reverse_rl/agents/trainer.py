@@ -57,7 +57,7 @@ class Trainer(Protocol):
 
     def init(self, key: jax.Array) -> Any:
         """Runners for seed keys ``[S]`` (a single key gives ``S = 1``); parameters
-        are initialized eagerly, outside any vmapped jit."""
+        are initialized one seed at a time, never vmapped."""
         ...
 
     def init_many(self, trainers: Any, keys: jax.Array) -> Any:
@@ -95,7 +95,8 @@ class LearnerInit(Protocol):
     """The part of a learner that :meth:`TrainerBase.init_many` needs."""
 
     def init(self, keys: jax.Array) -> Any:
-        """Initial parameters and optimizer states for keys ``[S]``, made eagerly."""
+        """Initial parameters and optimizer states for keys ``[S]``, made one seed at a
+        time, never vmapped."""
         ...
 
 
@@ -159,7 +160,7 @@ class TrainerBase(abc.ABC):
 
     def init(self, key: jax.Array) -> Any:
         """Runners for a batch of seed keys ``[S]`` (a single key gives ``S = 1``);
-        parameters are initialized eagerly, outside any vmapped jit."""
+        parameters are initialized one seed at a time, never vmapped."""
         keys = key[None] if key.ndim == 0 else key
         return self.init_many(batch_trainer(self, keys.shape[0]), keys)
 
@@ -169,8 +170,9 @@ class TrainerBase(abc.ABC):
 
         Each seed key is split into one key per learner (in the order of
         :meth:`learners_to_init`) and one for the runner. Parameters are made
-        here, eagerly: a batched QR inside a vmapped jit deadlocked XLA's CPU
-        pool on 2 cores. Only the environments start inside the jitted vmap.
+        here, one seed at a time (``networks.init_per_seed``): a batched QR inside
+        a vmapped jit deadlocked XLA's CPU pool on 2 cores. Only the environments
+        start inside the jitted vmap.
         """
         parts = self.learners_to_init()
         split = jax.vmap(lambda k: jax.random.split(k, len(parts) + 1))(keys)

@@ -62,9 +62,9 @@ class Regressor:
         return optax.adam(self.learning_rate)
 
     def init(self, keys: jax.Array) -> FitState:
-        """Initial states for keys ``[S]``, stacked ``[S]``: parameters made eagerly, one
-        seed at a time (never inside a vmapped jit, where the orthogonal initializer's
-        batched QR deadlocks a 2-core machine)."""
+        """Initial states for keys ``[S]``, stacked ``[S]``: parameters made one seed at a
+        time (:func:`init_params_batched`: never vmapped, where the orthogonal
+        initializer's batched QR deadlocks a 2-core machine)."""
         params = init_params_batched(self.network, keys, self.inputs)
         return FitState(params, jax.vmap(self.optimizer.init)(params))
 

@@ -171,8 +171,9 @@ def test_logits_along_an_action_give_its_log_probability(network: str) -> None:
     features = jnp.stack([o.features for o in obs])
     masks = jnp.stack([o.action_mask for o in obs])
     keys = jax.random.split(jax.random.key(1), 3 * 16).reshape(3, 16)
-    logits, _ = forward(net, params, features)
-    sampled = jax.vmap(jax.vmap(head.sample, in_axes=(0, None, None)))(keys, logits, masks)
+    logits, _ = jax.jit(lambda p, f: forward(net, p, f))(params, features)
+    sample = jax.jit(jax.vmap(jax.vmap(head.sample, in_axes=(0, None, None))))
+    sampled = sample(keys, logits, masks)
     actions = jnp.swapaxes(sampled, 0, 1)  # [16, 3 states, 3]
     tiled = (jnp.broadcast_to(features, (16, *features.shape)),
              jnp.broadcast_to(masks, (16, *masks.shape)))  # fmt: skip
@@ -192,10 +193,11 @@ def test_logits_along_an_action_give_its_log_probability(network: str) -> None:
     assert np.all(np.asarray(fast[1]) > 0)
     # A masked action keeps a floor, as the full table's.
     bad = jnp.array([[0, 0, 0]] * 3)
-    np.testing.assert_allclose(
-        action_terms(net, head, params, features, masks, bad, exact_entropy=False)[0],
-        action_terms(net, head, params, features, masks, bad)[0],
+    floor = jax.jit(
+        lambda exact: action_terms(net, head, params, features, masks, bad, exact)[0],
+        static_argnums=0,
     )
+    np.testing.assert_allclose(floor(False), floor(True))
 
 
 @pytest.mark.parametrize("n", [2, 7, 40])

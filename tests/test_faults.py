@@ -6,8 +6,9 @@ write while a second writer is refused, then SIGKILLed; inside a checkpoint's si
 write; inside a model write; at a random moment), and resumed after each kill; it ends
 with the reference's bytes. Flipped bytes in every kind of run file are named.
 
-Every run is a child process (``python -m reverse_rl``) sharing one compilation cache,
-so only the reference compiles; the hook that stops a write is ``io.FAULT_VARIABLE``.
+Every run is a child process (``python -m reverse_rl``) sharing one compilation cache
+(the test session's, where there is one), so only the reference compiles; the hook
+that stops a write is ``io.FAULT_VARIABLE``.
 """
 
 from __future__ import annotations
@@ -67,9 +68,11 @@ def _killed(proc: subprocess.Popen[str]) -> str:
 
 @pytest.fixture(scope="module")
 def reference(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
-    """The uninterrupted run and the compilation cache it filled."""
+    """The uninterrupted run and the compilation cache it filled: the session's (where
+    the same program, the fast preset's one-update chunk of 2 seeds, may already be)."""
     root = tmp_path_factory.mktemp("faults")
-    cache, out = root / "cache", root / "reference"
+    session = os.environ.get("JAX_COMPILATION_CACHE_DIR")
+    cache, out = (Path(session) if session else root / "cache"), root / "reference"
     proc = _start(out, cache)
     _, err = proc.communicate(timeout=600)
     assert proc.returncode == 0, err

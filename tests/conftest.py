@@ -28,6 +28,16 @@ from reverse_rl import _xla  # the package sets its own flags; it imports no JAX
 
 _xla.ensure_safe_xla_flags(flags={_xla.OPT_LEVEL_FLAG: "0"})
 
+_WORKER = os.environ.get("PYTEST_XDIST_WORKER", "")
+if _WORKER.startswith("gw") and hasattr(os, "sched_setaffinity"):
+    # One core per test process, set before JAX starts, so XLA sizes its thread pool to
+    # that core: the suite runs one process per core already, and two processes each
+    # spreading its small ops over both cores only contend (as `rrl reproduce` pins its
+    # workers). The command lines a test starts inherit the core.
+    _CORES = sorted(os.sched_getaffinity(0))
+    if len(_CORES) > 1:
+        os.sched_setaffinity(0, {_CORES[int(_WORKER[2:]) % len(_CORES)]})
+
 if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
     # Set in the first process (pytest itself); its test processes inherit it.
     _CACHE = tempfile.mkdtemp(prefix="reverse-rl-tests-jax-cache-")

@@ -199,12 +199,21 @@ def _chunk(
             return (runner, _consider(best, before, metrics, start + i)), metrics
 
         def body(carry: tuple[Any, Best], i: jax.Array) -> tuple[Any, dict[str, jax.Array]]:
-            shapes = jax.eval_shape(step, carry, i)[1]
+            # The update is traced once: its jaxpr gives the skipped steps' shapes and is
+            # replayed as the branch that runs. Tracing a trainer's update is slow (about
+            # 13 s for the entity network's fine-tuning), and the branch would trace it again.
+            traced, shapes = jax.make_jaxpr(step, return_shape=True)(carry, i)
+            out_tree = jax.tree.structure(shapes)
+
+            def run(carry: tuple[Any, Best], i: jax.Array) -> tuple[Any, dict[str, jax.Array]]:
+                leaves = jax.tree.leaves((carry, i))
+                out = jax.core.eval_jaxpr(traced.jaxpr, traced.consts, *leaves)
+                return jax.tree.unflatten(out_tree, out)
 
             def skip(carry: tuple[Any, Best], i: jax.Array) -> tuple[Any, dict[str, jax.Array]]:
-                return carry, jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
+                return carry, jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shapes[1])
 
-            return jax.lax.cond(i < count, step, skip, carry, i)
+            return jax.lax.cond(i < count, run, skip, carry, i)
 
         return jax.lax.scan(body, carry, jnp.arange(length, dtype=jnp.int32))
 

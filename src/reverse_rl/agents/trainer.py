@@ -211,6 +211,25 @@ _start_jitted = jax.jit(
 )
 
 
+def trace_once(fn: Callable[..., Any], *args: Any) -> tuple[Callable[..., Any], Any]:
+    """``fn`` traced once at ``args``: a function that replays that trace on arguments of
+    the same structure and shapes, and the shapes of ``fn``'s result.
+
+    For a ``lax.cond`` whose other branch needs this branch's result shapes: the branch
+    replays the trace instead of tracing ``fn`` a second time, and tracing a trainer's
+    update is most of the time its program takes to trace. The replay binds the same
+    operations in the same order, so the program computes the same bits.
+    """
+    traced, shapes = jax.make_jaxpr(fn, return_shape=True)(*args)
+    out_tree = jax.tree.structure(shapes)
+
+    def replay(*again: Any) -> Any:
+        out = jax.core.eval_jaxpr(traced.jaxpr, traced.consts, *jax.tree.leaves(again))
+        return jax.tree.unflatten(out_tree, out)
+
+    return replay, shapes
+
+
 def batch_trainer(trainer: TrainerT, size: int) -> TrainerT:
     """``trainer`` repeated ``size`` times along a new leading axis of its traced part."""
     return jax.tree.map(lambda x: jnp.broadcast_to(x, (size, *jnp.shape(x))), trainer)

@@ -34,7 +34,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from reverse_rl.agents.trainer import batch_trainer, compile_batched, stack_trainers
+from reverse_rl.agents.trainer import batch_trainer, compile_batched, stack_trainers, trace_once
 from reverse_rl.evaluation import EpisodeStats
 
 __all__ = [
@@ -199,16 +199,8 @@ def _chunk(
             return (runner, _consider(best, before, metrics, start + i)), metrics
 
         def body(carry: tuple[Any, Best], i: jax.Array) -> tuple[Any, dict[str, jax.Array]]:
-            # The update is traced once: its jaxpr gives the skipped steps' shapes and is
-            # replayed as the branch that runs. Tracing a trainer's update is slow (about
-            # 13 s for the entity network's fine-tuning), and the branch would trace it again.
-            traced, shapes = jax.make_jaxpr(step, return_shape=True)(carry, i)
-            out_tree = jax.tree.structure(shapes)
-
-            def run(carry: tuple[Any, Best], i: jax.Array) -> tuple[Any, dict[str, jax.Array]]:
-                leaves = jax.tree.leaves((carry, i))
-                out = jax.core.eval_jaxpr(traced.jaxpr, traced.consts, *leaves)
-                return jax.tree.unflatten(out_tree, out)
+            # The update traced once gives the skipped steps' shapes and runs as the branch.
+            run, shapes = trace_once(step, carry, i)
 
             def skip(carry: tuple[Any, Best], i: jax.Array) -> tuple[Any, dict[str, jax.Array]]:
                 return carry, jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shapes[1])

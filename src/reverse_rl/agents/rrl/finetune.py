@@ -37,7 +37,7 @@ from flax import struct
 from reverse_rl.agents.rollout import EpisodeWindow, Transition, collect_rollout, reset_envs
 from reverse_rl.agents.rrl.corrected import observed_repairs
 from reverse_rl.agents.rrl.trainer import RRLRunner, RRLTrainer, assembly_loss, make_rrl_train
-from reverse_rl.agents.trainer import RunnerBase
+from reverse_rl.agents.trainer import RunnerBase, trace_once
 from reverse_rl.env import rules as R
 from reverse_rl.env.bank import StructureBank
 from reverse_rl.env.types import EnvParams
@@ -169,11 +169,17 @@ class FinetuneTrainer(RRLTrainer):
 
     # -- every update, in either phase -------------------------------------------------------
 
+    def traced_phases(self, runner: FinetuneRunner) -> tuple[Any, Any, dict[str, Any]]:
+        """Each phase traced once (:func:`~reverse_rl.agents.trainer.trace_once`): the
+        reversed phase's and fine-tuning's replays, and every metric either phase reports,
+        with its shape (one seed)."""
+        reverse, (_, reverse_metrics) = trace_once(self.reverse_phase, runner)
+        finetune, (_, finetune_metrics) = trace_once(self.finetune_phase, runner)
+        return reverse, finetune, {**reverse_metrics, **finetune_metrics}
+
     def metric_shapes(self, runner: FinetuneRunner) -> dict[str, Any]:
         """Every metric either phase reports, with its shape (one seed)."""
-        reverse = jax.eval_shape(self.reverse_phase, runner)[1]
-        finetune = jax.eval_shape(self.finetune_phase, runner)[1]
-        return {**reverse, **finetune}
+        return self.traced_phases(runner)[2]
 
     def _complete(self, metrics: dict[str, Any], shapes: dict[str, Any]) -> dict[str, Any]:
         # A metric the phase does not measure is NaN (a count stays a count: -1).
@@ -183,8 +189,7 @@ class FinetuneTrainer(RRLTrainer):
 
         return {k: metrics[k] if k in metrics else missing(s) for k, s in shapes.items()}
 
-    def _phase(self, finetuning: bool, runner: FinetuneRunner, shapes: dict[str, Any]) -> Any:
-        step = self.finetune_phase if finetuning else self.reverse_phase
+    def _phase(self, step: Any, runner: FinetuneRunner, shapes: dict[str, Any]) -> Any:
         runner, metrics = step(runner)
         return runner, self._complete(metrics, shapes)
 
@@ -197,25 +202,25 @@ class FinetuneTrainer(RRLTrainer):
     def update_at(self, runner: Any, index: jax.Array) -> tuple[Any, dict[str, jax.Array]]:
         """One update of the phase that update ``index`` is in (one seed): with ``index``
         the same for every seed, only that phase runs."""
-        shapes = self.metric_shapes(runner)
+        reverse, finetune, shapes = self.traced_phases(runner)
         return jax.lax.cond(  # type: ignore[no-any-return]
             index < self.config.reverse_updates,
-            lambda r: self._phase(False, r, shapes),
-            lambda r: self._phase(True, r, shapes),
+            lambda r: self._phase(reverse, r, shapes),
+            lambda r: self._phase(finetune, r, shapes),
             runner,
         )
 
     def run(self, runner: Any, num_updates: int) -> tuple[Any, dict[str, jax.Array]]:
         """``num_updates`` updates from the start, each phase scanned on its own: under a
         vmap over seeds a ``cond`` on the (batched) update count would run both phases."""
-        shapes = self.metric_shapes(runner)
+        reverse, finetune, shapes = self.traced_phases(runner)
         first = min(num_updates, self.config.reverse_updates)
         parts = []
-        for finetuning, length in ((False, first), (True, num_updates - first)):
+        for step, length in ((reverse, first), (finetune, num_updates - first)):
             if length:
 
-                def body(r: Any, _: Any, f: bool = finetuning) -> Any:
-                    return self._phase(f, r, shapes)
+                def body(r: Any, _: Any, s: Any = step) -> Any:
+                    return self._phase(s, r, shapes)
 
                 runner, metrics = jax.lax.scan(body, runner, None, length)
                 parts.append(metrics)

@@ -9,6 +9,7 @@ its own; the flags have no effect on a JAX that is already imported.
 from __future__ import annotations
 
 import os
+from collections.abc import MutableMapping
 
 SAFE_FLAG = "--xla_cpu_enable_concurrency_optimized_scheduler"
 """On small CPU machines (two cores) XLA's concurrency-optimized scheduler can
@@ -29,6 +30,13 @@ paper preset's 10-brick programs, whose results then differ from the published t
 (docs/results/README.md, "Speed"). Set it in ``XLA_FLAGS`` for quicker exploratory runs."""
 
 
+def flag_set(flag: str, environ: MutableMapping[str, str] | None = None) -> bool:
+    """Whether ``XLA_FLAGS`` (in ``environ``, the process's by default) names ``flag``:
+    a flag the user set is theirs, whatever this package would choose."""
+    env = os.environ if environ is None else environ
+    return flag in env.get("XLA_FLAGS", "")
+
+
 def ensure_safe_xla_flags(
     environ: dict[str, str] | None = None, flags: dict[str, str] = DEFAULT_FLAGS
 ) -> str:
@@ -37,9 +45,7 @@ def ensure_safe_xla_flags(
 
     Returns the resulting value."""
     env = os.environ if environ is None else environ
-    current = env.get("XLA_FLAGS", "")
     for flag, value in flags.items():
-        if flag not in current:
-            current = f"{current} {flag}={value}".strip()
-    env["XLA_FLAGS"] = current
-    return current
+        if not flag_set(flag, env):
+            env["XLA_FLAGS"] = f"{env.get('XLA_FLAGS', '')} {flag}={value}".strip()
+    return env.get("XLA_FLAGS", "")

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import functools
 import math
-import os
 from collections.abc import Callable, Sequence
 from typing import Any, ClassVar, cast
 
@@ -18,7 +17,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from reverse_rl._xla import OPT_LEVEL_FLAG
+from reverse_rl._xla import OPT_LEVEL_FLAG, flag_set
 
 __all__ = [
     "ACTIVATIONS",
@@ -170,10 +169,9 @@ def init_per_seed(
 
 INIT_COMPILER_OPTIONS = {OPT_LEVEL_FLAG.lstrip("-"): 1}
 """The initialization programs compile with LLVM's level 1 (XLA's CPU default is 3)
-unless ``XLA_FLAGS`` names a level:
-they run once and compile in about half the time, and their parameters came out bit for
-bit the same as at level 3 for every network of the PPO, Reverse RL, SAC, gripper and
-entity trainers (at level 0 they did not)."""
+unless ``XLA_FLAGS`` names a level: they run once and compile in about half the time,
+and their parameters came out bit for bit the same as at level 3 for every network of
+the PPO, Reverse RL, SAC, gripper and entity trainers (at level 0 they did not)."""
 
 
 @functools.cache
@@ -182,6 +180,5 @@ def _init_program(network: nn.Module, shapes: tuple[tuple[int, ...], ...]) -> Ca
         return network.init(key, *(jnp.zeros(shape, jnp.float32) for shape in shapes))
 
     # A level the user chose in XLA_FLAGS (the test suite's 0) holds here too.
-    chosen = OPT_LEVEL_FLAG in os.environ.get("XLA_FLAGS", "")
-    options = None if chosen else INIT_COMPILER_OPTIONS
+    options = None if flag_set(OPT_LEVEL_FLAG) else INIT_COMPILER_OPTIONS
     return jax.jit(lambda keys: jax.lax.map(one, keys), compiler_options=options)

@@ -30,14 +30,14 @@ from typing import Any
 import reverse_rl  # noqa: F401  (the safe XLA flag before any JAX import)
 
 
-def profile(name: str, fn: Callable[..., Any], args: tuple[Any, ...], repeats: int) -> Any:
-    """Compile ``vmap(fn)`` for ``args``, call it ``repeats`` times, print the best."""
+def timed(fn: Callable[..., Any], args: tuple[Any, ...], repeats: int) -> tuple[Any, dict]:
+    """``fn`` jitted and compiled for ``args``, then called ``repeats`` times: its output,
+    the compilation's wall seconds (``compile_s``) and a call's best CPU seconds
+    (``cpu_s``)."""
     import jax
 
-    batched = jax.vmap(fn)
-    eqns = len(jax.make_jaxpr(batched)(*args).eqns)
     start = time.perf_counter()
-    program = jax.jit(batched).lower(*args).compile()
+    program = jax.jit(fn).lower(*args).compile()
     compiled = time.perf_counter() - start
     out = jax.block_until_ready(program(*args))
     best = float("inf")
@@ -45,8 +45,18 @@ def profile(name: str, fn: Callable[..., Any], args: tuple[Any, ...], repeats: i
         start = time.process_time()
         out = jax.block_until_ready(program(*args))
         best = min(best, time.process_time() - start)
-    print(f"{name:>10}: {best * 1e3:9.1f} ms cpu per call, compile {compiled:5.1f} s, "
-          f"{eqns} jaxpr equations", flush=True)  # fmt: skip
+    return out, {"cpu_s": best, "compile_s": compiled}
+
+
+def profile(name: str, fn: Callable[..., Any], args: tuple[Any, ...], repeats: int) -> Any:
+    """Compile ``vmap(fn)`` for ``args``, call it ``repeats`` times, print the best."""
+    import jax
+
+    batched = jax.vmap(fn)
+    eqns = len(jax.make_jaxpr(batched)(*args).eqns)
+    out, row = timed(batched, args, repeats)
+    print(f"{name:>10}: {row['cpu_s'] * 1e3:9.1f} ms cpu per call, compile "
+          f"{row['compile_s']:5.1f} s, {eqns} jaxpr equations", flush=True)  # fmt: skip
     return out
 
 

@@ -62,11 +62,8 @@ def network_pass(learner: Any, params: Any, features: Any, actions: Any, repeats
         out = network.apply(p, x, a) if along else network.apply(p, x)
         return sum(jnp.sum(o) for o in out)
 
-    grad = jax.vmap(jax.grad(total))
-    cost = jax.jit(grad).lower(params, x, a).compile().cost_analysis()
-    cost = cost[0] if isinstance(cost, list) else cost
-    _, row = timed(grad, (params, x, a), repeats)
-    flops = float(cost["flops"])
+    _, row = timed(jax.vmap(jax.grad(total)), (params, x, a), repeats)
+    flops = row["flops"]
     return {**rounded(row), "samples": size * x.shape[0], "mflop": round(flops / 1e6),
             "gflop_per_s": round(flops / row["cpu_s"] / 1e9, 1)}  # fmt: skip
 
@@ -158,8 +155,10 @@ def main(argv: list[str] | None = None) -> int:
     keys = jax.random.split(jax.random.key(1), args.seeds)
     aux = piece("reversal", lambda t, r, k, traj: t.assembly_batch(
         traj, r, k, jnp.zeros(3, jnp.int32))[0], batched, runner, keys, rollout)  # fmt: skip
+    # Each learner's gradient steps an update: epochs times the minibatches of its batch.
     per_epoch = {"disassembly": ppo.batch_size, "assembly": aux.weight.shape[1]}
-    passes = {d: ppo.update_epochs * n // ppo.minibatch_size for d, n in per_epoch.items()}
+    passes = {d: learners[d].config.update_epochs * n // learners[d].config.minibatch_size
+              for d, n in per_epoch.items()}  # fmt: skip
     if isinstance(trainer, FinetuneTrainer):
         after, _ = piece("reverse phase", lambda t, r: t.reverse_phase(r), batched, runner)
         piece("finetune phase", lambda t, r: t.finetune_phase(r), batched, after)

@@ -32,8 +32,8 @@ import reverse_rl  # noqa: F401  (the safe XLA flag before any JAX import)
 
 def timed(fn: Callable[..., Any], args: tuple[Any, ...], repeats: int) -> tuple[Any, dict]:
     """``fn`` jitted and compiled for ``args``, then called ``repeats`` times: its output,
-    the compilation's wall seconds (``compile_s``) and a call's best CPU seconds
-    (``cpu_s``)."""
+    the compilation's wall seconds (``compile_s``), a call's best CPU seconds (``cpu_s``)
+    and the FLOPs XLA counts in the compiled program (``flops``, NaN where it has none)."""
     import jax
 
     start = time.perf_counter()
@@ -45,7 +45,9 @@ def timed(fn: Callable[..., Any], args: tuple[Any, ...], repeats: int) -> tuple[
         start = time.process_time()
         out = jax.block_until_ready(program(*args))
         best = min(best, time.process_time() - start)
-    return out, {"cpu_s": best, "compile_s": compiled}
+    cost = program.cost_analysis()
+    cost = (cost[0] if isinstance(cost, list) else cost) or {}
+    return out, {"cpu_s": best, "compile_s": compiled, "flops": float(cost.get("flops", "nan"))}
 
 
 def profile(name: str, fn: Callable[..., Any], args: tuple[Any, ...], repeats: int) -> Any:
